@@ -1,0 +1,17 @@
+# tests: one GoogleTest executable per test_*.cpp, discovered by CTest.
+find_package(GTest REQUIRED)
+include(GoogleTest)
+file(GLOB TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/test_*.cpp)
+add_library(volroam_test_support STATIC test_support.cpp)
+target_link_libraries(volroam_test_support PUBLIC volume GTest::gtest PRIVATE volroam_warnings)
+target_compile_definitions(volroam_test_support PRIVATE
+  VOLROAM_SOURCE_DIR="${PROJECT_SOURCE_DIR}" VOLROAM_BINARY="$<TARGET_FILE:volroam>")
+foreach(src ${TEST_SOURCES})
+  get_filename_component(name ${src} NAME_WE)
+  add_executable(${name} ${src})
+  target_link_libraries(${name} PRIVATE volroam_test_support GTest::gtest_main volroam_warnings)
+  target_compile_definitions(${name} PRIVATE
+    VOLROAM_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
+    VOLROAM_BINARY="$<TARGET_FILE:volroam>")
+  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600)
+endforeach()
