@@ -28,4 +28,8 @@ Expected<ProceduralSpec> parseProceduralSpec(const std::string& input);
 Expected<std::unique_ptr<VolumeSource>> makeProcedural(const ProceduralSpec& spec);
 std::vector<std::string> proceduralNames();
 
+// The Marschner-Lobb signal at (x, y, z) in [-1,1]^3, in [0, 1]: the analytic truth that the
+// "marschner-lobb" generator samples at voxel centres (-1 + (i + 0.5) * 2 / size).
+double marschnerLobb(double x, double y, double z);
+
 }  // namespace volroam
