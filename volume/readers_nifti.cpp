@@ -1,0 +1,174 @@
+// NIfTI-1 and NIfTI-2 volumes (.nii, .nii.gz) through the nifti2 library: the only file that
+// includes it. 4-D (and higher) files are read as their first volume, said in the description.
+// nifti2 reports failures on stderr in its own words, so it is silenced and the header is
+// checked here first to give one line that names the file and the problem.
+#include <nifti2_io.h>
+#include <zlib.h>
+
+#include <cstring>
+#include <filesystem>
+#include <memory>
+
+#include "volume/readers.h"
+#include "volume/readers_convert.h"
+
+namespace volroam {
+namespace {
+
+struct NimFree {
+  void operator()(nifti_image* nim) const { nifti_image_free(nim); }
+};
+using NimPtr = std::unique_ptr<nifti_image, NimFree>;
+
+std::uint32_t byteSwap32(std::uint32_t v) {
+  return (v >> 24) | ((v >> 8) & 0xFF00u) | ((v << 8) & 0xFF0000u) | (v << 24);
+}
+
+// Reads the leading sizeof_hdr (gzopen reads plain files too) and checks that the file holds
+// that much header: nifti2's own checks fail silently once its messages are off. Returns the
+// NIfTI version (1 or 2); nifti2 3.0.1 reports NIfTI-2 files as nifti_type 1, so it is taken
+// from sizeof_hdr here.
+Expected<int> checkHeader(const std::string& path) {
+  gzFile gz = gzopen(path.c_str(), "rb");
+  if (!gz) return makeError(path + ": cannot open: " + std::strerror(errno));
+  std::uint32_t size_field = 0;
+  const int got = gzread(gz, &size_field, sizeof size_field);
+  std::uint32_t size = size_field;
+  if (size != 348 && size != 540) size = byteSwap32(size_field);  // the other byte order
+  std::vector<char> rest(size == 540 ? 540 : 348);
+  const int rest_got = gzread(gz, rest.data(), static_cast<unsigned>(rest.size()));
+  gzclose(gz);
+  if (got != int(sizeof size_field))
+    return makeError(path + ": too short for a NIfTI header (" + std::to_string(std::max(got, 0)) +
+                     " bytes)");
+  if (size != 348 && size != 540)
+    return makeError(path + ": not a NIfTI file: sizeof_hdr is " + std::to_string(size_field) +
+                     " (expected 348 for NIfTI-1 or 540 for NIfTI-2)");
+  const int total = got + std::max(rest_got, 0);
+  if (std::uint32_t(total) < size)
+    return makeError(path + ": truncated NIfTI header: " + std::to_string(total) + " of " +
+                     std::to_string(size) + " bytes");
+  return size == 540 ? 2 : 1;
+}
+
+struct LoadedImage {
+  NimPtr nim;
+  int version = 1;
+  std::string format() const { return version == 2 ? "NIfTI-2" : "NIfTI-1"; }
+};
+
+glm::u32vec3 gridDims(const nifti_image& nim) {
+  auto d = [&](int a) {
+    return static_cast<std::uint32_t>(nim.dim[0] >= a && nim.dim[a] > 0 ? nim.dim[a] : 1);
+  };
+  return {d(1), d(2), d(3)};
+}
+
+Status checkDims(const nifti_image& nim, const std::string& path) {
+  if (nim.dim[0] < 1 || nim.dim[0] > 7)
+    return makeError(path + ": NIfTI dim[0] is " + std::to_string(nim.dim[0]) +
+                     " (expected 1 to 7)");
+  for (int a = 1; a <= std::min<int>(3, int(nim.dim[0])); ++a) {
+    if (nim.dim[a] < 1 || nim.dim[a] > 0xFFFFFFFFll)
+      return makeError(path + ": NIfTI dim[" + std::to_string(a) + "] is " +
+                       std::to_string(nim.dim[a]) + "; expected a positive size");
+  }
+  return Ok{};
+}
+
+// Orientation as the file declares it: sform when set, else qform (nifti2 fills qto_xyz from
+// the quaternion, or from pixdim alone when qform_code is 0). nifti is row-major, glm columns.
+glm::dmat4 physicalFromIndex(const nifti_image& nim) {
+  const nifti_dmat44& src = nim.sform_code > 0 ? nim.sto_xyz : nim.qto_xyz;
+  glm::dmat4 m(1.0);
+  for (int r = 0; r < 4; ++r)
+    for (int c = 0; c < 4; ++c) m[c][r] = src.m[r][c];
+  return m;
+}
+
+double pixdimSpacing(const nifti_image& nim, int a) {
+  const double s = std::abs(nim.pixdim[a]);
+  return std::isfinite(s) && s > 0.0 ? s : 1.0;
+}
+
+// scl_slope 0 means "no scaling" by the NIfTI standard.
+detail::StoredToData scaling(const nifti_image& nim) {
+  if (nim.scl_slope == 0.0 || !std::isfinite(nim.scl_slope)) return {};
+  return {nim.scl_slope, std::isfinite(nim.scl_inter) ? nim.scl_inter : 0.0};
+}
+
+template <class T>
+Expected<detail::Converted> convertAs(const nifti_image& nim, std::size_t count,
+                                      const std::string& what) {
+  return detail::convertAll(static_cast<const T*>(nim.data), count, scaling(nim), what);
+}
+
+Expected<detail::Converted> convertByType(const LoadedImage& image, std::size_t count,
+                                          const std::string& path) {
+  const nifti_image& nim = *image.nim;
+  const std::string what = path + ": " + image.format() + " " + nifti_datatype_string(nim.datatype);
+  switch (nim.datatype) {
+    case DT_INT8: return convertAs<std::int8_t>(nim, count, what);
+    case DT_UINT8: return convertAs<std::uint8_t>(nim, count, what);
+    case DT_INT16: return convertAs<std::int16_t>(nim, count, what);
+    case DT_UINT16: return convertAs<std::uint16_t>(nim, count, what);
+    case DT_INT32: return convertAs<std::int32_t>(nim, count, what);
+    case DT_UINT32: return convertAs<std::uint32_t>(nim, count, what);
+    case DT_INT64: return convertAs<std::int64_t>(nim, count, what);
+    case DT_UINT64: return convertAs<std::uint64_t>(nim, count, what);
+    case DT_FLOAT32: return convertAs<float>(nim, count, what);
+    case DT_FLOAT64: return convertAs<double>(nim, count, what);
+    default:
+      return makeError(what + " data is not supported (use a scalar integer or float type)");
+  }
+}
+
+std::string dimsText(glm::u32vec3 d) {
+  return std::to_string(d.x) + "x" + std::to_string(d.y) + "x" + std::to_string(d.z);
+}
+
+std::string describe(const LoadedImage& image, glm::u32vec3 dims, std::uint64_t volumes,
+                     const std::string& path) {
+  const nifti_image& nim = *image.nim;
+  std::string text = image.format() + " " + nifti_datatype_string(nim.datatype) + " " +
+                     dimsText(dims);
+  if (volumes > 1) text += " (" + std::to_string(nim.dim[0]) + "-D: using volume 0 of " +
+                           std::to_string(volumes) + ")";
+  text += nim.sform_code > 0 ? ", sform" : nim.qform_code > 0 ? ", qform" : ", no orientation";
+  const detail::StoredToData s = scaling(nim);
+  if (s.slope != 1.0 || s.inter != 0.0)
+    text += ", scl_slope " + std::to_string(s.slope) + " scl_inter " + std::to_string(s.inter);
+  return text + " from " + path;
+}
+
+Expected<LoadedImage> loadImage(const std::string& path) {
+  nifti_set_debug_level(0);  // our own line replaces nifti2's stderr messages
+  VR_TRY(const int version, checkHeader(path));
+  NimPtr nim(nifti_image_read(path.c_str(), 0));
+  if (!nim) return makeError(path + ": nifti2 rejected the NIfTI header (inconsistent fields)");
+  VR_TRY_STATUS(checkDims(*nim, path));
+  if (nifti_image_load(nim.get()) != 0 || !nim->data)
+    return makeError(path + ": truncated NIfTI: the header declares " +
+                     std::to_string(nim->nvox * nim->nbyper) + " bytes of voxel data from byte " +
+                     std::to_string(nim->iname_offset) + " and the file holds fewer");
+  return LoadedImage{std::move(nim), version};
+}
+
+}  // namespace
+
+Expected<std::unique_ptr<VolumeSource>> openNifti(const std::string& path) {
+  VR_TRY(LoadedImage image, loadImage(path));
+  const nifti_image* nim = image.nim.get();
+  VolumeInfo info;
+  info.dims = gridDims(*nim);
+  const std::uint64_t volumes = std::uint64_t(nim->nvox) / std::max<std::uint64_t>(1, info.voxelCount());
+  VR_TRY(detail::Converted converted, convertByType(image, info.voxelCount(), path));
+  for (int a = 0; a < 3; ++a) info.spacing[a] = pixdimSpacing(*nim, a + 1);
+  info.physical_from_index = physicalFromIndex(*nim);
+  info.mapping = converted.mapping;
+  info.description = describe(image, info.dims, volumes, path);
+  return std::unique_ptr<VolumeSource>(
+      std::make_unique<InMemoryVolume>(std::move(info), std::move(converted.samples)));
+}
+
+}  // namespace volroam
