@@ -271,7 +271,7 @@ TEST(NrrdReader, AttachedRawShort) {
   EXPECT_EQ(info.spacing, glm::dvec3(0.5, 0.25, 2.0));
   EXPECT_EQ(info.mapping.offset, -32768.0);
   EXPECT_EQ(info.mapping.scale, 1.0);
-  EXPECT_NE(info.description.find("NRRD short raw"), std::string::npos) << info.description;
+  EXPECT_NE(info.description.find("NRRD int16 raw"), std::string::npos) << info.description;
   const auto data = dataValues(**src);
   EXPECT_EQ(data, std::vector<double>(kShorts.begin(), kShorts.end()));
 }
@@ -312,10 +312,9 @@ TEST(NrrdReader, DetachedWithSpaceDirectionsAndOrigin) {
 }
 
 // Each type's values come back in data units, to within half an internal step.
-// type is the header's spelling; described is Teem's name for it in the description.
+// type is the header's spelling; described is the project's name for it in the description.
 template <class T>
-void checkNrrdType(const std::string& type, const std::vector<T>& v, std::string described = "") {
-  if (described.empty()) described = type;
+void checkNrrdType(const std::string& type, const std::vector<T>& v, const std::string& described) {
   ScratchDir dir("nrrd-" + type);
   test::writeFile(dir / "t.nrrd", nrrdHeader(type, "raw", "2 2 2") + "\n" + encode(v));
   auto src = openNrrd((dir / "t.nrrd").string());
@@ -330,14 +329,15 @@ void checkNrrdType(const std::string& type, const std::vector<T>& v, std::string
 }
 
 TEST(NrrdReader, AllCommonScalarTypes) {
-  checkNrrdType<std::uint8_t>("uchar", {0, 1, 2, 50, 100, 200, 254, 255});
-  checkNrrdType<std::int8_t>("int8", {-128, -5, 0, 3, 17, 100, 127, -1}, "signed char");
-  checkNrrdType<std::uint16_t>("ushort", {0, 1, 1000, 30000, 65535, 2, 3, 4});
-  checkNrrdType<std::int16_t>("short", {-32768, -2, 0, 9, 77, 1000, 32767, 4});
-  checkNrrdType<std::int32_t>("int", {-100000, -5, 0, 5, 70000, 123456, 1, 2});
-  checkNrrdType<std::uint32_t>("uint", {0, 1, 4000000000u, 5, 60000, 123456, 7, 8});
-  checkNrrdType<float>("float", {-1.5f, 0.0f, 0.25f, 1e3f, 2.0f, -3.0f, 0.5f, 8.0f});
-  checkNrrdType<double>("double", {-1e6, 0.0, 0.125, 1e6, 2.0, -3.0, 0.5, 8.0});
+  checkNrrdType<std::uint8_t>("uchar", {0, 1, 2, 50, 100, 200, 254, 255}, "uint8");
+  checkNrrdType<std::int8_t>("signed char", {-128, -5, 0, 3, 17, 100, 127, -1}, "int8");
+  checkNrrdType<std::uint16_t>("ushort", {0, 1, 1000, 30000, 65535, 2, 3, 4}, "uint16");
+  checkNrrdType<std::int16_t>("short", {-32768, -2, 0, 9, 77, 1000, 32767, 4}, "int16");
+  checkNrrdType<std::int32_t>("int", {-100000, -5, 0, 5, 70000, 123456, 1, 2}, "int32");
+  checkNrrdType<std::uint32_t>("uint", {0, 1, 4000000000u, 5, 60000, 123456, 7, 8}, "uint32");
+  checkNrrdType<float>("float", {-1.5f, 0.0f, 0.25f, 1e3f, 2.0f, -3.0f, 0.5f, 8.0f}, "float32");
+  checkNrrdType<double>("double", {-1e6, 0.0, 0.125, 1e6, 2.0, -3.0, 0.5, 8.0}, "float64");
+  checkNrrdType<std::int64_t>("int64", {-5, 0, 1, 2, 3, 4, 5, 6}, "int64");
 }
 
 TEST(NrrdReader, SmallRangeIntegersKeepUnitSteps) {

@@ -79,8 +79,25 @@ Expected<detail::Converted> convertNrrd(const Nrrd& n, std::size_t count, const 
   return detail::convertAll(static_cast<const T*>(n.data), count, {}, what);
 }
 
+// The project's names for the sample types (Teem's are C spellings like "unsigned short").
+std::string typeName(int type) {
+  switch (type) {
+    case nrrdTypeChar: return "int8";
+    case nrrdTypeUChar: return "uint8";
+    case nrrdTypeShort: return "int16";
+    case nrrdTypeUShort: return "uint16";
+    case nrrdTypeInt: return "int32";
+    case nrrdTypeUInt: return "uint32";
+    case nrrdTypeLLong: return "int64";
+    case nrrdTypeULLong: return "uint64";
+    case nrrdTypeFloat: return "float32";
+    case nrrdTypeDouble: return "float64";
+    default: return airEnumStr(nrrdType, type);
+  }
+}
+
 Expected<detail::Converted> convertByType(const Nrrd& n, std::size_t count, const std::string& path) {
-  const std::string what = path + ": NRRD " + airEnumStr(nrrdType, n.type) + " data";
+  const std::string what = path + ": NRRD " + typeName(n.type) + " data";
   switch (n.type) {
     case nrrdTypeChar: return convertNrrd<std::int8_t>(n, count, what);
     case nrrdTypeUChar: return convertNrrd<std::uint8_t>(n, count, what);
@@ -128,7 +145,7 @@ Expected<std::unique_ptr<VolumeSource>> openNrrd(const std::string& path) {
   info.physical_from_index = physicalFromIndex(n, info.spacing);
   info.mapping = converted.mapping;
   const char* encoding = io->encoding ? io->encoding->name : "unknown";
-  info.description = std::string("NRRD ") + airEnumStr(nrrdType, n.type) + " " + encoding + " " +
+  info.description = "NRRD " + typeName(n.type) + " " + encoding + " " +
                      dimsText(dims) + " from " + path;
   return std::unique_ptr<VolumeSource>(
       std::make_unique<InMemoryVolume>(std::move(info), std::move(converted.samples)));
