@@ -186,10 +186,19 @@ double mlRadial(double x, double y) {
 
 double mlAxial(double z) { return 1.0 - std::sin(kPi * z / 2.0); }
 
+// [0, 1] over the full internal range. (ValueMapping::forRange(0, 1) would keep unit steps, as it
+// does for integer data, and quantise the signal to two values.)
+ValueMapping unitIntervalMapping() {
+  ValueMapping m;
+  m.offset = 0.0;
+  m.scale = 1.0 / kInternalMax;
+  return m;
+}
+
 class MarschnerLobbVolume final : public ProceduralVolume {
  public:
   explicit MarschnerLobbVolume(const ProceduralSpec& spec)
-      : ProceduralVolume(makeInfo(spec, 1.0, ValueMapping::forRange(0.0, 1.0))) {}
+      : ProceduralVolume(makeInfo(spec, 1.0, unitIntervalMapping())) {}
 
  protected:
   void generate(std::uint32_t z0, std::uint32_t count, Scalar* out) override {
@@ -240,21 +249,31 @@ double bodyNorm(double x, double y) {
 }
 
 // Builds the vessel tree from the seed in normalised coordinates, converted to voxels on output.
-// Branch ids follow heap numbering (children of b are 2b and 2b+1) and key each branch's random
-// stream, so the coarse tree is the same at every size and finer sizes only add generations.
+// Each branch's random stream is keyed by its id (a hash of its parent's id and its place), so
+// the coarse tree is the same at every size and finer sizes only add thinner generations.
 class VesselTreeBuilder {
  public:
   VesselTreeBuilder(std::uint64_t seed, std::uint32_t size) : seed_(seed), n_(size) {}
 
   std::vector<Capsule> build() {
-    branch({0.5, 0.56, -0.02}, {0.0, 0.0, 1.0}, 0.05, 0.42, 370.0, 1, 0);
+    // An aorta-like trunk down the volume that bifurcates near the bottom.
+    branch({0.5, 0.56, -0.02}, {0.0, 0.0, 1.0}, 0.05, 0.74, 370.0, 1, 0);
     return std::move(capsules_);
   }
 
  private:
   static constexpr double kMinRadiusVoxels = 0.9;
+  static constexpr double kSideBranchChance = 0.3;  // per segment
   static constexpr int kMaxDepth = 24;
 
+  struct Child {
+    double angle, radius_ratio, length_ratio, contrast_delta;
+  };
+
+  static std::uint64_t childId(std::uint64_t id, std::uint64_t k) { return mix64(id * 8 + k); }
+
+  // A curved branch of short capsules (a slightly perturbed walk), with side branches along the
+  // way and a bifurcation at its end.
   void branch(glm::dvec3 p, glm::dvec3 dir, double radius, double length, double contrast,
               std::uint64_t id, int depth) {
     Rng rng(hashKey(seed_, id));
@@ -266,26 +285,34 @@ class VesselTreeBuilder {
       const glm::dvec3 q = p + dir * step;
       addCapsule(p, q, radius, radius * taper, contrast);
       maybeCalcify(rng, p, q, dir, radius);
+      // Draw every random number before deciding what to keep: the stream must not depend on size.
+      const double chance = rng.uniform(0.0, 1.0);
+      const glm::dvec3 axis = perpendicular(dir, rng.unitVector());
+      const Child side{rng.uniform(0.8, 1.4), rng.uniform(0.3, 0.6), rng.uniform(0.35, 0.6),
+                       rng.uniform(-25.0, 25.0)};
+      if (s > 0 && chance < kSideBranchChance && depth < kMaxDepth)
+        spawn(side, q, dir, axis, radius, length, contrast, childId(id, 2 + std::uint64_t(s)),
+              depth);
       p = q;
       radius *= taper;
     }
+    const glm::dvec3 axis = perpendicular(dir, rng.unitVector());
+    const Child major{rng.uniform(0.3, 0.6), rng.uniform(0.76, 0.84), rng.uniform(0.72, 0.9),
+                      rng.uniform(-25.0, 25.0)};
+    const Child minor{-rng.uniform(0.45, 0.9), rng.uniform(0.6, 0.8), rng.uniform(0.6, 0.85),
+                      rng.uniform(-25.0, 25.0)};
     if (depth >= kMaxDepth) return;
-    spawnChildren(rng, p, dir, radius, length, contrast, id, depth);
+    spawn(major, p, dir, axis, radius, length, contrast, childId(id, 0), depth);
+    spawn(minor, p, dir, axis, radius, length, contrast, childId(id, 1), depth);
   }
 
-  void spawnChildren(Rng& rng, glm::dvec3 p, glm::dvec3 dir, double radius, double length,
-                     double contrast, std::uint64_t id, int depth) {
-    const glm::dvec3 axis = perpendicular(dir, rng.unitVector());
-    // Draw every random number before deciding what to keep: the stream must not depend on size.
-    const double angle0 = rng.uniform(0.3, 0.6), angle1 = -rng.uniform(0.45, 0.9);
-    const double radius0 = radius * rng.uniform(0.76, 0.84), radius1 = radius * rng.uniform(0.6, 0.8);
-    const double length0 = length * rng.uniform(0.72, 0.9), length1 = length * rng.uniform(0.6, 0.85);
-    const double contrast0 = std::clamp(contrast + rng.uniform(-25.0, 25.0), 260.0, 410.0);
-    const double contrast1 = std::clamp(contrast + rng.uniform(-25.0, 25.0), 260.0, 410.0);
-    if (radius0 * n_ >= kMinRadiusVoxels)
-      branch(p, rotate(dir, axis, angle0), radius0, length0, contrast0, 2 * id, depth + 1);
-    if (radius1 * n_ >= kMinRadiusVoxels)
-      branch(p, rotate(dir, axis, angle1), radius1, length1, contrast1, 2 * id + 1, depth + 1);
+  // Radii shrink per generation; a child thinner than about a voxel at this size is not drawn.
+  void spawn(const Child& c, glm::dvec3 p, glm::dvec3 dir, glm::dvec3 axis, double radius,
+             double length, double contrast, std::uint64_t id, int depth) {
+    const double r = radius * c.radius_ratio;
+    if (r * n_ < kMinRadiusVoxels) return;
+    branch(p, rotate(dir, axis, c.angle), r, length * c.length_ratio,
+           std::clamp(contrast + c.contrast_delta, 260.0, 410.0), id, depth + 1);
   }
 
   // Calcified plaque sits in the wall of the larger vessels.
@@ -294,21 +321,20 @@ class VesselTreeBuilder {
     const glm::dvec3 side = perpendicular(dir, rng.unitVector());
     const double spot = radius * rng.uniform(0.25, 0.45);
     const double hu = rng.uniform(950.0, 1250.0);
-    if (chance > 0.07 || radius * n_ < 2.5) return;
+    if (chance > 0.1 || radius * n_ < 2.5) return;
     const glm::dvec3 centre = 0.5 * (p + q) + side * (radius * 0.8);
     addCapsule(centre, centre, spot, spot, hu - kTissueHu);
   }
 
-  // Keeps vessels inside the body ellipse and the slab range: bend back when near the edge.
+  // Keeps vessels inside the body ellipse (they may leave through the top and bottom faces, as in
+  // a real scan): bend back towards the axis near the skin.
   static glm::dvec3 steer(glm::dvec3 p, glm::dvec3 dir) {
     const double q = bodyNorm(p.x, p.y);
     if (q > 0.7) {
-      const glm::dvec3 inward{-(p.x - 0.5) / (kBodyAx * kBodyAx), -(p.y - 0.5) / (kBodyAy * kBodyAy),
-                              0.0};
+      const glm::dvec3 inward{-(p.x - 0.5) / (kBodyAx * kBodyAx),
+                              -(p.y - 0.5) / (kBodyAy * kBodyAy), 0.0};
       dir += glm::normalize(inward) * (2.0 * (q - 0.7));
     }
-    if (p.z > 0.95 && dir.z > 0.0) dir.z -= 4.0 * (p.z - 0.95);
-    if (p.z < 0.05 && dir.z < 0.0 && p.z > 0.0) dir.z += 4.0 * (0.05 - p.z);
     return glm::normalize(dir);
   }
 
@@ -347,6 +373,11 @@ class VesselTreeBuilder {
   std::uint32_t n_;
   std::vector<Capsule> capsules_;
 };
+
+// 0 below -width/2, 1 above +width/2: a partial-volume edge one `width` wide.
+double ramp(double signed_distance, double width) {
+  return std::clamp(signed_distance / width + 0.5, 0.0, 1.0);
+}
 
 class AngioVolume final : public ProceduralVolume {
  public:
@@ -435,21 +466,27 @@ class AngioVolume final : public ProceduralVolume {
       for (std::uint32_t x = 0; x < n; ++x) {
         // Depth below the skin in mm, measured along the minor axis (good enough for layers).
         const double depth_mm = (1.0 - bodyNorm((x + 0.5) / n, ny)) * kBodyAy * kPhantomExtentMm;
-        const double body = ramp(depth_mm, voxel_mm);
-        const double fat_thickness = 9.0 + 5.0 * fat.at(x);
-        const double in_fat = ramp(depth_mm - 2.0, voxel_mm) * (1.0 - ramp(depth_mm - 2.0 - fat_thickness, voxel_mm));
-        const double soft = kTissueHu + 12.0 * tissue.at(x);
-        const double flesh = soft + (-95.0 - soft) * in_fat + double(vessel[std::size_t(y) * n + x]);
-        const double hu = -1000.0 + (flesh + 1000.0) * body + 12.0 * noise.at(row + x);
+        const Layers layers{kTissueHu + 12.0 * tissue.at(x), 9.0 + 5.0 * fat.at(x), voxel_mm};
+        const double hu = layers.hu(depth_mm, double(vessel[std::size_t(y) * n + x])) +
+                          12.0 * noise.at(row + x);
         out[std::size_t(y) * n + x] = quantizeHu(hu);
       }
     }
   }
 
-  // 0 below -width/2, 1 above +width/2: a one-voxel partial-volume edge.
-  static double ramp(double signed_distance, double width) {
-    return std::clamp(signed_distance / width + 0.5, 0.0, 1.0);
-  }
+  // Air, skin, a subcutaneous fat layer of varying thickness, then soft tissue with vessels.
+  struct Layers {
+    double soft_hu, fat_mm, voxel_mm;
+    double hu(double depth_mm, double vessel) const {
+      const double body = ramp(depth_mm, voxel_mm);
+      const double in_fat =
+          ramp(depth_mm - 2.0, voxel_mm) * (1.0 - ramp(depth_mm - 2.0 - fat_mm, voxel_mm));
+      // Vessels stop under the skin even where a thick one was steered back too late.
+      const double flesh =
+          soft_hu + (-95.0 - soft_hu) * in_fat + vessel * ramp(depth_mm - 3.0, voxel_mm);
+      return -1000.0 + (flesh + 1000.0) * body;
+    }
+  };
 
   std::uint64_t seed_;
   std::vector<Capsule> capsules_;
@@ -485,8 +522,8 @@ const std::vector<Ellipsoid>& headEllipsoids() {
       {{0.0, 0.015, 0.04}, {0.63, 0.80, 0.76}, 0.0, 38.0},    // brain, grey matter
       {{-0.25, 0.0, 0.08}, {0.26, 0.58, 0.50}, 0.0, 28.0},    // white matter, hemispheres
       {{0.25, 0.0, 0.08}, {0.26, 0.58, 0.50}, 0.0, 28.0},
-      {{-0.09, 0.02, 0.16}, {0.05, 0.28, 0.09}, 0.2, 5.0},    // lateral ventricles (CSF)
-      {{0.09, 0.02, 0.16}, {0.05, 0.28, 0.09}, -0.2, 5.0},
+      {{-0.09, 0.02, 0.10}, {0.05, 0.28, 0.12}, 0.2, 5.0},    // lateral ventricles (CSF)
+      {{0.09, 0.02, 0.10}, {0.05, 0.28, 0.12}, -0.2, 5.0},
       {{0.0, -0.02, 0.02}, {0.015, 0.12, 0.06}, 0.0, 5.0},    // third ventricle
   };
   return list;
