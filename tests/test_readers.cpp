@@ -311,6 +311,33 @@ TEST(NrrdReader, DetachedWithSpaceDirectionsAndOrigin) {
   EXPECT_EQ(readAllSamples(**src), std::vector<Scalar>(v.begin(), v.end()));
 }
 
+TEST(NrrdReader, DetachedGzipBigEndian) {
+  ScratchDir dir("nrrd-detached-gz");
+  test::writeFile(dir / "d.raw.gz", gzipBytes(encode(kShorts, Endian::Big)));
+  test::writeFile(dir / "d.nhdr", "NRRD0004\ndimension: 3\nsizes: 3 2 2\ntype: short\n"
+                                  "encoding: gzip\nendian: big\nspacings: 1 1 2.5\n"
+                                  "data file: d.raw.gz\n");
+  auto src = openNrrd((dir / "d.nhdr").string());
+  ASSERT_TRUE(src.ok()) << src.error().message;
+  EXPECT_EQ((*src)->info().spacing, glm::dvec3(1.0, 1.0, 2.5));
+  EXPECT_EQ(dataValues(**src), std::vector<double>(kShorts.begin(), kShorts.end()));
+}
+
+// Spacings without directions give a diagonal, and a declared origin still translates.
+TEST(NrrdReader, OriginWithoutDirections) {
+  ScratchDir dir("nrrd-origin");
+  test::writeFile(dir / "o.nrrd",
+                  nrrdHeader("short", "raw", "3 2 2",
+                             "space: left-posterior-superior\nspace origin: (1,-2,3)\n") +
+                      "\n" + encode(kShorts));
+  auto src = openNrrd((dir / "o.nrrd").string());
+  ASSERT_TRUE(src.ok()) << src.error().message;
+  glm::dmat4 expected(1.0);
+  expected[3] = {1.0, -2.0, 3.0, 1.0};
+  expectMatrixNear((*src)->info().physical_from_index, expected, 0.0);
+  EXPECT_EQ((*src)->info().spacing, glm::dvec3(1.0));
+}
+
 // Each type's values come back in data units, to within half an internal step.
 // type is the header's spelling; described is the project's name for it in the description.
 template <class T>
@@ -586,6 +613,37 @@ TEST(NiftiReader, BadSizeofHdr) {
   expectError(openNifti((dir / "b.nii").string()), dir / "b.nii", "sizeof_hdr is 349");
   writeGzip(dir / "b.nii.gz", bytes);
   expectError(openNifti((dir / "b.nii.gz").string()), dir / "b.nii.gz", "sizeof_hdr is 349");
+}
+
+TEST(NiftiReader, BadDims) {
+  ScratchDir dir("nifti-dims");
+  NiftiSpec s;
+  s.dims = {0, 2, 2, 2};
+  test::writeFile(dir / "rank.nii", niftiFile(s, encode(std::vector<std::int16_t>(8, 1))));
+  expectError(openNifti((dir / "rank.nii").string()), dir / "rank.nii", "dim[0] is 0");
+  s.version = 2;
+  s.dims = {3, 2, -4, 2};
+  test::writeFile(dir / "neg.nii", niftiFile(s, encode(std::vector<std::int16_t>(8, 1))));
+  expectError(openNifti((dir / "neg.nii").string()), dir / "neg.nii", "dim[2] is -4");
+}
+
+// A big-endian header and data: the byte order comes from sizeof_hdr, as nifti2 detects it.
+TEST(NiftiReader, BigEndianFile) {
+  ScratchDir dir("nifti-be");
+  std::string bytes = niftiFile({}, encode(std::vector<std::int16_t>{1, -2, 3, -4, 5, 6, 7, 8}, Endian::Big));
+  auto swap_at = [&](std::size_t offset, std::size_t size) {
+    std::reverse(bytes.begin() + std::ptrdiff_t(offset), bytes.begin() + std::ptrdiff_t(offset + size));
+  };
+  swap_at(0, 4);
+  for (std::size_t i = 0; i < 8; ++i) swap_at(40 + 2 * i, 2);  // dim
+  swap_at(70, 2);                                               // datatype
+  swap_at(72, 2);                                               // bitpix
+  for (std::size_t i = 0; i < 8; ++i) swap_at(76 + 4 * i, 4);   // pixdim
+  swap_at(108, 4);                                              // vox_offset
+  test::writeFile(dir / "be.nii", bytes);
+  auto src = openNifti((dir / "be.nii").string());
+  ASSERT_TRUE(src.ok()) << src.error().message;
+  EXPECT_EQ(dataValues(**src), (std::vector<double>{1, -2, 3, -4, 5, 6, 7, 8}));
 }
 
 TEST(NiftiReader, TruncatedData) {

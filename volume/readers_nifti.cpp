@@ -5,6 +5,8 @@
 #include <nifti2_io.h>
 #include <zlib.h>
 
+#include <algorithm>
+#include <array>
 #include <cstring>
 #include <filesystem>
 #include <memory>
@@ -20,35 +22,67 @@ struct NimFree {
 };
 using NimPtr = std::unique_ptr<nifti_image, NimFree>;
 
-std::uint32_t byteSwap32(std::uint32_t v) {
-  return (v >> 24) | ((v >> 8) & 0xFF00u) | ((v << 8) & 0xFF0000u) | (v << 24);
-}
-
-// Reads the leading sizeof_hdr (gzopen reads plain files too) and checks that the file holds
-// that much header: nifti2's own checks fail silently once its messages are off. Returns the
-// NIfTI version (1 or 2); nifti2 3.0.1 reports NIfTI-2 files as nifti_type 1, so it is taken
-// from sizeof_hdr here.
-Expected<int> checkHeader(const std::string& path) {
+// The first 540 bytes (or fewer when the file is shorter); gzopen reads plain files too.
+Expected<std::string> readHeaderBytes(const std::string& path) {
   gzFile gz = gzopen(path.c_str(), "rb");
   if (!gz) return makeError(path + ": cannot open: " + std::strerror(errno));
-  std::uint32_t size_field = 0;
-  const int got = gzread(gz, &size_field, sizeof size_field);
-  std::uint32_t size = size_field;
-  if (size != 348 && size != 540) size = byteSwap32(size_field);  // the other byte order
-  std::vector<char> rest(size == 540 ? 540 : 348);
-  const int rest_got = gzread(gz, rest.data(), static_cast<unsigned>(rest.size()));
+  std::string bytes(540, '\0');
+  const int got = gzread(gz, bytes.data(), static_cast<unsigned>(bytes.size()));
   gzclose(gz);
-  if (got != int(sizeof size_field))
-    return makeError(path + ": too short for a NIfTI header (" + std::to_string(std::max(got, 0)) +
+  bytes.resize(static_cast<std::size_t>(std::max(got, 0)));
+  return bytes;
+}
+
+// A header field in native order; swapped when the file's byte order is not the machine's.
+template <class T>
+T field(const std::string& bytes, std::size_t offset, bool swapped) {
+  std::array<char, sizeof(T)> raw;
+  std::memcpy(raw.data(), bytes.data() + offset, sizeof(T));
+  if (swapped) std::reverse(raw.begin(), raw.end());
+  T value;
+  std::memcpy(&value, raw.data(), sizeof(T));
+  return value;
+}
+
+// dim[0] is the rank and dim[1..rank] the sizes; nifti2 rejects bad ones without saying why.
+template <class T>
+Status checkDimFields(const std::string& bytes, std::size_t offset, bool swapped,
+                      const std::string& path) {
+  const auto rank = static_cast<std::int64_t>(field<T>(bytes, offset, swapped));
+  if (rank < 1 || rank > 7)
+    return makeError(path + ": bad NIfTI header: dim[0] is " + std::to_string(rank) +
+                     " (expected 1 to 7)");
+  for (std::int64_t a = 1; a <= rank; ++a) {
+    const auto d = static_cast<std::int64_t>(field<T>(bytes, offset + sizeof(T) * std::size_t(a), swapped));
+    if (d < 1)
+      return makeError(path + ": bad NIfTI header: dim[" + std::to_string(a) + "] is " +
+                       std::to_string(d) + " (expected a positive size)");
+  }
+  return Ok{};
+}
+
+// Checks what nifti2 would reject silently once its messages are off: sizeof_hdr (348 or 540,
+// in either byte order), a complete header, and sane dims. Returns the NIfTI version; nifti2
+// 3.0.1 reports NIfTI-2 files as nifti_type 1, so the version is taken from sizeof_hdr here.
+Expected<int> checkHeader(const std::string& path) {
+  VR_TRY(const std::string bytes, readHeaderBytes(path));
+  if (bytes.size() < 4)
+    return makeError(path + ": too short for a NIfTI header (" + std::to_string(bytes.size()) +
                      " bytes)");
+  const auto size_field = field<std::int32_t>(bytes, 0, false);
+  const auto size_swapped = field<std::int32_t>(bytes, 0, true);
+  const bool swapped = size_field != 348 && size_field != 540;
+  const std::int32_t size = swapped ? size_swapped : size_field;
   if (size != 348 && size != 540)
     return makeError(path + ": not a NIfTI file: sizeof_hdr is " + std::to_string(size_field) +
                      " (expected 348 for NIfTI-1 or 540 for NIfTI-2)");
-  const int total = got + std::max(rest_got, 0);
-  if (std::uint32_t(total) < size)
-    return makeError(path + ": truncated NIfTI header: " + std::to_string(total) + " of " +
+  if (bytes.size() < std::size_t(size))
+    return makeError(path + ": truncated NIfTI header: " + std::to_string(bytes.size()) + " of " +
                      std::to_string(size) + " bytes");
-  return size == 540 ? 2 : 1;
+  const int version = size == 540 ? 2 : 1;
+  if (version == 1) VR_TRY_STATUS(checkDimFields<std::int16_t>(bytes, 40, swapped, path));
+  else VR_TRY_STATUS(checkDimFields<std::int64_t>(bytes, 16, swapped, path));
+  return version;
 }
 
 struct LoadedImage {
@@ -64,14 +98,12 @@ glm::u32vec3 gridDims(const nifti_image& nim) {
   return {d(1), d(2), d(3)};
 }
 
-Status checkDims(const nifti_image& nim, const std::string& path) {
-  if (nim.dim[0] < 1 || nim.dim[0] > 7)
-    return makeError(path + ": NIfTI dim[0] is " + std::to_string(nim.dim[0]) +
-                     " (expected 1 to 7)");
-  for (int a = 1; a <= std::min<int>(3, int(nim.dim[0])); ++a) {
-    if (nim.dim[a] < 1 || nim.dim[a] > 0xFFFFFFFFll)
+// checkHeader has seen positive dims; the grid must also fit the 32-bit VolumeInfo dims.
+Status checkGridFits(const nifti_image& nim, const std::string& path) {
+  for (int a = 1; a <= 3; ++a) {
+    if (nim.dim[a] > 0xFFFFFFFFll)
       return makeError(path + ": NIfTI dim[" + std::to_string(a) + "] is " +
-                       std::to_string(nim.dim[a]) + "; expected a positive size");
+                       std::to_string(nim.dim[a]) + ", more than 32-bit sizes support");
   }
   return Ok{};
 }
@@ -146,7 +178,7 @@ Expected<LoadedImage> loadImage(const std::string& path) {
   VR_TRY(const int version, checkHeader(path));
   NimPtr nim(nifti_image_read(path.c_str(), 0));
   if (!nim) return makeError(path + ": nifti2 rejected the NIfTI header (inconsistent fields)");
-  VR_TRY_STATUS(checkDims(*nim, path));
+  VR_TRY_STATUS(checkGridFits(*nim, path));
   if (nifti_image_load(nim.get()) != 0 || !nim->data)
     return makeError(path + ": truncated NIfTI: the header declares " +
                      std::to_string(nim->nvox * nim->nbyper) + " bytes of voxel data from byte " +

@@ -63,14 +63,16 @@ double axisSpacing(const Nrrd& n, unsigned a) {
 // header declares them; otherwise a diagonal of the spacings.
 glm::dmat4 physicalFromIndex(const Nrrd& n, glm::dvec3 spacing) {
   glm::dmat4 m(1.0);
-  if (!hasSpaceDirections(n)) {
+  if (hasSpaceDirections(n)) {
+    for (unsigned a = 0; a < 3; ++a)
+      for (unsigned c = 0; c < 3; ++c) m[a][c] = n.axis[a].spaceDirection[c];
+  } else {
     for (int a = 0; a < 3; ++a) m[a][a] = spacing[a];
-    return m;
   }
-  for (unsigned a = 0; a < 3; ++a)
-    for (unsigned c = 0; c < 3; ++c) m[a][c] = n.axis[a].spaceDirection[c];
-  for (unsigned c = 0; c < 3; ++c)
-    if (std::isfinite(n.spaceOrigin[c])) m[3][c] = n.spaceOrigin[c];
+  if (n.spaceDim == 3) {
+    for (unsigned c = 0; c < 3; ++c)
+      if (std::isfinite(n.spaceOrigin[c])) m[3][c] = n.spaceOrigin[c];
+  }
   return m;
 }
 
