@@ -250,7 +250,8 @@ double bodyNorm(double x, double y) {
 
 // Builds the vessel tree from the seed in normalised coordinates, converted to voxels on output.
 // Each branch's random stream is keyed by its id (a hash of its parent's id and its place), so
-// the coarse tree is the same at every size and finer sizes only add thinner generations.
+// the coarse tree is the same at every size and finer sizes (up to 1024) only add thinner
+// generations.
 class VesselTreeBuilder {
  public:
   VesselTreeBuilder(std::uint64_t seed, std::uint32_t size) : seed_(seed), n_(size) {}
@@ -263,6 +264,9 @@ class VesselTreeBuilder {
 
  private:
   static constexpr double kMinRadiusVoxels = 0.9;
+  // Above 1024^3 the tree stops refining (at 0.22 mm radius): each finer generation multiplies
+  // the capsule count, and at 4096^3 a one-voxel floor would take 1.4 GB and 15 s to build.
+  static constexpr double kFinestRadius = kMinRadiusVoxels / 1024.0;
   static constexpr double kSideBranchChance = 0.3;  // per segment
   static constexpr int kMaxDepth = 24;
 
@@ -277,11 +281,11 @@ class VesselTreeBuilder {
   void branch(glm::dvec3 p, glm::dvec3 dir, double radius, double length, double contrast,
               std::uint64_t id, int depth) {
     Rng rng(hashKey(seed_, id));
-    const int steps = std::clamp(int(std::ceil(length / (radius * 2.0))), 3, 24);
+    const int steps = std::clamp(int(std::ceil(length / (radius * 2.0))), 3, 10);
     const double step = length / steps;
     const double taper = std::pow(0.85, 1.0 / steps);
     for (int s = 0; s < steps; ++s) {
-      dir = steer(p, glm::normalize(dir + 0.22 * rng.unitVector()));
+      dir = steer(p, glm::normalize(dir + 0.22 * rng.unitVector()), radius);
       const glm::dvec3 q = p + dir * step;
       addCapsule(p, q, radius, radius * taper, contrast);
       maybeCalcify(rng, p, q, dir, radius);
@@ -310,7 +314,7 @@ class VesselTreeBuilder {
   void spawn(const Child& c, glm::dvec3 p, glm::dvec3 dir, glm::dvec3 axis, double radius,
              double length, double contrast, std::uint64_t id, int depth) {
     const double r = radius * c.radius_ratio;
-    if (r * n_ < kMinRadiusVoxels) return;
+    if (r * n_ < kMinRadiusVoxels || r < kFinestRadius) return;
     branch(p, rotate(dir, axis, c.angle), r, length * c.length_ratio,
            std::clamp(contrast + c.contrast_delta, 260.0, 410.0), id, depth + 1);
   }
@@ -328,12 +332,12 @@ class VesselTreeBuilder {
 
   // Keeps vessels inside the body ellipse (they may leave through the top and bottom faces, as in
   // a real scan): bend back towards the axis near the skin.
-  static glm::dvec3 steer(glm::dvec3 p, glm::dvec3 dir) {
-    const double q = bodyNorm(p.x, p.y);
+  static glm::dvec3 steer(glm::dvec3 p, glm::dvec3 dir, double radius) {
+    const double q = bodyNorm(p.x, p.y) + radius / kBodyAy;  // the wall, not the axis
     if (q > 0.7) {
       const glm::dvec3 inward{-(p.x - 0.5) / (kBodyAx * kBodyAx),
                               -(p.y - 0.5) / (kBodyAy * kBodyAy), 0.0};
-      dir += glm::normalize(inward) * (2.0 * (q - 0.7));
+      dir += glm::normalize(inward) * (3.0 * (q - 0.7));
     }
     return glm::normalize(dir);
   }
