@@ -538,7 +538,7 @@ TEST_P(NiftiVersion, Int16WithScalingAndSform) {
   const auto data = dataValues(**src);
   ASSERT_EQ(data.size(), v.size());
   for (std::size_t i = 0; i < v.size(); ++i) EXPECT_DOUBLE_EQ(data[i], 2.0 * v[i] - 10.0) << i;
-  const std::string expected_format = GetParam() == 1 ? "NIfTI-1 INT16" : "NIfTI-2 INT16";
+  const std::string expected_format = GetParam() == 1 ? "NIfTI-1 int16" : "NIfTI-2 int16";
   EXPECT_NE(info.description.find(expected_format), std::string::npos) << info.description;
 }
 
@@ -686,12 +686,12 @@ TEST(NiftiReader, RealFiles) {
   const auto real = test::realDataDir();
   if (real.empty()) GTEST_SKIP() << "../shared/data/real is absent";
   const RealNifti files[] = {
-      {"vtk-data/avg152T1_RL_nifti.nii.gz", {91, 109, 91}, {2, 2, 2}, "NIfTI-1 UINT8"},
-      {"vtk-data/minimal.nii.gz", {64, 64, 10}, {3, 3, 3}, "NIfTI-1 UINT8"},
+      {"vtk-data/avg152T1_RL_nifti.nii.gz", {91, 109, 91}, {2, 2, 2}, "NIfTI-1 uint8"},
+      {"vtk-data/minimal.nii.gz", {64, 64, 10}, {3, 3, 3}, "NIfTI-1 uint8"},
       {"nibabel/example_nifti2.nii.gz", {32, 20, 12}, {2, 2, 2.2}, "4-D: using volume 0 of 2"},
-      {"nibabel/anatomical.nii", {33, 41, 25}, {2, 2, 2}, "NIfTI-1 INT16"},
+      {"nibabel/anatomical.nii", {33, 41, 25}, {2, 2, 2}, "NIfTI-1 int16"},
       {"nibabel/example4d.nii.gz", {128, 96, 24}, {2, 2, 2.2}, "4-D: using volume 0 of 2"},
-      {"nibabel/standard.nii.gz", {4, 5, 7}, {1, 3, 2}, "NIfTI-1 UINT8"},
+      {"nibabel/standard.nii.gz", {4, 5, 7}, {1, 3, 2}, "NIfTI-1 uint8"},
   };
   for (const RealNifti& f : files) {
     auto src = openNifti((real / f.path).string());
@@ -708,13 +708,27 @@ TEST(NiftiReader, RealFiles) {
   }
 }
 
+// nibabel's documentation prints this file's affine (the sform, rounded to 2 decimals).
+TEST(NiftiReader, RealExample4dKeepsItsSform) {
+  const auto real = test::realDataDir();
+  if (real.empty()) GTEST_SKIP() << "../shared/data/real is absent";
+  auto src = openNifti((real / "nibabel/example4d.nii.gz").string());
+  ASSERT_TRUE(src.ok()) << src.error().message;
+  glm::dmat4 expected(0.0);
+  expected[0] = {-2.0, 0.0, 0.0, 0.0};
+  expected[1] = {0.0, 1.97, 0.32, 0.0};
+  expected[2] = {0.0, -0.36, 2.17, 0.0};
+  expected[3] = {117.86, -35.72, -7.25, 1.0};
+  expectMatrixNear((*src)->info().physical_from_index, expected, 0.01);
+}
+
 TEST(NiftiReader, RealNifti2IsVersion2WithSform) {
   const auto real = test::realDataDir();
   if (real.empty()) GTEST_SKIP() << "../shared/data/real is absent";
   auto src = openNifti((real / "nibabel/example_nifti2.nii.gz").string());
   ASSERT_TRUE(src.ok()) << src.error().message;
   const VolumeInfo& info = (*src)->info();
-  EXPECT_NE(info.description.find("NIfTI-2 INT16"), std::string::npos) << info.description;
+  EXPECT_NE(info.description.find("NIfTI-2 int16"), std::string::npos) << info.description;
   EXPECT_NE(info.description.find("sform"), std::string::npos) << info.description;
   // The sform's column lengths are the voxel sizes.
   for (int a = 0; a < 3; ++a)

@@ -135,10 +135,27 @@ Expected<detail::Converted> convertAs(const nifti_image& nim, std::size_t count,
   return detail::convertAll(static_cast<const T*>(nim.data), count, scaling(nim), what);
 }
 
+// The project's names for the sample types, as the raw and NRRD readers use them.
+std::string typeName(int datatype) {
+  switch (datatype) {
+    case DT_INT8: return "int8";
+    case DT_UINT8: return "uint8";
+    case DT_INT16: return "int16";
+    case DT_UINT16: return "uint16";
+    case DT_INT32: return "int32";
+    case DT_UINT32: return "uint32";
+    case DT_INT64: return "int64";
+    case DT_UINT64: return "uint64";
+    case DT_FLOAT32: return "float32";
+    case DT_FLOAT64: return "float64";
+    default: return nifti_datatype_string(datatype);
+  }
+}
+
 Expected<detail::Converted> convertByType(const LoadedImage& image, std::size_t count,
                                           const std::string& path) {
   const nifti_image& nim = *image.nim;
-  const std::string what = path + ": " + image.format() + " " + nifti_datatype_string(nim.datatype);
+  const std::string what = path + ": " + image.format() + " " + typeName(nim.datatype);
   switch (nim.datatype) {
     case DT_INT8: return convertAs<std::int8_t>(nim, count, what);
     case DT_UINT8: return convertAs<std::uint8_t>(nim, count, what);
@@ -162,11 +179,13 @@ std::string dimsText(glm::u32vec3 d) {
 std::string describe(const LoadedImage& image, glm::u32vec3 dims, std::uint64_t volumes,
                      const std::string& path) {
   const nifti_image& nim = *image.nim;
-  std::string text = image.format() + " " + nifti_datatype_string(nim.datatype) + " " +
+  std::string text = image.format() + " " + typeName(nim.datatype) + " " +
                      dimsText(dims);
   if (volumes > 1) text += " (" + std::to_string(nim.dim[0]) + "-D: using volume 0 of " +
                            std::to_string(volumes) + ")";
   text += nim.sform_code > 0 ? ", sform" : nim.qform_code > 0 ? ", qform" : ", no orientation";
+  if (nim.xyz_units != NIFTI_UNITS_UNKNOWN)
+    text += std::string(", spacing in ") + nifti_units_string(nim.xyz_units);
   const detail::StoredToData s = scaling(nim);
   if (s.slope != 1.0 || s.inter != 0.0)
     text += ", scl_slope " + std::to_string(s.slope) + " scl_inter " + std::to_string(s.inter);

@@ -5,6 +5,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <array>
 #include <bit>
 #include <cerrno>
 #include <cstring>
@@ -78,16 +79,10 @@ Status readExactly(int fd, std::uint64_t offset, std::byte* out, std::size_t siz
 
 template <class T>
 T loadSample(const std::byte* bytes, bool swap) {
-  using Bits = std::conditional_t<sizeof(T) == 1, std::uint8_t,
-                                  std::conditional_t<sizeof(T) == 2, std::uint16_t, std::uint32_t>>;
-  Bits bits;
-  std::memcpy(&bits, bytes, sizeof(T));  // memcpy: the buffer has no alignment guarantee
-  if (swap) {
-    Bits swapped = 0;
-    for (std::size_t i = 0; i < sizeof(T); ++i) swapped = Bits((swapped << 8) | ((bits >> (8 * i)) & 0xFF));
-    bits = swapped;
-  }
-  return std::bit_cast<T>(bits);
+  std::array<std::byte, sizeof(T)> raw;
+  std::memcpy(raw.data(), bytes, sizeof(T));  // memcpy: the buffer has no alignment guarantee
+  if (swap) std::reverse(raw.begin(), raw.end());
+  return std::bit_cast<T>(raw);
 }
 
 template <class T>
