@@ -247,6 +247,9 @@ TEST(RawReader, MissingFileAndBadOptions) {
   expectError(openRaw((dir / "x.raw").string(), no_dims), dir / "x.raw", "needs dims");
   expectError(openRaw((dir / "x.raw").string(), rawOptions({2, 0, 2}, RawType::UInt8)),
               dir / "x.raw", "must all be positive");
+  expectError(openRaw((dir / "x.raw").string(),
+                      rawOptions({0xFFFFFFFFu, 0xFFFFFFFFu, 0xFFFFFFFFu}, RawType::Float32)),
+              dir / "x.raw", "too large");
 }
 
 // ---- NRRD ---------------------------------------------------------------------------------

@@ -112,12 +112,13 @@ class RawSource final : public VolumeSource {
   // The float32 policy needs the data range before the first slice is mapped.
   Status scanFloatRange() {
     detail::DataRange range;
+    std::vector<float> floats;
     const std::uint64_t per_chunk = slicesPerChunk();
     for (std::uint32_t z = 0; z < info_.dims.z;) {
       const auto n = static_cast<std::uint32_t>(std::min<std::uint64_t>(per_chunk, info_.dims.z - z));
       VR_TRY_STATUS(loadBytes(z, n));
-      decode(bytes_.data(), sliceSamples() * n, swap(), floats_);
-      detail::extendRange(range, floats_.data(), floats_.size(), {}, sliceSamples() * z);
+      decode(bytes_.data(), sliceSamples() * n, swap(), floats);
+      detail::extendRange(range, floats.data(), floats.size(), {}, sliceSamples() * z);
       z += n;
     }
     if (!range.finite())
@@ -166,7 +167,6 @@ class RawSource final : public VolumeSource {
   RawOptions options_;
   VolumeInfo info_;
   std::vector<std::byte> bytes_;  // staging for one chunk, reused between reads
-  std::vector<float> floats_;
 };
 
 VolumeInfo rawInfo(const std::string& path, const RawOptions& options) {
@@ -192,6 +192,12 @@ Status checkOptions(const std::string& path, const RawOptions& options) {
   const glm::u32vec3 d = *options.dims;
   if (d.x == 0 || d.y == 0 || d.z == 0)
     return makeError(path + ": raw dims " + dimsText(d) + " must all be positive");
+  // The byte count must fit off_t (checked in double: the exact product may overflow 64 bits).
+  const double bytes = double(d.x) * d.y * d.z * double(typeSize(options.type)) +
+                       double(options.header_bytes);
+  if (bytes >= 0x1p62)
+    return makeError(path + ": raw dims " + dimsText(d) + " of " + typeName(options.type) +
+                     " are too large for a file");
   for (int a = 0; a < 3; ++a) {
     if (!(options.spacing[a] > 0.0) || !std::isfinite(options.spacing[a]))
       return makeError(path + ": raw spacing must be positive and finite");
