@@ -1,0 +1,368 @@
+#include "volume/cut_tree.h"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <random>
+#include <unordered_map>
+
+#include <glm/common.hpp>
+#include <nlohmann/json.hpp>
+
+namespace volroam {
+
+CutTree CutTree::fromLayout(const OctreeLayout& layout, std::vector<double> distortion,
+                            std::vector<std::uint8_t> transparent) {
+  const std::size_t k = layout.nodeCount();
+  VR_CHECK(distortion.size() == k && transparent.size() == k, "CutTree: per-node arrays of wrong size");
+  CutTree t;
+  t.parent_.resize(k);
+  t.first_child_.resize(k);
+  t.child_count_.resize(k);
+  t.voxels_.resize(k);
+  t.box_lo_.resize(k);
+  t.box_hi_.resize(k);
+  t.diag_.resize(k);
+  for (std::size_t b = 0; b < k; ++b) {
+    const OctreeNode& n = layout.node(static_cast<std::uint32_t>(b));
+    t.parent_[b] = n.parent;
+    t.first_child_[b] = n.first_child;
+    t.child_count_[b] = n.child_count;
+    t.voxels_[b] = n.voxels();
+    t.box_lo_[b] = glm::vec3(n.voxel_lo);
+    t.box_hi_[b] = glm::vec3(n.voxel_hi);
+    const glm::vec3 e = t.box_hi_[b] - t.box_lo_[b];
+    t.diag_[b] = std::sqrt(e.x * e.x + e.y * e.y + e.z * e.z);
+  }
+  t.total_voxels_ = layout.voxelCount();
+  t.resident_.assign(k, 0);
+  t.distortion_ = std::move(distortion);
+  t.transparent_ = std::move(transparent);
+  t.finishTopology();
+  return t;
+}
+
+CutTree CutTree::fromParents(const std::vector<std::uint32_t>& parent, std::vector<double> error,
+                             std::vector<std::uint64_t> voxels, std::vector<std::uint8_t> resident) {
+  const std::size_t k = parent.size();
+  VR_CHECK(k > 0 && parent[0] == kNoNode, "CutTree: node 0 must be the root");
+  VR_CHECK(error.size() == k && voxels.size() == k && resident.size() == k,
+           "CutTree: per-node arrays of wrong size");
+  CutTree t;
+  t.parent_ = parent;
+  t.first_child_.assign(k, kNoNode);
+  t.child_count_.assign(k, 0);
+  for (std::uint32_t b = 1; b < k; ++b) {
+    const std::uint32_t p = parent[b];
+    VR_CHECK(p < b, "CutTree: parents must precede their children");
+    if (t.child_count_[p] == 0) t.first_child_[p] = b;
+    VR_CHECK(t.first_child_[p] + t.child_count_[p] == b, "CutTree: children must be contiguous");
+    ++t.child_count_[p];
+  }
+  t.voxels_ = std::move(voxels);
+  t.total_voxels_ = 0;
+  for (std::uint32_t b = 0; b < k; ++b)
+    if (t.child_count_[b] == 0) t.total_voxels_ += t.voxels_[b];
+  t.distortion_ = std::move(error);
+  t.resident_ = std::move(resident);
+  t.transparent_.assign(k, 0);
+  t.finishTopology();
+  return t;
+}
+
+void CutTree::finishTopology() {
+  visible_children_.assign(size(), 0);
+  visible_leaves_.assign(size(), 0);
+  normaliseTransparency();
+}
+
+void CutTree::setDistortionAndTransparency(std::vector<double> distortion,
+                                           std::vector<std::uint8_t> transparent) {
+  VR_CHECK(distortion.size() == size() && transparent.size() == size(),
+           "CutTree: per-node arrays of wrong size");
+  distortion_ = std::move(distortion);
+  transparent_ = std::move(transparent);
+  normaliseTransparency();
+}
+
+void CutTree::normaliseTransparency() {
+  const std::uint32_t k = size();
+  for (std::uint32_t b = 1; b < k; ++b)
+    if (transparent_[parent_[b]]) transparent_[b] = 1;
+  for (std::uint32_t b = k; b-- > 0;) {
+    std::uint32_t visible = 0;
+    std::uint64_t leaves = 0;
+    for (std::uint32_t i = 0; i < child_count_[b]; ++i) {
+      const std::uint32_t c = first_child_[b] + i;
+      if (!transparent_[c]) {
+        ++visible;
+        leaves += visible_leaves_[c];
+      }
+    }
+    if (child_count_[b] > 0 && visible == 0) transparent_[b] = 1;
+    if (child_count_[b] == 0 && !transparent_[b]) leaves = 1;
+    visible_children_[b] = transparent_[b] ? 0 : visible;
+    visible_leaves_[b] = transparent_[b] ? 0 : leaves;
+  }
+}
+
+double CutTree::importance(std::uint32_t b, const Importance& imp) const {
+  if (!hasBoxes()) return 1.0;
+  const glm::dvec3 lo(box_lo_[b]), hi(box_hi_[b]);
+  const glm::dvec3 d = glm::max(glm::max(lo - imp.pi, glm::dvec3(0.0)), imp.pi - hi);
+  const double dist = std::sqrt(d.x * d.x + d.y * d.y + d.z * d.z);
+  const double diag = static_cast<double>(diag_[b]);
+  const double i = diag / (diag + dist);
+  return imp.exponent == 1.0 ? i : std::pow(i, imp.exponent);
+}
+
+namespace {
+
+std::string nameOf(std::uint32_t b, std::span<const std::int64_t> names) {
+  return std::to_string(names.empty() ? std::int64_t(b) : names[b]);
+}
+
+Status checkCutNamed(const CutTree& tree, std::span<const std::uint32_t> cut,
+                     std::uint64_t max_bricks, std::uint64_t max_uploads,
+                     std::span<const std::int64_t> names) {
+  // Marks are kept in a hash set so the check costs O(|cut| * depth), not O(K).
+  std::unordered_map<std::uint32_t, int> in_cut;
+  in_cut.reserve(cut.size() * 2);
+  std::uint64_t covered = 0, uploads = 0;
+  for (std::uint32_t b : cut) {
+    if (b >= tree.size()) return makeError("cut node " + std::to_string(b) + " is not in the tree");
+    if (!in_cut.emplace(b, 1).second) return makeError("node " + nameOf(b, names) + " is in the cut twice");
+    if (tree.transparent(b))
+      return makeError("node " + nameOf(b, names) + " is transparent but in the cut");
+    covered += tree.visibleLeaves(b);
+    if (!tree.resident(b)) ++uploads;
+  }
+  for (std::uint32_t b : cut)
+    for (std::uint32_t a = tree.parent(b); a != kNoNode; a = tree.parent(a))
+      if (in_cut.count(a))
+        return makeError("cut nodes " + nameOf(a, names) + " and " + nameOf(b, names) +
+                         " overlap (" + nameOf(b, names) + " is below " + nameOf(a, names) + ")");
+  const std::uint64_t visible = tree.visibleLeaves(tree.root());
+  if (covered != visible)
+    return makeError("the cut covers " + std::to_string(covered) + " of the " +
+                     std::to_string(visible) + " visible leaves");
+  if (cut.size() > max_bricks)
+    return makeError("the cut has " + std::to_string(cut.size()) + " bricks, more than " +
+                     std::to_string(max_bricks));
+  if (uploads > max_uploads)
+    return makeError("the cut needs " + std::to_string(uploads) + " uploads, more than " +
+                     std::to_string(max_uploads));
+  return Ok{};
+}
+
+}  // namespace
+
+Status checkCut(const CutTree& tree, std::span<const std::uint32_t> cut, std::uint64_t max_bricks,
+                std::uint64_t max_uploads) {
+  return checkCutNamed(tree, cut, max_bricks, max_uploads, {});
+}
+
+double cutError(const CutTree& tree, std::span<const std::uint32_t> cut, const Importance& imp) {
+  double sum = 0.0;
+  for (std::uint32_t b : cut) sum += tree.error(b, imp);
+  return tree.totalVoxels() > 0 ? sum / static_cast<double>(tree.totalVoxels()) : sum;
+}
+
+std::uint32_t cutUploads(const CutTree& tree, std::span<const std::uint32_t> cut) {
+  std::uint32_t n = 0;
+  for (std::uint32_t b : cut) n += tree.resident(b) ? 0 : 1;
+  return n;
+}
+
+std::uint32_t minimumUploads(const CutTree& tree) {
+  const std::uint32_t k = tree.size();
+  std::vector<std::uint32_t> best(k, 0);
+  for (std::uint32_t b = k; b-- > 0;) {
+    if (tree.transparent(b)) continue;
+    const std::uint32_t self = tree.resident(b) ? 0 : 1;
+    if (tree.visibleChildren(b) == 0) {
+      best[b] = self;
+      continue;
+    }
+    std::uint32_t below = 0;
+    for (std::uint32_t i = 0; i < tree.childCount(b); ++i) {
+      const std::uint32_t c = tree.firstChild(b) + i;
+      if (!tree.transparent(c)) below += best[c];
+    }
+    best[b] = std::min(self, below);
+  }
+  return tree.transparent(tree.root()) ? 0 : best[tree.root()];
+}
+
+namespace {
+
+Expected<std::int64_t> intField(const nlohmann::json& j, const char* key, const std::string& where) {
+  if (!j.contains(key)) return makeError(where + ": missing \"" + key + "\"");
+  const auto& v = j.at(key);
+  if (!v.is_number_integer()) return makeError(where + ": \"" + key + "\" must be an integer");
+  return v.get<std::int64_t>();
+}
+
+}  // namespace
+
+Expected<CutProblem> parseCutProblem(const nlohmann::json& j) {
+  if (!j.is_object()) return makeError("tree: the top level must be a JSON object");
+  if (!j.contains("nodes") || !j.at("nodes").is_array() || j.at("nodes").empty())
+    return makeError("tree: \"nodes\" must be a non-empty array");
+  const auto& nodes = j.at("nodes");
+  const std::size_t k = nodes.size();
+  std::vector<std::int64_t> id(k), parent(k);
+  std::vector<double> error(k);
+  std::vector<std::uint64_t> voxels(k, 0);
+  std::vector<std::uint8_t> resident(k, 0);
+  std::unordered_map<std::int64_t, std::size_t> index;
+  for (std::size_t i = 0; i < k; ++i) {
+    const auto& n = nodes[i];
+    const std::string where = "tree: nodes[" + std::to_string(i) + "]";
+    if (!n.is_object()) return makeError(where + " must be an object");
+    VR_TRY(id[i], intField(n, "id", where));
+    VR_TRY(parent[i], intField(n, "parent", where));
+    const std::string node = "tree: node " + std::to_string(id[i]);
+    if (!n.contains("error") || !n.at("error").is_number())
+      return makeError(node + ": \"error\" must be a number");
+    error[i] = n.at("error").get<double>();
+    if (!std::isfinite(error[i])) return makeError(node + ": error is not finite");
+    if (error[i] < 0.0) return makeError(node + ": negative error " + std::to_string(error[i]));
+    if (n.contains("voxels")) {
+      VR_TRY(const std::int64_t v, intField(n, "voxels", node));
+      if (v < 0) return makeError(node + ": negative voxels");
+      voxels[i] = static_cast<std::uint64_t>(v);
+    }
+    if (n.contains("resident")) {
+      if (!n.at("resident").is_boolean()) return makeError(node + ": \"resident\" must be true or false");
+      resident[i] = n.at("resident").get<bool>() ? 1 : 0;
+    }
+    if (!index.emplace(id[i], i).second)
+      return makeError("tree: node id " + std::to_string(id[i]) + " appears twice");
+  }
+  std::size_t root = k;
+  std::vector<std::vector<std::size_t>> children(k);
+  for (std::size_t i = 0; i < k; ++i) {
+    if (parent[i] == -1) {
+      if (root != k)
+        return makeError("tree: several roots: nodes " + std::to_string(id[root]) + " and " +
+                         std::to_string(id[i]) + " both have parent -1");
+      root = i;
+      continue;
+    }
+    const auto it = index.find(parent[i]);
+    if (it == index.end())
+      return makeError("tree: node " + std::to_string(id[i]) + ": unknown parent " +
+                       std::to_string(parent[i]));
+    if (it->second == i) return makeError("tree: cycle: node " + std::to_string(id[i]) + " is its own parent");
+    children[it->second].push_back(i);
+  }
+  if (root == k) return makeError("tree: no root (no node has parent -1): the parent links form a cycle");
+  // Breadth-first renumbering: children become contiguous ids.
+  std::vector<std::size_t> order{root};
+  std::vector<std::uint32_t> new_id(k, kNoNode);
+  new_id[root] = 0;
+  for (std::size_t h = 0; h < order.size(); ++h)
+    for (std::size_t c : children[order[h]]) {
+      new_id[c] = static_cast<std::uint32_t>(order.size());
+      order.push_back(c);
+    }
+  if (order.size() != k) {
+    for (std::size_t i = 0; i < k; ++i)
+      if (new_id[i] == kNoNode)
+        return makeError("tree: cycle: node " + std::to_string(id[i]) +
+                         " is not reachable from the root " + std::to_string(id[root]));
+  }
+  std::vector<std::uint32_t> p(k);
+  std::vector<double> e(k);
+  std::vector<std::uint64_t> v(k);
+  std::vector<std::uint8_t> r(k);
+  CutProblem prob;
+  prob.external_id.resize(k);
+  for (std::size_t n = 0; n < k; ++n) {
+    const std::size_t i = order[n];
+    p[n] = parent[i] == -1 ? kNoNode : new_id[index.at(parent[i])];
+    e[n] = error[i];
+    v[n] = voxels[i];
+    r[n] = resident[i];
+    prob.external_id[n] = id[i];
+  }
+  prob.tree = CutTree::fromParents(p, std::move(e), std::move(v), std::move(r));
+
+  VR_TRY(const std::int64_t total, intField(j, "total_voxels", "tree"));
+  if (total <= 0) return makeError("tree: \"total_voxels\" must be positive");
+  prob.tree.setTotalVoxels(static_cast<std::uint64_t>(total));
+  VR_TRY(const std::int64_t bricks, intField(j, "budget_bricks", "tree"));
+  VR_TRY(const std::int64_t uploads, intField(j, "budget_uploads", "tree"));
+  if (bricks < 0 || uploads < 0) return makeError("tree: budgets must not be negative");
+  if (bricks > std::numeric_limits<std::uint32_t>::max() / 2 ||
+      uploads > std::numeric_limits<std::uint32_t>::max() / 2)
+    return makeError("tree: budgets are too large");
+  prob.budget_bricks = static_cast<std::uint32_t>(bricks);
+  prob.budget_uploads = static_cast<std::uint32_t>(uploads);
+
+  if (!j.contains("cut") || !j.at("cut").is_array()) return makeError("tree: \"cut\" must be an array of node ids");
+  for (const auto& c : j.at("cut")) {
+    if (!c.is_number_integer()) return makeError("tree: \"cut\" must be an array of node ids");
+    const auto it = index.find(c.get<std::int64_t>());
+    if (it == index.end())
+      return makeError("tree: start cut: unknown node " + std::to_string(c.get<std::int64_t>()));
+    prob.start_cut.push_back(new_id[it->second]);
+  }
+  const Status cut_ok = checkCutNamed(prob.tree, prob.start_cut, std::uint64_t(-1),
+                                      std::uint64_t(-1), prob.external_id);
+  if (!cut_ok) return makeError("tree: the start cut is not a cut: " + cut_ok.error().message);
+  if (prob.budget_bricks < 1)
+    return makeError("tree: budget_bricks 0 is below the 1 brick any cut needs");
+  const std::uint32_t min_up = minimumUploads(prob.tree);
+  if (prob.budget_uploads < min_up)
+    return makeError("tree: budget_uploads " + std::to_string(prob.budget_uploads) +
+                     " is below the " + std::to_string(min_up) + " uploads any cut needs");
+  return prob;
+}
+
+SyntheticField syntheticField(const OctreeLayout& layout, std::uint64_t seed, bool with_transparency) {
+  std::mt19937_64 rng(seed);
+  std::uniform_real_distribution<double> unit(0.0, 1.0);
+  const glm::dvec3 dims(layout.dims());
+  struct Blob {
+    glm::dvec3 centre;
+    double sigma, weight;
+  };
+  std::vector<Blob> blobs(12);
+  const double size = std::max({dims.x, dims.y, dims.z});
+  for (Blob& b : blobs) {
+    b.centre = glm::dvec3(unit(rng), unit(rng), unit(rng)) * dims;
+    b.sigma = size * (0.03 + 0.12 * unit(rng));
+    b.weight = 0.5 + 2.0 * unit(rng);
+  }
+  const std::size_t k = layout.nodeCount();
+  SyntheticField f;
+  f.distortion.assign(k, 0.0);
+  f.transparent.assign(k, 0);
+  for (std::uint32_t id = 0; id < k; ++id) {
+    const OctreeNode& n = layout.node(id);
+    const glm::dvec3 lo(n.voxel_lo), hi(n.voxel_hi);
+    const glm::dvec3 c = (lo + hi) * 0.5;
+    double detail = 0.02;
+    bool near_any = false;
+    for (const Blob& b : blobs) {
+      const glm::dvec3 d = glm::max(glm::max(lo - b.centre, glm::dvec3(0.0)), b.centre - hi);
+      if (std::sqrt(d.x * d.x + d.y * d.y + d.z * d.z) < 3.0 * b.sigma) near_any = true;
+      const glm::dvec3 e = c - b.centre;
+      detail += b.weight * std::exp(-(e.x * e.x + e.y * e.y + e.z * e.z) / (2.0 * b.sigma * b.sigma));
+    }
+    if (with_transparency && !near_any) f.transparent[id] = 1;
+    if (n.level == layout.finest() || f.transparent[id]) continue;
+    const double coarseness = 1.0 - std::pow(0.5, layout.finest() - n.level);
+    f.distortion[id] = static_cast<double>(n.voxels()) * detail * coarseness * (0.5 + unit(rng));
+  }
+  for (std::uint32_t id = static_cast<std::uint32_t>(k); id-- > 0;) {
+    double sum = 0.0;
+    for (const OctreeNode& c : layout.children(id)) sum += f.distortion[&c - layout.nodes().data()];
+    f.distortion[id] = std::max(f.distortion[id], sum);
+  }
+  return f;
+}
+
+}  // namespace volroam

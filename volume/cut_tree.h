@@ -1,0 +1,123 @@
+// The tree the cut problem runs on (ALGORITHMS.md sections 2-5): topology with contiguous
+// children, per-node box, voxels, distortion D(b), transparency and GPU residency. Built from an
+// OctreeLayout plus per-node D and transparency, or from the `cut-solve` JSON format (no boxes:
+// there I(b) = 1 and the JSON `error` is E(b) directly).
+#pragma once
+
+#include <cstdint>
+#include <span>
+#include <string>
+#include <vector>
+
+#include <glm/vec3.hpp>
+#include <nlohmann/json_fwd.hpp>
+
+#include "volume/expected.h"
+#include "volume/octree.h"
+
+namespace volroam {
+
+// Point of interest in finest-voxel coordinates and the importance exponent of section 2.
+struct Importance {
+  glm::dvec3 pi{0.0};
+  double exponent = 1.0;
+};
+
+class CutTree {
+ public:
+  CutTree() = default;
+  // distortion[b] = D(b); transparent[b] != 0 for nodes the TF maps to zero opacity.
+  static CutTree fromLayout(const OctreeLayout& layout, std::vector<double> distortion,
+                            std::vector<std::uint8_t> transparent);
+  // General tree: parent[0] == kNoNode, every other node's parent has a smaller id, and each
+  // node's children are contiguous ids (breadth-first numbering). No boxes: I(b) = 1.
+  static CutTree fromParents(const std::vector<std::uint32_t>& parent, std::vector<double> error,
+                             std::vector<std::uint64_t> voxels, std::vector<std::uint8_t> resident);
+
+  std::uint32_t size() const { return static_cast<std::uint32_t>(parent_.size()); }
+  std::uint32_t root() const { return 0; }
+  std::uint32_t parent(std::uint32_t b) const { return parent_[b]; }
+  std::uint32_t firstChild(std::uint32_t b) const { return first_child_[b]; }
+  std::uint32_t childCount(std::uint32_t b) const { return child_count_[b]; }
+  bool isLeaf(std::uint32_t b) const { return child_count_[b] == 0; }
+  std::uint64_t voxels(std::uint32_t b) const { return voxels_[b]; }
+  std::uint64_t totalVoxels() const { return total_voxels_; }
+  void setTotalVoxels(std::uint64_t n) { total_voxels_ = n; }
+
+  // Transparency after normalisation: a node is transparent when flagged, when an ancestor is,
+  // or when all its children are (it then covers no visible leaf).
+  bool transparent(std::uint32_t b) const { return transparent_[b] != 0; }
+  // m(b): non-transparent children.
+  std::uint32_t visibleChildren(std::uint32_t b) const { return visible_children_[b]; }
+  // Non-transparent leaves below (or equal to) b: the cover the invariant counts.
+  std::uint64_t visibleLeaves(std::uint32_t b) const { return visible_leaves_[b]; }
+  // A node the split loop may split: visible, with at least one visible child.
+  bool splittable(std::uint32_t b) const { return !transparent(b) && visible_children_[b] > 0; }
+
+  double distortion(std::uint32_t b) const { return distortion_[b]; }
+  const std::vector<double>& distortions() const { return distortion_; }
+  // A TF change: new D for every node and new transparency flags (O(K), outside the frame).
+  void setDistortionAndTransparency(std::vector<double> distortion,
+                                    std::vector<std::uint8_t> transparent);
+
+  bool resident(std::uint32_t b) const { return resident_[b] != 0; }
+  void setResident(std::uint32_t b, bool r) { resident_[b] = r ? 1 : 0; }
+
+  bool hasBoxes() const { return !box_lo_.empty(); }
+  // I(b) = (diag / (diag + dist(PI, box)))^exponent; 1 without boxes.
+  double importance(std::uint32_t b, const Importance& imp) const;
+  // E(b) = I(b) * D(b).
+  double error(std::uint32_t b, const Importance& imp) const {
+    return hasBoxes() ? importance(b, imp) * distortion_[b] : distortion_[b];
+  }
+  glm::dvec3 boxLo(std::uint32_t b) const { return glm::dvec3(box_lo_[b]); }
+  glm::dvec3 boxHi(std::uint32_t b) const { return glm::dvec3(box_hi_[b]); }
+
+ private:
+  void finishTopology();
+  void normaliseTransparency();
+
+  std::vector<std::uint32_t> parent_, first_child_, child_count_, visible_children_;
+  std::vector<std::uint64_t> voxels_, visible_leaves_;
+  std::vector<double> distortion_;
+  std::vector<std::uint8_t> transparent_, resident_;
+  std::vector<glm::vec3> box_lo_, box_hi_;
+  std::vector<float> diag_;
+  std::uint64_t total_voxels_ = 0;
+};
+
+// Every non-transparent leaf region covered by exactly one node of `cut`, no transparent node in
+// it, |cut| <= max_bricks and non-resident cut nodes <= max_uploads. O(|cut| * depth).
+Status checkCut(const CutTree& tree, std::span<const std::uint32_t> cut, std::uint64_t max_bricks,
+                std::uint64_t max_uploads);
+// Sum of E(b) over the cut divided by the tree's total voxels.
+double cutError(const CutTree& tree, std::span<const std::uint32_t> cut, const Importance& imp);
+std::uint32_t cutUploads(const CutTree& tree, std::span<const std::uint32_t> cut);
+
+// The `volroam cut-solve` input: tree, start cut and budgets, ids renumbered breadth-first.
+struct CutProblem {
+  CutTree tree;
+  std::vector<std::uint32_t> start_cut;     // internal ids
+  std::vector<std::int64_t> external_id;    // internal id -> JSON id
+  std::uint32_t budget_bricks = 0;
+  std::uint32_t budget_uploads = 0;
+};
+// Validates (cycles, several roots, unknown parents, negative errors, a start cut that is not a
+// cut, budgets below what any cut needs) and returns one line saying what is wrong.
+Expected<CutProblem> parseCutProblem(const nlohmann::json& j);
+// Fewest uploads of any cut, ignoring the brick budget (O(K) tree DP).
+std::uint32_t minimumUploads(const CutTree& tree);
+
+// SYNTHETIC per-node D for virtual volumes (timing runs and tests, never reported as a real
+// error): a few random Gaussian "structures" in an otherwise smooth field, D(b) = voxels(b) *
+// detail at the box centre * a level factor * noise, D = 0 at the finest level, then block
+// monotonicity. Nodes whose box lies outside every structure's 3-sigma ball are transparent
+// when `with_transparency` is set.
+struct SyntheticField {
+  std::vector<double> distortion;
+  std::vector<std::uint8_t> transparent;
+};
+SyntheticField syntheticField(const OctreeLayout& layout, std::uint64_t seed,
+                              bool with_transparency = false);
+
+}  // namespace volroam

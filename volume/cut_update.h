@@ -1,0 +1,157 @@
+// Split-and-collapse (ALGORITHMS.md section 4): the per-frame, error-controlled update of the cut
+// S under N bricks resident and M uploads this frame, with the collapsible set C and download
+// list DL, naive / improved / improved-net priorities, and the TF-change repair. Per frame it
+// touches only the cut, its collapsible parents and the nodes it splits or collapses:
+// O(N + M log M), independent of the tree size.
+#pragma once
+
+#include <cstdint>
+#include <optional>
+#include <span>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include "volume/cut_tree.h"
+#include "volume/indexed_heap.h"
+
+namespace volroam {
+
+enum class CutPriority {
+  Naive,        // split the largest E(b), collapse the smallest E(p)
+  Improved,     // (E(b) - sum_c E(c)) / m(b), the same quotient for collapses
+  ImprovedNet,  // (E(b) - sum_c E(c)) / (m(b) - 1): per extra brick
+};
+std::string_view priorityName(CutPriority p);
+Expected<CutPriority> parsePriority(std::string_view name);  // naive | improved | improved-net
+
+struct CutBudgets {
+  std::uint32_t max_bricks = 0;   // N
+  std::uint32_t max_uploads = 0;  // M, this frame's allowance
+};
+
+struct CutUpdateOptions {
+  CutPriority priority = CutPriority::Improved;
+  // Stability (section 4 leaves it open): an exchange (collapses that make room for a split) is
+  // taken only when the collapse priority is below (1 - hysteresis) * the split priority, and
+  // with `exchange_check` when the collapses' true error increase is below (1 - hysteresis) * the
+  // split's true error reduction, so every exchange lowers E(S) by a margin: with a static PI
+  // the cut converges, and a jittering PI cannot flip an exchange back and forth.
+  double hysteresis = 0.05;
+  bool exchange_check = true;
+  // Safety cap on operations per frame (splits + collapses), as a multiple of N + M + 16. Only
+  // the unstabilised settings (hysteresis 0, no exchange check) ever reach it.
+  std::uint32_t operation_cap_factor = 4;
+  // Run checkInvariant() after every frame: on in debug builds and with VOLROAM_DEBUG_CHECKS.
+#if !defined(NDEBUG) || (defined(VOLROAM_DEBUG_CHECKS) && VOLROAM_DEBUG_CHECKS)
+  bool check_every_frame = true;
+#else
+  bool check_every_frame = false;
+#endif
+};
+
+// Why the split loop of a frame ended (the three rules of section 4, plus the two ways a tree
+// runs out of work).
+enum class StopRule {
+  ZeroError,        // (1) the top of S has zero priority (or nothing is splittable)
+  UploadBudget,     // (2) the split would exceed this frame's M
+  CollapseCost,     // (3) over N, and the next collapse costs at least what the split gains
+  CollapseUploads,  // (3) over N, and the collapse would itself exceed M
+  NoCollapsible,    // over N and no parent of C can make room
+  OperationCap,     // the per-frame operation cap (an oscillation guard) was reached
+};
+std::string_view stopRuleName(StopRule r);
+
+// What the renderer applies after a frame (FRAME.md): bricks to upload (<= the allowance),
+// slots to free, and the full entered/left lists for the page table.
+struct CutDelta {
+  std::vector<std::uint32_t> entered;
+  std::vector<std::uint32_t> left;
+  std::vector<std::uint32_t> uploads;  // entered nodes not resident on the GPU
+};
+
+struct CutFrameStats {
+  double input_error = 0.0;   // the previous cut scored with this frame's PI / TF, E(S)/n_total
+  double output_error = 0.0;  // after this frame's update
+  std::uint32_t splits = 0, collapses = 0;
+  std::uint32_t forced_uploads = 0;  // uploads over M a TF change needed to cover new regions
+  StopRule stop = StopRule::ZeroError;
+};
+
+class CutUpdater {
+ public:
+  // The tree is referenced, not copied: the caller updates D and transparency on TF changes and
+  // the updater keeps the tree's resident flags equal to what the GPU holds.
+  CutUpdater(CutTree& tree, CutUpdateOptions options = {});
+
+  // Start from the root (or nothing when everything is transparent).
+  void resetToRoot();
+  // Start from a given cut (validated: an error when it is not a cut).
+  Status setCut(std::span<const std::uint32_t> cut);
+
+  // One frame with a new PI.
+  CutDelta update(const Importance& imp, const CutBudgets& budgets);
+  // One frame after the caller changed D and transparency (tree.setDistortionAndTransparency):
+  // drop transparent nodes, re-cover newly visible regions, restore N and M, then split and
+  // collapse with the upload budget left.
+  CutDelta updateAfterTfChange(const Importance& imp, const CutBudgets& budgets);
+
+  const std::vector<std::uint32_t>& cut() const { return cut_; }
+  const CutFrameStats& lastStats() const { return stats_; }
+  const CutTree& tree() const { return tree_; }
+  std::size_t collapsibleCount() const { return collapse_.size(); }
+  bool inCut(std::uint32_t b) const { return cut_pos_[b] != kNoNode; }
+  bool collapsible(std::uint32_t b) const { return collapse_.contains(b); }
+
+  // The cut invariant and the updater's own bookkeeping (heaps, C, DL) against the tree.
+  // Uploads are the cut nodes not yet resident, so call it before the frame's delta is applied
+  // (update() does, with check_every_frame) or pass allowance 0 afterwards.
+  Status checkInvariant(const CutBudgets& budgets) const;
+
+  // Exposed for unit tests: one Split or Collapse exactly as section 4 defines them.
+  void split(std::uint32_t b);
+  void collapse(std::uint32_t p);
+  // Error-reduction priority of splitting b / error-increase priority of collapsing p.
+  double splitPriority(std::uint32_t b) const;
+  double collapsePriority(std::uint32_t p) const;
+  std::uint32_t downloadListSize() const { return static_cast<std::uint32_t>(dl_.size()); }
+
+ private:
+  void beginFrame();
+  CutDelta finishFrame(const CutBudgets& budgets);
+  void refreshErrors();
+  void rebuildHeaps();
+  void splitAndCollapse(const CutBudgets& budgets);
+  void restoreBudgets(const CutBudgets& budgets);
+  void recoverVisible();
+  bool exchange(std::uint32_t b, std::uint32_t uploads_after_split, const CutBudgets& budgets);
+  std::uint32_t splitTop();
+
+  void addToCut(std::uint32_t b);
+  void removeFromCut(std::uint32_t b);
+  void updateCollapsible(std::uint32_t p);
+  void touch(std::uint32_t b);
+  double childErrorSum(std::uint32_t b) const;      // children not in S: fresh E(c)
+  double cutChildErrorSum(std::uint32_t p) const;   // children in S: cached E(c)
+  double splitBound(std::uint32_t b) const;
+  double perBrick(double value, std::uint32_t m, bool for_split) const;
+  int uploadChange(std::uint32_t p) const;  // DL change if p were collapsed
+  std::uint32_t splitUploads(std::uint32_t b) const;  // DL size after splitting b
+
+  CutTree& tree_;
+  CutUpdateOptions opt_;
+  Importance imp_;
+  std::vector<std::uint32_t> cut_, cut_pos_;
+  std::vector<std::uint32_t> children_in_cut_;
+  std::vector<double> err_;  // E(b) this frame, valid for nodes of S
+  IndexedHeap<true> split_;       // splittable nodes of S, by split priority
+  IndexedHeap<false> collapse_;   // C, by collapse priority
+  std::vector<std::uint8_t> exact_;  // split_ key is exact (else an upper bound, refined lazily)
+  std::vector<std::uint32_t> dl_, dl_pos_;
+  std::vector<std::uint8_t> touched_, was_in_cut_, mark_;
+  std::vector<std::uint32_t> touched_list_;
+  CutFrameStats stats_;
+  std::uint32_t allowance_ = 0;  // this frame's effective upload allowance (M or forced)
+};
+
+}  // namespace volroam

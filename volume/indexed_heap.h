@@ -1,0 +1,112 @@
+// A binary heap of node ids whose positions are indexed by id (one array of the tree's size,
+// allocated once), so contains/remove/update are O(1)/O(log n) and a frame only touches the
+// nodes the heap holds, never the whole tree.
+#pragma once
+
+#include <cstdint>
+#include <utility>
+#include <vector>
+
+#include "volume/check.h"
+#include "volume/octree.h"
+
+namespace volroam {
+
+// kMax: the largest key on top (the cut S); otherwise the smallest (the collapsible set C).
+template <bool kMax>
+class IndexedHeap {
+ public:
+  struct Entry {
+    double key;
+    std::uint32_t id;
+  };
+
+  void resize(std::uint32_t node_count) {
+    pos_.assign(node_count, kNoNode);
+    items_.clear();
+  }
+  bool contains(std::uint32_t id) const { return pos_[id] != kNoNode; }
+  bool empty() const { return items_.empty(); }
+  std::size_t size() const { return items_.size(); }
+  std::uint32_t top() const { return items_.front().id; }
+  double topKey() const { return items_.front().key; }
+  double key(std::uint32_t id) const { return items_[pos_[id]].key; }
+  const std::vector<Entry>& entries() const { return items_; }
+
+  void push(std::uint32_t id, double key) {
+    VR_CHECK(!contains(id), "IndexedHeap::push: id already held");
+    items_.push_back({key, id});
+    pos_[id] = static_cast<std::uint32_t>(items_.size() - 1);
+    siftUp(items_.size() - 1);
+  }
+  void remove(std::uint32_t id) {
+    const std::uint32_t i = pos_[id];
+    VR_CHECK(i != kNoNode, "IndexedHeap::remove: id not held");
+    pos_[id] = kNoNode;
+    if (i + 1 == items_.size()) {
+      items_.pop_back();
+      return;
+    }
+    items_[i] = items_.back();
+    items_.pop_back();
+    pos_[items_[i].id] = i;
+    fix(i);
+  }
+  void pop() { remove(top()); }
+  void update(std::uint32_t id, double key) {
+    const std::uint32_t i = pos_[id];
+    VR_CHECK(i != kNoNode, "IndexedHeap::update: id not held");
+    items_[i].key = key;
+    fix(i);
+  }
+  void clear() {
+    for (const Entry& e : items_) pos_[e.id] = kNoNode;
+    items_.clear();
+  }
+  // New keys for every held id, then one O(n) heapify.
+  template <class KeyFn>
+  void rekeyAll(KeyFn&& key_of) {
+    for (Entry& e : items_) e.key = key_of(e.id);
+    if (items_.size() < 2) return;
+    for (std::size_t i = items_.size() / 2; i-- > 0;) siftDown(i);
+  }
+
+ private:
+  static bool above(double a, double b) { return kMax ? a > b : a < b; }
+  void place(std::size_t i, const Entry& e) {
+    items_[i] = e;
+    pos_[e.id] = static_cast<std::uint32_t>(i);
+  }
+  void fix(std::size_t i) {
+    if (i > 0 && above(items_[i].key, items_[(i - 1) / 2].key)) siftUp(i);
+    else siftDown(i);
+  }
+  void siftUp(std::size_t i) {
+    const Entry e = items_[i];
+    while (i > 0) {
+      const std::size_t parent = (i - 1) / 2;
+      if (!above(e.key, items_[parent].key)) break;
+      place(i, items_[parent]);
+      i = parent;
+    }
+    place(i, e);
+  }
+  void siftDown(std::size_t i) {
+    const Entry e = items_[i];
+    const std::size_t n = items_.size();
+    while (true) {
+      std::size_t best = 2 * i + 1;
+      if (best >= n) break;
+      if (best + 1 < n && above(items_[best + 1].key, items_[best].key)) ++best;
+      if (!above(items_[best].key, e.key)) break;
+      place(i, items_[best]);
+      i = best;
+    }
+    place(i, e);
+  }
+
+  std::vector<Entry> items_;
+  std::vector<std::uint32_t> pos_;
+};
+
+}  // namespace volroam
