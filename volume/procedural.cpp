@@ -378,21 +378,17 @@ class VesselTreeBuilder {
   std::vector<Capsule> capsules_;
 };
 
-// 0 below -width/2, 1 above +width/2: a partial-volume edge one `width` wide.
-double ramp(double signed_distance, double width) {
-  return std::clamp(signed_distance / width + 0.5, 0.0, 1.0);
-}
-
 class AngioVolume final : public ProceduralVolume {
  public:
   explicit AngioVolume(const ProceduralSpec& spec)
       : ProceduralVolume(makeInfo(spec, kPhantomExtentMm / spec.size, hounsfieldMapping())),
         seed_(spec.seed), capsules_(VesselTreeBuilder(spec.seed, spec.size).build()),
-        stamp_(capsules_.size(), 0) {
-    bins_.resize(spec.size / kBinSlices + 1);
-    for (std::uint32_t i = 0; i < capsules_.size(); ++i)
-      for (std::uint32_t b = capsules_[i].zlo / kBinSlices; b <= capsules_[i].zhi / kBinSlices; ++b)
-        bins_[b].push_back(i);
+        stamp_(capsules_.size(), 0), body_dx2_(spec.size) {
+    for (std::uint32_t x = 0; x < spec.size; ++x) {
+      const double dx = ((x + 0.5) / spec.size - 0.5) / kBodyAx;
+      body_dx2_[x] = dx * dx;
+    }
+    binCapsules();
   }
 
  protected:
@@ -415,6 +411,15 @@ class AngioVolume final : public ProceduralVolume {
 
  private:
   static constexpr std::uint32_t kBinSlices = 8;
+
+  // Coarse binning by z: a chunk visits only the capsules listed in the bins it overlaps, so the
+  // cost is the voxels near vessels, not voxels times segments.
+  void binCapsules() {
+    bins_.resize(size() / kBinSlices + 1);
+    for (std::uint32_t i = 0; i < capsules_.size(); ++i)
+      for (std::uint32_t b = capsules_[i].zlo / kBinSlices; b <= capsules_[i].zhi / kBinSlices; ++b)
+        bins_[b].push_back(i);
+  }
 
   // Max-combines the capsule's partial-volume contrast into the chunk's vessel buffer, visiting
   // only the bounding box of the part of the capsule near each slice.
@@ -459,36 +464,46 @@ class AngioVolume final : public ProceduralVolume {
   void composeSlice(std::uint32_t z, const float* vessel, SmoothNoise& tissue, SmoothNoise& fat,
                     const VoxelNoise& noise, Scalar* out) const {
     const std::uint32_t n = size();
-    const double voxel_mm = kPhantomExtentMm / n;
+    const Layers layers{kPhantomExtentMm / n};
     tissue.beginSlice(z);
     fat.beginSlice(z);
     for (std::uint32_t y = 0; y < n; ++y) {
       tissue.beginRow(y);
       fat.beginRow(y);
-      const double ny = (y + 0.5) / n;
+      const double dy = ((y + 0.5) / n - 0.5) / kBodyAy;
       const std::uint64_t row = (std::uint64_t(z) * n + y) * n;
       for (std::uint32_t x = 0; x < n; ++x) {
         // Depth below the skin in mm, measured along the minor axis (good enough for layers).
-        const double depth_mm = (1.0 - bodyNorm((x + 0.5) / n, ny)) * kBodyAy * kPhantomExtentMm;
-        const Layers layers{kTissueHu + 12.0 * tissue.at(x), 9.0 + 5.0 * fat.at(x), voxel_mm};
-        const double hu = layers.hu(depth_mm, double(vessel[std::size_t(y) * n + x])) +
-                          12.0 * noise.at(row + x);
-        out[std::size_t(y) * n + x] = quantizeHu(hu);
+        const double depth_mm =
+            (1.0 - std::sqrt(body_dx2_[x] + dy * dy)) * kBodyAy * kPhantomExtentMm;
+        double hu = -1000.0;  // outside the body: half of all voxels, so keep it cheap
+        if (depth_mm > -layers.voxel_mm) {
+          const double soft = kTissueHu + 12.0 * tissue.at(x);
+          const double contrast = double(vessel[std::size_t(y) * n + x]);
+          hu = depth_mm > layers.deepest_mm ? soft + contrast
+                                            : layers.hu(depth_mm, soft, contrast, fat.at(x));
+        }
+        out[std::size_t(y) * n + x] = quantizeHu(hu + 12.0 * noise.at(row + x));
       }
     }
   }
 
-  // Air, skin, a subcutaneous fat layer of varying thickness, then soft tissue with vessels.
+  // Air, a skin edge, a subcutaneous fat layer of varying thickness, then soft tissue (with the
+  // vessels in it), each boundary a one-voxel partial-volume ramp.
   struct Layers {
-    double soft_hu, fat_mm, voxel_mm;
-    double hu(double depth_mm, double vessel) const {
-      const double body = ramp(depth_mm, voxel_mm);
-      const double in_fat =
-          ramp(depth_mm - 2.0, voxel_mm) * (1.0 - ramp(depth_mm - 2.0 - fat_mm, voxel_mm));
+    static constexpr double kSkinMm = 2.0, kFatMm = 9.0, kFatVariationMm = 5.0;
+    explicit Layers(double voxel) : voxel_mm(voxel), inv_voxel_mm(1.0 / voxel) {}
+    double voxel_mm, inv_voxel_mm;
+    double deepest_mm = kSkinMm + kFatMm + kFatVariationMm + 3.0 + voxel_mm;  // all below: flesh
+    double ramp(double signed_mm) const {
+      return std::clamp(signed_mm * inv_voxel_mm + 0.5, 0.0, 1.0);
+    }
+    double hu(double depth_mm, double soft, double contrast, double fat_noise) const {
+      const double fat_mm = kFatMm + kFatVariationMm * fat_noise;
+      const double in_fat = ramp(depth_mm - kSkinMm) * (1.0 - ramp(depth_mm - kSkinMm - fat_mm));
       // Vessels stop under the skin even where a thick one was steered back too late.
-      const double flesh =
-          soft_hu + (-95.0 - soft_hu) * in_fat + vessel * ramp(depth_mm - 3.0, voxel_mm);
-      return -1000.0 + (flesh + 1000.0) * body;
+      const double flesh = soft + (-95.0 - soft) * in_fat + contrast * ramp(depth_mm - 3.0);
+      return -1000.0 + (flesh + 1000.0) * ramp(depth_mm);
     }
   };
 
@@ -497,6 +512,7 @@ class AngioVolume final : public ProceduralVolume {
   std::vector<std::vector<std::uint32_t>> bins_;  // capsule ids per kBinSlices slices
   std::vector<std::uint32_t> stamp_;              // last chunk each capsule was drawn into
   std::uint32_t chunk_ = 0;
+  std::vector<double> body_dx2_;                  // x term of bodyNorm() squared, per column
   std::vector<float> vessel_;                     // contrast above tissue, per voxel of a chunk
 };
 
