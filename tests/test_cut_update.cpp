@@ -1,0 +1,367 @@
+// Split-and-collapse: the operations, each stopping rule, the TF-change repair, stability
+// (static and jittering PI) and the edge budgets, with the cut invariant checked every frame.
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cmath>
+#include <random>
+
+#include "tests/cut_test_trees.h"
+#include "volume/cut_update.h"
+#include "volume/optimal_cut.h"
+
+namespace volroam {
+namespace {
+
+constexpr CutPriority kAll[] = {CutPriority::Naive, CutPriority::Improved, CutPriority::ImprovedNet};
+
+CutUpdateOptions checked(CutPriority p = CutPriority::Improved) {
+  CutUpdateOptions o;
+  o.priority = p;
+  o.check_every_frame = true;
+  return o;
+}
+
+// Root 0; A = 1, B = 2; A's children 3..10, B's children 11..18 (leaves, error 0).
+CutTree twoGroups(double e_a, double e_b, bool a_resident = true) {
+  std::vector<std::uint32_t> parent{kNoNode, 0, 0};
+  for (int i = 0; i < 8; ++i) parent.push_back(1);
+  for (int i = 0; i < 8; ++i) parent.push_back(2);
+  std::vector<double> err(parent.size(), 0.0);
+  err[0] = 10.0 * (e_a + e_b);
+  err[1] = e_a;
+  err[2] = e_b;
+  std::vector<std::uint8_t> resident(parent.size(), 0);
+  resident[0] = 1;
+  resident[1] = a_resident ? 1 : 0;
+  resident[2] = 1;
+  for (int i = 3; i <= 10; ++i) resident[i] = 1;
+  return CutTree::fromParents(parent, err, std::vector<std::uint64_t>(parent.size(), 1), resident);
+}
+
+const std::vector<std::uint32_t> kASplit{2, 3, 4, 5, 6, 7, 8, 9, 10};
+
+std::vector<std::uint32_t> sorted(std::vector<std::uint32_t> v) {
+  std::sort(v.begin(), v.end());
+  return v;
+}
+
+TEST(CutUpdate, SplitAndCollapseKeepSCAndDlConsistent) {
+  CutTree tree = twoGroups(4.0, 3.0, false);
+  CutUpdater up(tree, checked());
+  const CutBudgets big{100, 100};
+  EXPECT_EQ(up.cut(), std::vector<std::uint32_t>{0});
+  up.split(0);
+  EXPECT_EQ(sorted(up.cut()), (std::vector<std::uint32_t>{1, 2}));
+  EXPECT_TRUE(up.collapsible(0));
+  EXPECT_EQ(up.downloadListSize(), 1u);  // A is not resident
+  ASSERT_TRUE(up.checkInvariant(big).ok());
+  up.split(1);
+  EXPECT_FALSE(up.collapsible(0));  // A left S: the root no longer has all children in S
+  EXPECT_TRUE(up.collapsible(1));
+  EXPECT_EQ(up.downloadListSize(), 0u);  // A left DL; its children are resident
+  ASSERT_TRUE(up.checkInvariant(big).ok());
+  up.collapse(1);
+  EXPECT_FALSE(up.collapsible(1));
+  EXPECT_TRUE(up.collapsible(0));  // parent(A) has all children in S again
+  EXPECT_EQ(up.downloadListSize(), 1u);
+  up.collapse(0);
+  EXPECT_EQ(up.cut(), std::vector<std::uint32_t>{0});
+  EXPECT_EQ(up.collapsibleCount(), 0u);
+  ASSERT_TRUE(up.checkInvariant(big).ok());
+}
+
+TEST(CutUpdate, PrioritiesFollowTheDefinitions) {
+  CutTree tree = twoGroups(4.0, 3.0);
+  for (CutPriority p : kAll) {
+    CutUpdater up(tree, checked(p));
+    ASSERT_TRUE(up.setCut(kASplit).ok());
+    const double gain_b = 3.0;  // B's children have zero error
+    const double expect_split = p == CutPriority::Naive ? 3.0
+                                : p == CutPriority::Improved ? gain_b / 8 : gain_b / 7;
+    EXPECT_DOUBLE_EQ(up.splitPriority(2), expect_split) << priorityName(p);
+    const double expect_collapse = p == CutPriority::Naive ? 4.0
+                                   : p == CutPriority::Improved ? 4.0 / 8 : 4.0 / 7;
+    EXPECT_DOUBLE_EQ(up.collapsePriority(1), expect_collapse) << priorityName(p);
+  }
+}
+
+TEST(CutUpdate, StopRuleZeroError) {
+  std::vector<std::uint32_t> parent{kNoNode, 0, 0};
+  CutTree tree = CutTree::fromParents(parent, {0.0, 0.0, 0.0}, {2, 1, 1}, {1, 0, 0});
+  for (CutPriority p : kAll) {
+    CutUpdater up(tree, checked(p));
+    up.update({}, {10, 10});
+    EXPECT_EQ(up.lastStats().stop, StopRule::ZeroError);
+    EXPECT_EQ(up.lastStats().splits, 0u);
+  }
+}
+
+TEST(CutUpdate, StopRuleUploadBudget) {
+  CutTree tree = twoGroups(4.0, 3.0);
+  tree.setResident(1, false);
+  tree.setResident(2, false);
+  for (CutPriority p : kAll) {
+    CutTree copy = tree;
+    CutUpdater up(copy, checked(p));
+    const CutDelta d = up.update({}, {10, 1});  // splitting the root needs 2 uploads
+    EXPECT_EQ(up.lastStats().stop, StopRule::UploadBudget);
+    EXPECT_TRUE(d.entered.empty() && d.uploads.empty());
+    EXPECT_EQ(up.cut(), std::vector<std::uint32_t>{0});
+  }
+}
+
+TEST(CutUpdate, StopRuleCollapseCostAndTheExchange) {
+  for (CutPriority p : kAll) {
+    {  // A costs more to collapse than splitting B gains: stop, nothing changes.
+      CutTree tree = twoGroups(4.0, 3.0);
+      CutUpdater up(tree, checked(p));
+      ASSERT_TRUE(up.setCut(kASplit).ok());
+      const CutDelta d = up.update({}, {9, 8});
+      EXPECT_EQ(up.lastStats().stop, StopRule::CollapseCost) << priorityName(p);
+      EXPECT_TRUE(d.entered.empty());
+    }
+    {  // Cheap A, valuable B: collapse A, split B (8 uploads, M = 8).
+      CutTree tree = twoGroups(1.0, 3.0);
+      CutUpdater up(tree, checked(p));
+      ASSERT_TRUE(up.setCut(kASplit).ok());
+      const CutDelta d = up.update({}, {9, 8});
+      EXPECT_EQ(up.lastStats().collapses, 1u);
+      EXPECT_EQ(up.lastStats().splits, 1u);
+      EXPECT_EQ(d.uploads.size(), 8u);
+      EXPECT_EQ(sorted(up.cut()), (std::vector<std::uint32_t>{1, 11, 12, 13, 14, 15, 16, 17, 18}));
+      EXPECT_NEAR(up.lastStats().output_error, 1.0 / 16, 1e-15);
+    }
+  }
+}
+
+TEST(CutUpdate, StopRuleCollapseWouldExceedUploads) {
+  for (CutPriority p : kAll) {
+    CutTree tree = twoGroups(1.0, 3.0, /*a_resident=*/false);
+    CutUpdater up(tree, checked(p));
+    ASSERT_TRUE(up.setCut(kASplit).ok());
+    up.update({}, {9, 8});  // B's 8 children fill M; collapsing into A would be a 9th upload
+    EXPECT_EQ(up.lastStats().stop, StopRule::CollapseUploads) << priorityName(p);
+    EXPECT_EQ(sorted(up.cut()), sorted(kASplit));
+  }
+}
+
+TEST(CutUpdate, OverBudgetWithNothingToCollapse) {
+  CutTree tree = twoGroups(4.0, 3.0);
+  CutUpdater up(tree, checked());
+  up.update({}, {1, 10});  // N = 1: the root's split needs 2 bricks and C is empty
+  EXPECT_EQ(up.lastStats().stop, StopRule::NoCollapsible);
+  EXPECT_EQ(up.cut(), std::vector<std::uint32_t>{0});
+}
+
+TEST(CutUpdate, StartCutOverBudgetIsCollapsedBack) {
+  CutTree tree = twoGroups(1.0, 3.0);
+  CutUpdater up(tree, checked());
+  ASSERT_TRUE(up.setCut(kASplit).ok());
+  up.update({}, {4, 8});  // 9 bricks > N = 4: collapse A first
+  EXPECT_LE(up.cut().size(), 4u);
+  EXPECT_TRUE(checkCut(tree, up.cut(), 4, 0).ok());
+}
+
+// ---- on octrees with synthetic D ----------------------------------------------------------
+
+struct Scene {
+  OctreeLayout layout;
+  CutTree tree;
+};
+
+Scene makeScene(std::uint32_t size, std::uint32_t brick, std::uint64_t seed, bool transparency = false) {
+  auto layout = OctreeLayout::create(glm::u32vec3(size), brick);
+  VR_CHECK(layout.ok(), "layout");
+  SyntheticField f = syntheticField(*layout, seed, transparency);
+  CutTree tree = CutTree::fromLayout(*layout, std::move(f.distortion), std::move(f.transparent));
+  return {std::move(layout).value(), std::move(tree)};
+}
+
+std::size_t churn(const CutDelta& d) { return d.entered.size() + d.left.size(); }
+
+// Frames with a fixed PI until nothing changes; returns the frame count (or cap + 1).
+int framesToConverge(CutUpdater& up, const Importance& imp, const CutBudgets& budgets, int cap) {
+  for (int frame = 1; frame <= cap; ++frame)
+    if (churn(up.update(imp, budgets)) == 0) return frame;
+  return cap + 1;
+}
+
+TEST(CutUpdate, StaticPiConvergesAndStopsChanging) {
+  Scene s = makeScene(128, 16, 1);  // 10^3 leaves
+  const Importance imp{{40.0, 70.0, 60.0}, 1.0};
+  const CutBudgets budgets{256, 16};
+  for (CutPriority p : kAll) {
+    CutTree tree = s.tree;
+    CutUpdater up(tree, checked(p));
+    const int frames = framesToConverge(up, imp, budgets, 400);
+    EXPECT_LE(frames, 400) << priorityName(p);
+    for (int i = 0; i < 30; ++i) EXPECT_EQ(churn(up.update(imp, budgets)), 0u) << priorityName(p);
+    EXPECT_LE(up.cut().size(), budgets.max_bricks);
+    // Converged to something close to the optimum for the same budgets (all resident now).
+    const auto opt = optimalCut(tree, imp, budgets);
+    ASSERT_TRUE(opt.ok());
+    EXPECT_GE(up.lastStats().output_error, opt->error - 1e-12);
+  }
+}
+
+TEST(CutUpdate, JitteringPiHasBoundedChurn) {
+  Scene s = makeScene(128, 16, 2);
+  const glm::dvec3 pi{64.0, 50.0, 70.0};
+  const CutBudgets budgets{256, 16};
+  for (CutPriority p : kAll) {
+    CutTree tree = s.tree;
+    CutUpdater up(tree, checked(p));
+    ASSERT_LE(framesToConverge(up, {pi, 1.0}, budgets, 400), 400);
+    std::mt19937_64 rng(9);
+    std::uniform_real_distribution<double> jitter(-2.0, 2.0);
+    std::size_t total = 0;
+    const int frames = 200;
+    for (int f = 0; f < frames; ++f)
+      total += churn(up.update({pi + glm::dvec3(jitter(rng), jitter(rng), jitter(rng)), 1.0}, budgets));
+    // Hysteresis: on average well under one exchange (<= 16 nodes moved) every other frame.
+    EXPECT_LT(static_cast<double>(total) / frames, 8.0) << priorityName(p);
+  }
+}
+
+TEST(CutUpdate, GreedyNeverBeatsOptimalFrameByFrame) {
+  Scene s = makeScene(96, 16, 3);
+  const CutBudgets budgets{96, 8};
+  for (CutPriority p : kAll) {
+    CutTree tree = s.tree;
+    CutUpdater up(tree, checked(p));
+    for (int f = 0; f < 30; ++f) {
+      const Importance imp{{3.0 * f, 40.0, 50.0}, 1.0};
+      CutTree before = tree;  // residency = the previous cut
+      const auto opt = optimalCut(before, imp, budgets);
+      ASSERT_TRUE(opt.ok());
+      const CutDelta d = up.update(imp, budgets);
+      EXPECT_LE(d.uploads.size(), budgets.max_uploads);
+      EXPECT_GE(up.lastStats().output_error, opt->error - 1e-12) << priorityName(p) << " frame " << f;
+    }
+  }
+}
+
+TEST(CutUpdate, TfEditLeavesAValidCut) {
+  Scene s = makeScene(128, 16, 4, true);
+  SyntheticField other = syntheticField(s.layout, 77, true);
+  SyntheticField first = syntheticField(s.layout, 4, true);
+  const CutBudgets budgets{200, 24};
+  for (CutPriority p : kAll) {
+    CutTree tree = s.tree;
+    CutUpdater up(tree, checked(p));
+    const Importance imp{{64.0, 64.0, 64.0}, 1.0};
+    for (int f = 0; f < 10; ++f) up.update(imp, budgets);
+    for (int edit = 0; edit < 12; ++edit) {
+      const SyntheticField& next = edit % 2 == 0 ? other : first;
+      tree.setDistortionAndTransparency(next.distortion, next.transparent);
+      const CutDelta d = up.updateAfterTfChange(imp, budgets);
+      EXPECT_LE(d.uploads.size(), budgets.max_uploads + up.lastStats().forced_uploads);
+      EXPECT_TRUE(checkCut(tree, up.cut(), budgets.max_bricks, 0).ok());
+      for (std::uint32_t b : up.cut()) EXPECT_FALSE(tree.transparent(b));
+      up.update(imp, budgets);
+    }
+  }
+}
+
+TEST(CutUpdate, TfEditOnRandomTreesLeavesAValidCut) {
+  std::mt19937_64 rng(21);
+  for (int trial = 0; trial < 200; ++trial) {
+    CutTree tree = test::randomTree(rng, {.max_nodes = 20, .resident_probability = 0.0});
+    const auto start = test::randomCut(tree, rng, 0.6);
+    for (std::uint32_t b : start) tree.setResident(b, true);
+    CutUpdater up(tree, checked(kAll[trial % 3]));
+    ASSERT_TRUE(up.setCut(start).ok());
+    std::vector<std::uint8_t> t(tree.size(), 0);
+    for (std::uint32_t b = 1; b < tree.size(); ++b) t[b] = rng() % 4 == 0 ? 1 : 0;
+    tree.setDistortionAndTransparency(tree.distortions(), t);
+    const CutBudgets budgets{static_cast<std::uint32_t>(1 + rng() % 12), static_cast<std::uint32_t>(rng() % 5)};
+    const CutDelta d = up.updateAfterTfChange({}, budgets);
+    EXPECT_TRUE(checkCut(tree, up.cut(), budgets.max_bricks, 0).ok()) << "trial " << trial;
+    EXPECT_LE(d.uploads.size(), budgets.max_uploads + up.lastStats().forced_uploads);
+  }
+}
+
+TEST(CutUpdate, EverythingTransparentThenEverythingOpaque) {
+  Scene s = makeScene(96, 16, 5);
+  CutTree& tree = s.tree;
+  CutUpdater up(tree, checked());
+  const Importance imp{{10.0, 10.0, 10.0}, 1.0};
+  const CutBudgets budgets{128, 16};
+  for (int f = 0; f < 10; ++f) up.update(imp, budgets);
+  const std::vector<double> d = tree.distortions();
+  const std::size_t before = up.cut().size();
+  tree.setDistortionAndTransparency(d, std::vector<std::uint8_t>(tree.size(), 1));
+  CutDelta delta = up.updateAfterTfChange(imp, budgets);
+  EXPECT_TRUE(up.cut().empty());
+  EXPECT_EQ(delta.left.size(), before);
+  EXPECT_TRUE(delta.uploads.empty());
+  tree.setDistortionAndTransparency(d, std::vector<std::uint8_t>(tree.size(), 0));
+  delta = up.updateAfterTfChange(imp, {128, 0});  // M = 0: covering the volume forces 1 upload
+  EXPECT_EQ(up.cut(), std::vector<std::uint32_t>{0});
+  EXPECT_EQ(delta.uploads.size(), 1u);
+  EXPECT_EQ(up.lastStats().forced_uploads, 1u);
+  for (int f = 0; f < 10; ++f) up.update(imp, budgets);
+  EXPECT_GT(up.cut().size(), 50u);
+}
+
+TEST(CutUpdate, ZeroUploadBudgetChangesNothing) {
+  Scene s = makeScene(96, 16, 6);
+  CutTree tree = s.tree;
+  CutUpdater up(tree, checked());
+  for (int f = 0; f < 5; ++f) up.update({{20.0, 20.0, 20.0}, 1.0}, {64, 8});
+  const auto cut = sorted(up.cut());
+  for (int f = 0; f < 5; ++f) {
+    const CutDelta d = up.update({{80.0, 80.0, 80.0}, 1.0}, {64, 0});
+    EXPECT_TRUE(d.uploads.empty());
+  }
+  // Collapses into evicted parents would be uploads too: the cut cannot change at all.
+  EXPECT_EQ(sorted(up.cut()), cut);
+}
+
+TEST(CutUpdate, SingleBrickBudgetKeepsTheRoot) {
+  Scene s = makeScene(96, 16, 7);
+  for (CutPriority p : kAll) {
+    CutTree tree = s.tree;
+    CutUpdater up(tree, checked(p));
+    for (int f = 0; f < 3; ++f) up.update({{20.0, 20.0, 20.0}, 1.0}, {1, 8});
+    EXPECT_EQ(up.cut(), std::vector<std::uint32_t>{0});
+  }
+}
+
+TEST(CutUpdate, BudgetsLargerThanTheTreeReachTheLeaves) {
+  Scene s = makeScene(64, 16, 8);
+  for (CutPriority p : kAll) {
+    CutTree tree = s.tree;
+    CutUpdater up(tree, checked(p));
+    const CutBudgets huge{100000, 100000};
+    up.update({{1.0, 2.0, 3.0}, 1.0}, huge);
+    EXPECT_EQ(up.cut().size(), tree.visibleLeaves(0)) << priorityName(p);
+    EXPECT_EQ(up.lastStats().output_error, 0.0);
+    EXPECT_EQ(churn(up.update({{50.0, 2.0, 3.0}, 1.0}, huge)), 0u);
+  }
+}
+
+TEST(CutUpdate, PiFarOutsideTheVolume) {
+  Scene s = makeScene(128, 16, 9);
+  for (CutPriority p : kAll) {
+    CutTree tree = s.tree;
+    CutUpdater up(tree, checked(p));
+    const Importance far{{1e7, -1e7, 5e6}, 1.0};
+    const CutBudgets budgets{256, 16};
+    ASSERT_LE(framesToConverge(up, far, budgets, 400), 400);
+    EXPECT_TRUE(std::isfinite(up.lastStats().output_error));
+    EXPECT_GT(up.cut().size(), 1u);  // errors are tiny but still ordered
+    EXPECT_LE(up.cut().size(), 256u);
+  }
+}
+
+TEST(CutUpdate, ParsePriorityNames) {
+  EXPECT_EQ(parsePriority("naive").value(), CutPriority::Naive);
+  EXPECT_EQ(parsePriority("improved").value(), CutPriority::Improved);
+  EXPECT_EQ(parsePriority("improved-net").value(), CutPriority::ImprovedNet);
+  EXPECT_FALSE(parsePriority("optimal").ok());
+}
+
+}  // namespace
+}  // namespace volroam
