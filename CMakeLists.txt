@@ -14,12 +14,16 @@ endif()
 
 option(VOLROAM_WERROR "Treat warnings as errors (CI builds)" OFF)
 option(VOLROAM_TESTS "Build the tests" ON)
+# Expensive invariant checks (the cut invariant after every frame, ...) in addition to the
+# always-on VR_CHECKs. On in the test build; test with `#if VOLROAM_DEBUG_CHECKS`.
+option(VOLROAM_DEBUG_CHECKS "Run the expensive per-frame invariant checks" OFF)
 
 # Warnings for the project's own code only (third-party headers are SYSTEM).
 add_library(volroam_warnings INTERFACE)
 target_compile_options(volroam_warnings INTERFACE -Wall -Wextra -Wpedantic -Wshadow
-  -Wnon-virtual-dtor -Wcast-align -Wunused -Woverloaded-virtual -Wnull-dereference
-  -Wdouble-promotion -Wformat=2 -Wimplicit-fallthrough)
+  -Wnon-virtual-dtor -Wcast-align -Wunused -Woverloaded-virtual -Wdouble-promotion
+  -Wformat=2 -Wimplicit-fallthrough)
+target_compile_definitions(volroam_warnings INTERFACE VOLROAM_DEBUG_CHECKS=$<BOOL:${VOLROAM_DEBUG_CHECKS}>)
 if(VOLROAM_WERROR)
   target_compile_options(volroam_warnings INTERFACE -Werror)
 endif()

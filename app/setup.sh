@@ -47,7 +47,7 @@ case "$mode" in
   test)
     install_missing
     # CI builds treat warnings as errors; tests run with invariant checks on.
-    build build-test -DCMAKE_BUILD_TYPE=RelWithDebInfo -DVOLROAM_WERROR=ON
+    build build-test -DCMAKE_BUILD_TYPE=RelWithDebInfo -DVOLROAM_WERROR=ON -DVOLROAM_DEBUG_CHECKS=ON
     cd build-test
     exec ctest --output-on-failure -j "$(nproc)" --timeout 900
     ;;

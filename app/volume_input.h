@@ -1,0 +1,46 @@
+// Shared by the commands that take a volume INPUT: the raw-data flags and opening the input
+// (a procedural spec, a NRRD/NIfTI/raw file) or a brick store.
+#pragma once
+
+#include <memory>
+#include <string>
+
+#include <CLI/CLI.hpp>
+
+#include "volume/brick_store.h"
+#include "volume/volume_source.h"
+
+namespace volroam::app {
+
+struct RawFlags {
+  std::string dims;     // "X,Y,Z"
+  std::string type = "uint16";
+  std::string endian = "little";
+  std::string spacing;  // "a,b,c"
+  std::uint64_t header_bytes = 0;
+};
+
+void addRawFlags(CLI::App& cmd, RawFlags& flags);
+Expected<RawOptions> toRawOptions(const RawFlags& flags);
+Expected<std::unique_ptr<VolumeSource>> openInput(const std::string& input, const RawFlags& flags);
+
+// True when `path` is a file starting with the brick store magic.
+bool isBrickStore(const std::string& path);
+
+// A progress line on stderr ("\rpreprocess: bricks  42%"), only when stderr is a terminal.
+class ProgressLine {
+ public:
+  explicit ProgressLine(std::string label);
+  ~ProgressLine();
+  void update(double fraction, const char* phase);
+
+ private:
+  std::string label_;
+  bool enabled_;
+  int last_percent_ = -1;
+};
+
+// Built-in assets (default TF, scenes) live in the source tree's scenes/ folder.
+std::string scenesDir();
+
+}  // namespace volroam::app

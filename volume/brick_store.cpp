@@ -1,0 +1,163 @@
+#include "volume/brick_store.h"
+
+#include <cerrno>
+#include <cstring>
+#include <fcntl.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include <zlib.h>
+
+namespace volroam {
+namespace {
+
+Status preadAll(int fd, void* out, std::size_t bytes, std::uint64_t offset) {
+  auto* p = static_cast<char*>(out);
+  while (bytes > 0) {
+    const ssize_t n = ::pread(fd, p, bytes, static_cast<off_t>(offset));
+    if (n < 0 && errno == EINTR) continue;
+    if (n < 0) return makeError(std::strerror(errno));
+    if (n == 0) return makeError("unexpected end of file");
+    p += n;
+    bytes -= static_cast<std::size_t>(n);
+    offset += static_cast<std::uint64_t>(n);
+  }
+  return Ok{};
+}
+
+std::string fixedString(const char* s, std::size_t n) { return std::string(s, strnlen(s, n)); }
+
+}  // namespace
+
+std::uint32_t crc32Bytes(const void* data, std::size_t bytes) {
+  uLong crc = crc32(0L, Z_NULL, 0);
+  const auto* p = static_cast<const Bytef*>(data);
+  while (bytes > 0) {  // zlib takes uInt lengths
+    const uInt chunk = static_cast<uInt>(std::min<std::size_t>(bytes, 1u << 30));
+    crc = crc32(crc, p, chunk);
+    p += chunk;
+    bytes -= chunk;
+  }
+  return static_cast<std::uint32_t>(crc);
+}
+
+BrickStore::~BrickStore() {
+  if (fd_ >= 0) ::close(fd_);
+}
+
+Expected<std::unique_ptr<BrickStore>> BrickStore::open(const std::filesystem::path& path) {
+  const std::string where = path.string() + ": ";
+  auto fail = [&](const std::string& what) { return makeError(where + what); };
+  std::unique_ptr<BrickStore> s(new BrickStore());
+  s->path_ = path;
+  s->fd_ = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
+  if (s->fd_ < 0) return fail(std::string("cannot open brick store: ") + std::strerror(errno));
+  struct stat st {};
+  if (::fstat(s->fd_, &st) != 0) return fail(std::strerror(errno));
+  const auto actual_bytes = static_cast<std::uint64_t>(st.st_size);
+  if (actual_bytes < kStoreHeaderBytes) return fail("not a brick store (file too small for a header)");
+
+  StoreHeader h{};
+  if (auto r = preadAll(s->fd_, &h, sizeof h, 0); !r) return fail("reading header: " + r.error().message);
+  if (std::memcmp(h.magic, kStoreMagic, sizeof kStoreMagic) != 0) return fail("not a brick store (bad magic)");
+  if (h.version != kStoreVersion)
+    return fail("brick store version " + std::to_string(h.version) + " is not supported (expected " +
+                std::to_string(kStoreVersion) + ")");
+  const std::uint32_t header_crc = h.header_crc;
+  h.header_crc = 0;
+  if (crc32Bytes(&h, sizeof h) != header_crc) return fail("header checksum mismatch (corrupted store)");
+  h.header_crc = header_crc;
+  if (h.file_bytes != actual_bytes)
+    return fail("size mismatch: header says " + std::to_string(h.file_bytes) + " bytes, file has " +
+                std::to_string(actual_bytes) + " (truncated or corrupted store)");
+
+  auto layout = OctreeLayout::create({h.dims[0], h.dims[1], h.dims[2]}, h.brick_size);
+  if (!layout) return fail("bad geometry: " + layout.error().message);
+  s->layout_ = std::move(layout).value();
+  if (s->layout_.nodeCount() != h.node_count || s->layout_.levelCount() != int(h.level_count))
+    return fail("node count does not match the volume geometry (corrupted store)");
+  if (h.histogram_bins == 0 || h.histogram_bins > 256 || h.histogram_lo > h.histogram_hi)
+    return fail("bad histogram binning (corrupted store)");
+
+  s->records_.resize(h.node_count);
+  const std::size_t table_bytes = s->records_.size() * sizeof(StoreNodeRecord);
+  const std::uint64_t bricks_bytes = std::uint64_t(h.node_count) * s->brickBytes();
+  if (h.node_table_offset + table_bytes > actual_bytes ||
+      h.histogram_offset + h.histogram_entries * sizeof(HistogramEntry) > actual_bytes ||
+      h.brick_offset + bricks_bytes > actual_bytes)
+    return fail("section offsets beyond the end of the file (corrupted store)");
+  if (auto r = preadAll(s->fd_, s->records_.data(), table_bytes, h.node_table_offset); !r)
+    return fail("reading node table: " + r.error().message);
+  if (crc32Bytes(s->records_.data(), table_bytes) != h.node_table_crc)
+    return fail("node table checksum mismatch (corrupted store)");
+  s->histograms_.resize(h.histogram_entries);
+  const std::size_t hist_bytes = s->histograms_.size() * sizeof(HistogramEntry);
+  if (auto r = preadAll(s->fd_, s->histograms_.data(), hist_bytes, h.histogram_offset); !r)
+    return fail("reading histograms: " + r.error().message);
+  if (crc32Bytes(s->histograms_.data(), hist_bytes) != h.histogram_crc)
+    return fail("histogram checksum mismatch (corrupted store)");
+  const std::uint64_t cells = std::uint64_t(h.histogram_bins) * h.histogram_bins;
+  for (std::uint32_t id = 0; id < h.node_count; ++id) {
+    const StoreNodeRecord& r = s->records_[id];
+    if (r.histogram_first + r.histogram_count > h.histogram_entries)
+      return fail("node " + std::to_string(id) + ": histogram beyond its section (corrupted store)");
+    for (const HistogramEntry& e : s->histogram(id))
+      if (e.cell >= cells) return fail("node " + std::to_string(id) + ": histogram cell out of range");
+  }
+
+  s->binning_ = {h.histogram_lo, h.histogram_hi, h.histogram_bins};
+  s->brick_offset_ = h.brick_offset;
+  s->file_bytes_ = actual_bytes;
+  VolumeInfo& info = s->info_;
+  info.dims = {h.dims[0], h.dims[1], h.dims[2]};
+  info.spacing = {h.spacing[0], h.spacing[1], h.spacing[2]};
+  std::memcpy(&info.physical_from_index[0][0], h.physical_from_index, sizeof h.physical_from_index);
+  info.mapping.offset = h.mapping_offset;
+  info.mapping.scale = h.mapping_scale;
+  info.mapping.unit = fixedString(h.unit, sizeof h.unit);
+  info.description = fixedString(h.description, sizeof h.description);
+  return s;
+}
+
+std::size_t BrickStore::brickSamples() const {
+  const std::size_t b = layout_.brickSize();
+  return b * b * b;
+}
+
+std::span<const HistogramEntry> BrickStore::histogram(std::uint32_t id) const {
+  const StoreNodeRecord& r = records_[id];
+  return {histograms_.data() + r.histogram_first, r.histogram_count};
+}
+
+std::vector<double> BrickStore::distortions(const TransferFunction& tf) const {
+  const std::vector<double> delta = deltaMatrix(binning_, tf, info_.mapping);
+  return nodeDistortions(layout_, delta, [&](std::uint32_t id) { return histogram(id); });
+}
+
+std::vector<std::uint8_t> BrickStore::transparency(const TransferFunction& tf) const {
+  const OpacityPrefix prefix(tf, info_.mapping);
+  std::vector<std::uint8_t> t(records_.size());
+  for (std::size_t i = 0; i < records_.size(); ++i)
+    t[i] = prefix.transparent(records_[i].subtree_min, records_[i].subtree_max);
+  return t;
+}
+
+Status BrickStore::readBrick(std::uint32_t id, Scalar* out) const { return readBricks(id, 1, out); }
+
+Status BrickStore::readBricks(std::uint32_t first, std::uint32_t count, Scalar* out) const {
+  VR_CHECK(std::uint64_t(first) + count <= records_.size(), "readBricks: node id out of range");
+  const std::size_t bytes = brickBytes();
+  auto r = preadAll(fd_, out, bytes * count, brick_offset_ + std::uint64_t(first) * bytes);
+  if (!r)
+    return makeError(path_.string() + ": reading bricks " + std::to_string(first) + ".." +
+                     std::to_string(first + count - 1) + ": " + r.error().message);
+  for (std::uint32_t k = 0; k < count; ++k) {
+    const auto* brick = reinterpret_cast<const char*>(out) + k * bytes;
+    if (crc32Bytes(brick, bytes) != records_[first + k].brick_crc)
+      return makeError(path_.string() + ": brick " + std::to_string(first + k) +
+                       " fails its checksum (corrupted store)");
+  }
+  return Ok{};
+}
+
+}  // namespace volroam

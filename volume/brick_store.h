@@ -1,0 +1,106 @@
+// The brick store: one file holding every brick of the octree, per-node value ranges and joint
+// histograms, each section checksummed. Bricks are in node-id order (breadth first), so the
+// children of a node, a "group of bricks", are one contiguous read.
+//
+// File layout (little endian; docs/ARCHITECTURE.md has the table):
+//   [0, 4096)            StoreHeader (CRC32 over the header with header_crc = 0)
+//   node_table_offset    StoreNodeRecord[node_count]         (CRC32 in the header)
+//   histogram_offset     HistogramEntry[...] of all nodes     (CRC32 in the header)
+//   brick_offset         node_count bricks of B^3 uint16, x fastest; node id i at
+//                        brick_offset + i * B^3 * 2           (CRC32 per brick in its record)
+#pragma once
+
+#include <cstdint>
+#include <filesystem>
+#include <memory>
+#include <span>
+#include <string>
+#include <vector>
+
+#include "volume/error_metric.h"
+#include "volume/expected.h"
+#include "volume/octree.h"
+#include "volume/volume_source.h"
+
+namespace volroam {
+
+inline constexpr char kStoreMagic[8] = {'V', 'R', 'S', 'T', 'O', 'R', 'E', '1'};
+inline constexpr std::uint32_t kStoreVersion = 1;
+inline constexpr std::uint64_t kStoreHeaderBytes = 4096;
+inline constexpr std::uint64_t kStoreBrickAlign = 4096;
+
+#pragma pack(push, 1)
+struct StoreHeader {
+  char magic[8];
+  std::uint32_t version;
+  std::uint32_t header_crc;
+  std::uint32_t dims[3];
+  std::uint32_t brick_size;
+  std::uint32_t level_count;
+  std::uint32_t node_count;
+  std::uint32_t histogram_bins;
+  std::uint16_t histogram_lo, histogram_hi;
+  double spacing[3];
+  double physical_from_index[16];  // column major
+  double mapping_offset, mapping_scale;
+  char unit[32];
+  char description[256];
+  std::uint64_t node_table_offset, histogram_offset, histogram_entries, brick_offset;
+  std::uint32_t node_table_crc, histogram_crc;
+  std::uint64_t file_bytes;
+};
+
+struct StoreNodeRecord {
+  std::uint16_t own_min, own_max;          // over the brick's samples, apron included
+  std::uint16_t subtree_min, subtree_max;  // over the node and all its descendants
+  std::uint64_t histogram_first;           // index into the histogram section
+  std::uint32_t histogram_count;
+  std::uint32_t brick_crc;                 // CRC32 of the brick's bytes
+};
+#pragma pack(pop)
+static_assert(sizeof(StoreNodeRecord) == 24);
+static_assert(sizeof(StoreHeader) <= kStoreHeaderBytes);
+
+class BrickStore {
+ public:
+  // Validates magic, version, checksums of header/table/histograms and the file size.
+  static Expected<std::unique_ptr<BrickStore>> open(const std::filesystem::path& path);
+  ~BrickStore();
+  BrickStore(const BrickStore&) = delete;
+  BrickStore& operator=(const BrickStore&) = delete;
+
+  const std::filesystem::path& path() const { return path_; }
+  const VolumeInfo& info() const { return info_; }
+  const OctreeLayout& layout() const { return layout_; }
+  const StoreNodeRecord& record(std::uint32_t id) const { return records_[id]; }
+  HistogramBinning binning() const { return binning_; }
+  std::span<const HistogramEntry> histogram(std::uint32_t id) const;
+  std::uint64_t fileBytes() const { return file_bytes_; }
+  std::size_t brickSamples() const;
+  std::size_t brickBytes() const { return brickSamples() * sizeof(Scalar); }
+
+  // D(b) of every node under `tf` (histograms x delta matrix, block monotonicity).
+  std::vector<double> distortions(const TransferFunction& tf) const;
+  // Node is transparent under `tf` when its subtree's [min,max] maps to zero opacity.
+  std::vector<std::uint8_t> transparency(const TransferFunction& tf) const;
+
+  // Reads one brick (brickSamples() scalars) and verifies its checksum. Thread safe.
+  Status readBrick(std::uint32_t id, Scalar* out) const;
+  // Reads `count` consecutive bricks (a sibling group) in one read and verifies each.
+  Status readBricks(std::uint32_t first, std::uint32_t count, Scalar* out) const;
+
+ private:
+  BrickStore() = default;
+  std::filesystem::path path_;
+  int fd_ = -1;
+  VolumeInfo info_;
+  OctreeLayout layout_;
+  HistogramBinning binning_;
+  std::vector<StoreNodeRecord> records_;
+  std::vector<HistogramEntry> histograms_;
+  std::uint64_t brick_offset_ = 0, file_bytes_ = 0;
+};
+
+std::uint32_t crc32Bytes(const void* data, std::size_t bytes);
+
+}  // namespace volroam
