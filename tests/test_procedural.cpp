@@ -176,6 +176,9 @@ TEST(Procedural, AngioHasAirTissueContrastAndCalcium) {
   const double contrast = fraction(*source, v, 300.0, 460.0);
   EXPECT_GT(contrast, 0.002);  // the vessel tree
   EXPECT_LT(contrast, 0.05);
+  // Partial volume: the walls ramp from tissue to contrast instead of stepping.
+  const double wall = fraction(*source, v, 120.0, 260.0);
+  EXPECT_GT(wall, 0.15 * contrast);  // 0.32 at seed 1
   EXPECT_GT(fraction(*source, v, 800.0, 1400.0), 0.0);  // calcified spots
   EXPECT_EQ(fraction(*source, v, 1400.0, 3072.0), 0.0);
 }
@@ -207,6 +210,15 @@ TEST(Procedural, HeadHasAirBoneBrainAndCsfInProportion) {
   EXPECT_NEAR(blockMean(*source, v, {-0.09, 0.02, 0.1}), 5.0, 4.0);   // lateral ventricle
   EXPECT_NEAR(blockMean(*source, v, {0.0, 0.0, 0.99}), -1000.0, 10.0);  // above the head
   EXPECT_GT(blockMean(*source, v, {0.0, 0.0, -0.78}), 600.0);  // skull base, the thick part
+}
+
+TEST(Procedural, TinyAndOddSizesWork) {
+  for (const std::string& name : proceduralNames())
+    for (const std::string size : {"1", "2", "3", "17"}) {
+      const std::vector<Scalar> v = readWhole(name + ":" + size);
+      const std::size_t n = std::stoul(size);
+      EXPECT_EQ(v.size(), n * n * n) << name << ":" << size;
+    }
 }
 
 TEST(Procedural, MarschnerLobbFormula) {
