@@ -738,5 +738,24 @@ TEST(NiftiReader, RealNifti2IsVersion2WithSform) {
     EXPECT_NEAR(glm::length(glm::dvec3(info.physical_from_index[a])), info.spacing[a], 1e-4);
 }
 
+// openVolume() picks the reader by file name; each reader's result comes through unchanged.
+TEST(OpenVolume, DispatchesToTheFileReaders) {
+  ScratchDir dir("open-volume");
+  test::writeFile(dir / "a.nrrd", nrrdHeader("short", "raw") + "\n" + encode(kShorts));
+  writeGzip(dir / "b.nii.gz", niftiFile({}, encode(std::vector<std::int16_t>{1, 2, 3, 4, 5, 6, 7, 8})));
+  test::writeFile(dir / "c.bin", encode(std::vector<std::uint16_t>{9, 8, 7, 6, 5, 4, 3, 2}));
+  auto nrrd = openVolume((dir / "a.nrrd").string());
+  ASSERT_TRUE(nrrd.ok()) << nrrd.error().message;
+  EXPECT_NE((*nrrd)->info().description.find("NRRD"), std::string::npos);
+  auto nifti = openVolume((dir / "b.nii.gz").string());
+  ASSERT_TRUE(nifti.ok()) << nifti.error().message;
+  EXPECT_EQ(dataValues(**nifti), (std::vector<double>{1, 2, 3, 4, 5, 6, 7, 8}));
+  auto raw = openVolume((dir / "c.bin").string(), rawOptions({2, 2, 2}, RawType::UInt16));
+  ASSERT_TRUE(raw.ok()) << raw.error().message;
+  EXPECT_EQ(readAllSamples(**raw), (std::vector<Scalar>{9, 8, 7, 6, 5, 4, 3, 2}));
+  expectError(openVolume((dir / "c.bin").string(), rawOptions({2, 2, 3}, RawType::UInt16)),
+              dir / "c.bin", "need 24 bytes");
+}
+
 }  // namespace
 }  // namespace volroam
