@@ -201,6 +201,27 @@ TEST(RawReader, ReadsSlicesOnDemand) {
   expectError((*src)->readSlices(4, 1, last.data()), dir / "v.raw", "file ended");
 }
 
+// The real MR head's raw data, with the dims and type its MetaImage header states.
+TEST(RawReader, RealHeadMRVolume) {
+  const auto real = test::realDataDir();
+  if (real.empty()) GTEST_SKIP() << "../shared/data/real is absent";
+  const auto path = real / "vtk-data" / "HeadMRVolume.raw";
+  RawOptions o = rawOptions({48, 62, 42}, RawType::UInt8);
+  o.spacing = glm::dvec3(4.0);
+  auto src = openRaw(path.string(), o);
+  ASSERT_TRUE(src.ok()) << src.error().message;
+  const auto samples = readAllSamples(**src);
+  std::ifstream in(path, std::ios::binary);
+  std::vector<unsigned char> bytes(48 * 62 * 42);
+  in.read(reinterpret_cast<char*>(bytes.data()), std::streamsize(bytes.size()));
+  ASSERT_TRUE(in);
+  EXPECT_EQ(samples, std::vector<Scalar>(bytes.begin(), bytes.end()));
+  EXPECT_NE(*std::max_element(samples.begin(), samples.end()), 0);
+  // The wrong type for the same file is a size mismatch, not garbage.
+  expectError(openRaw(path.string(), rawOptions({48, 62, 42}, RawType::UInt16)), path,
+              "raw file is 124992 bytes");
+}
+
 TEST(RawReader, TruncatedFileNamesExpectedAndActualSize) {
   ScratchDir dir("raw-trunc");
   test::writeFile(dir / "t.raw", std::string(100, '\0'));
