@@ -14,16 +14,8 @@ ValueMapping ValueMapping::forRange(double data_min, double data_max, std::strin
   ValueMapping m;
   m.unit = std::move(unit);
   m.offset = data_min;
-  // Integer data whose range fits keeps unit steps, so uint8/uint16/int16 map exactly.
   const double span = data_max - data_min;
-  if (span <= 0.0) {
-    m.scale = 1.0;
-  } else if (span <= kInternalMax && std::floor(data_min) == data_min &&
-             std::floor(data_max) == data_max) {
-    m.scale = 1.0;
-  } else {
-    m.scale = span / kInternalMax;
-  }
+  m.scale = span > 0.0 ? span / kInternalMax : 1.0;
   return m;
 }
 

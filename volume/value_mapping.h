@@ -21,7 +21,8 @@ struct ValueMapping {
   // Clamped and rounded to the internal range.
   Scalar quantize(double data) const;
 
-  // Maps [data_min, data_max] onto the full internal range (identity-like for uint8/uint16).
+  // Spreads [data_min, data_max] over the full internal range (for float and wide integer
+  // data; uint8/uint16/int16 keep their integers with scale 1 instead, see the readers).
   static ValueMapping forRange(double data_min, double data_max, std::string unit = {});
 };
 

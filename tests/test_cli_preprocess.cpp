@@ -1,0 +1,85 @@
+// The preprocess and inspect commands end to end: a store that inspects right, and bad input
+// that gets one clear line, a non-zero exit and no output file.
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <fstream>
+
+#include "tests/test_support.h"
+
+namespace volroam {
+namespace {
+
+using test::runVolroam;
+using test::ScratchDir;
+
+int lineCount(const std::string& s) { return static_cast<int>(std::count(s.begin(), s.end(), '\n')); }
+
+TEST(CliPreprocess, ProceduralInputToStoreAndInspect) {
+  ScratchDir dir("cli");
+  const auto store = dir / "angio.vrs";
+  auto r = runVolroam("preprocess angio:64 --out " + store.string() + " --brick 16");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("wrote"), std::string::npos);
+  ASSERT_TRUE(std::filesystem::exists(store));
+  r = runVolroam("inspect " + store.string() + " --tf " + VOLROAM_SOURCE_DIR "/scenes/tf/angio.json");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("64 x 64 x 64 voxels"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("16^3 samples"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("transparent"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("HU"), std::string::npos) << r.output;
+}
+
+TEST(CliPreprocess, RawInputWithFlags) {
+  ScratchDir dir("cli-raw");
+  std::string bytes(10 * 12 * 14, '\0');
+  for (std::size_t i = 0; i < bytes.size(); ++i) bytes[i] = static_cast<char>(i % 200);
+  test::writeFile(dir / "v.raw", bytes);
+  auto r = runVolroam("preprocess " + (dir / "v.raw").string() + " --dims 10,12,14 --type uint8 --out " +
+                      (dir / "v.vrs").string());
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  r = runVolroam("inspect " + (dir / "v.vrs").string());
+  EXPECT_NE(r.output.find("10 x 12 x 14 voxels"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("values      0 .. 199"), std::string::npos) << r.output;
+}
+
+void expectCleanFailure(const std::string& args, const std::filesystem::path& out, const std::string& needle) {
+  const auto r = runVolroam(args);
+  EXPECT_NE(r.exit_code, 0) << args;
+  EXPECT_EQ(lineCount(r.output), 1) << "expected one line, got: " << r.output;
+  EXPECT_NE(r.output.find(needle), std::string::npos) << r.output;
+  EXPECT_FALSE(std::filesystem::exists(out)) << "output written despite the error";
+  if (!std::filesystem::exists(out.parent_path())) return;
+  for (const auto& e : std::filesystem::directory_iterator(out.parent_path()))
+    EXPECT_EQ(e.path().string().find(".tmp-"), std::string::npos) << "temporary left: " << e.path();
+}
+
+TEST(CliPreprocess, BadInputsFailWithOneLine) {
+  ScratchDir dir("cli-bad");
+  const auto out = dir / "out.vrs";
+  test::writeFile(dir / "short.raw", std::string(100, 'x'));
+  expectCleanFailure("preprocess " + (dir / "short.raw").string() + " --dims 10,10,10 --type uint8 --out " + out.string(),
+                     out, "short.raw");
+  expectCleanFailure("preprocess " + (dir / "short.raw").string() + " --dims 10,10 --out " + out.string(), out, "--dims");
+  expectCleanFailure("preprocess " + (dir / "short.raw").string() + " --dims 1,1,100 --type complex --out " + out.string(),
+                     out, "--type");
+  expectCleanFailure("preprocess " + (dir / "missing.nrrd").string() + " --out " + out.string(), out, "missing.nrrd");
+  expectCleanFailure("preprocess angio:abc --out " + out.string(), out, "angio:abc");
+  expectCleanFailure("preprocess angio:32 --brick 2 --out " + out.string(), out, "--brick");
+  expectCleanFailure("preprocess angio:32 --out " + (dir / "no-such-dir" / "x.vrs").string(),
+                     dir / "no-such-dir" / "x.vrs", "no-such-dir");
+}
+
+TEST(CliPreprocess, InspectRejectsCorruptStore) {
+  ScratchDir dir("cli-corrupt");
+  const auto store = dir / "s.vrs";
+  ASSERT_EQ(runVolroam("preprocess marschner-lobb:24 --brick 8 --out " + store.string()).exit_code, 0);
+  std::filesystem::resize_file(store, std::filesystem::file_size(store) - 10);
+  const auto r = runVolroam("inspect " + store.string());
+  EXPECT_NE(r.exit_code, 0);
+  EXPECT_EQ(lineCount(r.output), 1) << r.output;
+  EXPECT_NE(r.output.find("truncated"), std::string::npos) << r.output;
+}
+
+}  // namespace
+}  // namespace volroam
