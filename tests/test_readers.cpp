@@ -431,7 +431,12 @@ TEST(NrrdReader, NotThreeDimensional) {
 TEST(NrrdReader, TruncatedDataAndMissingFile) {
   ScratchDir dir("nrrd-trunc");
   test::writeFile(dir / "t.nrrd", nrrdHeader("short", "raw") + "\n" + encode(kShorts).substr(0, 10));
-  expectError(openNrrd((dir / "t.nrrd").string()), dir / "t.nrrd", "cannot read NRRD");
+  expectError(openNrrd((dir / "t.nrrd").string()), dir / "t.nrrd", "cannot read NRRD: data is truncated");
+  test::writeFile(dir / "g.nrrd", nrrdHeader("short", "gzip") + "\n" +
+                                      gzipBytes(encode(kShorts).substr(0, 10)));
+  expectError(openNrrd((dir / "g.nrrd").string()), dir / "g.nrrd", "cannot read NRRD: data is truncated");
+  test::writeFile(dir / "m.nhdr", nrrdHeader("short", "raw", "3 2 2", "data file: gone.raw\n"));
+  expectError(openNrrd((dir / "m.nhdr").string()), dir / "m.nhdr", "gone.raw");
   expectError(openNrrd((dir / "none.nrrd").string()), dir / "none.nrrd", "cannot read NRRD");
 }
 
@@ -613,6 +618,24 @@ TEST(NiftiReader, UInt8SlopeZeroMeansNoScaling) {
   EXPECT_EQ(readAllSamples(**src), std::vector<Scalar>(v.begin(), v.end()));
 }
 
+// int32 whose stored range fits 16 bits is kept exactly, with the scaling in the mapping.
+TEST(NiftiReader, NarrowInt32WithScalingIsExact) {
+  ScratchDir dir("nifti-i32");
+  NiftiSpec s;
+  s.datatype = 8;  // DT_INT32
+  s.bitpix = 32;
+  s.slope = -0.5;
+  s.inter = 3.0;
+  const std::vector<std::int32_t> v{-70000, -69999, -69000, -50000, -10000, -4465, -4466, -5000};
+  test::writeFile(dir / "i.nii", niftiFile(s, encode(v)));
+  auto src = openNifti((dir / "i.nii").string());
+  ASSERT_TRUE(src.ok()) << src.error().message;
+  EXPECT_EQ((*src)->info().mapping.scale, -0.5);
+  const auto data = dataValues(**src);
+  ASSERT_EQ(data.size(), v.size());
+  for (std::size_t i = 0; i < v.size(); ++i) EXPECT_EQ(data[i], -0.5 * v[i] + 3.0) << i;
+}
+
 TEST(NiftiReader, FourDimensionalUsesVolumeZero) {
   ScratchDir dir("nifti-4d");
   NiftiSpec s;
@@ -686,6 +709,7 @@ TEST(NiftiReader, TruncatedHeaderAndMissingFile) {
   test::writeFile(dir / "e.nii", "ab");
   expectError(openNifti((dir / "e.nii").string()), dir / "e.nii", "too short");
   expectError(openNifti((dir / "none.nii").string()), dir / "none.nii", "cannot open");
+  expectError(openNifti(dir.path().string()), dir.path(), "not a regular file");
 }
 
 TEST(NiftiReader, UnsupportedDatatype) {

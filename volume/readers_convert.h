@@ -35,10 +35,13 @@ constexpr double exactShift() {
   return std::is_same_v<T, std::int16_t> ? 32768.0 : 0.0;
 }
 
-// Min and max of the data values; the index of the first non-finite sample when there is one.
+// Min and max of the data values and of the stored numbers; the index of the first
+// non-finite sample when there is one.
 struct DataRange {
   double min = std::numeric_limits<double>::infinity();
   double max = -std::numeric_limits<double>::infinity();
+  double stored_min = std::numeric_limits<double>::infinity();
+  double stored_max = -std::numeric_limits<double>::infinity();
   std::uint64_t non_finite_at = std::numeric_limits<std::uint64_t>::max();
   bool finite() const { return non_finite_at == std::numeric_limits<std::uint64_t>::max(); }
   bool empty() const { return min > max; }
@@ -50,44 +53,59 @@ template <class T>
 void extendRange(DataRange& range, const T* v, std::size_t n, StoredToData units,
                  std::uint64_t first_index = 0) {
   for (std::size_t i = 0; i < n; ++i) {
-    const double d = units.apply(static_cast<double>(v[i]));
+    const auto stored = static_cast<double>(v[i]);
+    const double d = units.apply(stored);
     if (!std::isfinite(d)) {
       if (range.finite()) range.non_finite_at = first_index + i;
       continue;
     }
     range.min = std::min(range.min, d);
     range.max = std::max(range.max, d);
+    range.stored_min = std::min(range.stored_min, stored);
+    range.stored_max = std::max(range.stored_max, stored);
   }
 }
 
-// The mapping internal -> data units. Exact types keep their stored integers (composed with the
-// file's scaling); every other type spreads its actual data range over the internal range.
+// How stored numbers become internal scalars. Exact: internal = stored + shift, no rounding,
+// so integer data survives unchanged; otherwise the data value is quantized by the mapping.
+struct SampleMapping {
+  ValueMapping mapping;  // internal -> data units, what VolumeInfo records
+  bool exact = false;
+  double shift = 0.0;
+};
+
+inline SampleMapping exactMapping(double shift, StoredToData units) {
+  SampleMapping m{.mapping = {}, .exact = true, .shift = shift};
+  m.mapping.offset = units.apply(-shift);
+  m.mapping.scale = units.slope;
+  return m;
+}
+
+// uint8/uint16 keep their numbers and int16 is shifted by 32768, whatever the data; other
+// integers whose stored range fits 16 bits are shifted to start at 0; everything else (wide
+// integer ranges, floats) spreads its actual data range over the internal range.
 template <class T>
-ValueMapping mappingFor(const DataRange& range, StoredToData units) {
+SampleMapping mappingFor(const DataRange& range, StoredToData units) {
   if constexpr (kExactType<T>) {
-    ValueMapping m;
-    m.offset = units.apply(-exactShift<T>());
-    m.scale = units.slope;
-    return m;
+    return exactMapping(exactShift<T>(), units);
   } else {
-    if (range.empty()) return ValueMapping::forRange(0.0, 0.0);
-    return ValueMapping::forRange(range.min, range.max);
+    if (range.empty()) return {ValueMapping::forRange(0.0, 0.0)};
+    if (std::is_integral_v<T> && range.stored_max - range.stored_min <= kInternalMax)
+      return exactMapping(-range.stored_min, units);
+    return {ValueMapping::forRange(range.min, range.max)};
   }
 }
 
 template <class T>
-Scalar toInternal(T stored, const ValueMapping& mapping, StoredToData units) {
-  if constexpr (kExactType<T>) {
-    return static_cast<Scalar>(static_cast<double>(stored) + exactShift<T>());
-  } else {
-    return mapping.quantize(units.apply(static_cast<double>(stored)));
-  }
+Scalar toInternal(T stored, const SampleMapping& m, StoredToData units) {
+  if (m.exact) return static_cast<Scalar>(static_cast<double>(stored) + m.shift);
+  return m.mapping.quantize(units.apply(static_cast<double>(stored)));
 }
 
 template <class T>
-void convertSamples(const T* v, std::size_t n, const ValueMapping& mapping, StoredToData units,
+void convertSamples(const T* v, std::size_t n, const SampleMapping& m, StoredToData units,
                     Scalar* out) {
-  for (std::size_t i = 0; i < n; ++i) out[i] = toInternal(v[i], mapping, units);
+  for (std::size_t i = 0; i < n; ++i) out[i] = toInternal(v[i], m, units);
 }
 
 struct Converted {
@@ -107,8 +125,9 @@ Expected<Converted> convertAll(const T* v, std::size_t n, StoredToData units,
   if (!range.finite())
     return makeError(what + ": sample " + std::to_string(range.non_finite_at) +
                      " is NaN or infinite; only finite values are supported");
-  Converted c{mappingFor<T>(range, units), std::vector<Scalar>(n)};
-  convertSamples(v, n, c.mapping, units, c.samples.data());
+  const SampleMapping m = mappingFor<T>(range, units);
+  Converted c{m.mapping, std::vector<Scalar>(n)};
+  convertSamples(v, n, m, units, c.samples.data());
   return c;
 }
 

@@ -24,6 +24,9 @@ using NimPtr = std::unique_ptr<nifti_image, NimFree>;
 
 // The first 540 bytes (or fewer when the file is shorter); gzopen reads plain files too.
 Expected<std::string> readHeaderBytes(const std::string& path) {
+  std::error_code ec;
+  if (std::filesystem::exists(path, ec) && !std::filesystem::is_regular_file(path, ec))
+    return makeError(path + ": not a regular file");
   gzFile gz = gzopen(path.c_str(), "rb");
   if (!gz) return makeError(path + ": cannot open: " + std::strerror(errno));
   std::string bytes(540, '\0');

@@ -33,7 +33,11 @@ std::string teemProblem() {
   if (line.rfind("[nrrd] ", 0) == 0) line.erase(0, 7);
   const auto colon = line.find(": ");
   if (colon != std::string::npos && line.find(' ') > colon) line.erase(0, colon + 2);
-  return line.empty() ? "unknown Teem error" : line;
+  if (line.empty()) return "unknown Teem error";
+  // Teem words short data as I/O counts; say what it means for the file.
+  if (line.rfind("fread got only", 0) == 0 || line.rfind("expected ", 0) == 0)
+    return "data is truncated (" + line + ")";
+  return line;
 }
 
 std::string dimsText(glm::u32vec3 d) {

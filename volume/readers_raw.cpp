@@ -124,8 +124,13 @@ class RawSource final : public VolumeSource {
     if (!range.finite())
       return makeError(path_ + ": float32 sample " + std::to_string(range.non_finite_at) +
                        " is NaN or infinite; only finite values are supported");
-    info_.mapping = detail::mappingFor<float>(range, {});
+    setMapping(detail::mappingFor<float>(range, {}));
     return Ok{};
+  }
+
+  void setMapping(const detail::SampleMapping& m) {
+    sample_mapping_ = m;
+    info_.mapping = m.mapping;
   }
 
  private:
@@ -147,7 +152,7 @@ class RawSource final : public VolumeSource {
   void convertChunk(std::size_t n, Scalar* out) {
     std::vector<T> typed;
     decode(bytes_.data(), n, swap(), typed);
-    detail::convertSamples(typed.data(), n, info_.mapping, {}, out);
+    detail::convertSamples(typed.data(), n, sample_mapping_, {}, out);
   }
 
   Status readChunk(std::uint32_t z, std::uint32_t n, Scalar* out) {
@@ -166,6 +171,7 @@ class RawSource final : public VolumeSource {
   FileDescriptor fd_;
   RawOptions options_;
   VolumeInfo info_;
+  detail::SampleMapping sample_mapping_;
   std::vector<std::byte> bytes_;  // staging for one chunk, reused between reads
 };
 
@@ -175,12 +181,6 @@ VolumeInfo rawInfo(const std::string& path, const RawOptions& options) {
   info.spacing = options.spacing;
   info.physical_from_index = glm::dmat4(1.0);
   for (int a = 0; a < 3; ++a) info.physical_from_index[a][a] = options.spacing[a];
-  switch (options.type) {
-    case RawType::UInt8: info.mapping = detail::mappingFor<std::uint8_t>({}, {}); break;
-    case RawType::UInt16: info.mapping = detail::mappingFor<std::uint16_t>({}, {}); break;
-    case RawType::Int16: info.mapping = detail::mappingFor<std::int16_t>({}, {}); break;
-    case RawType::Float32: break;  // set by the range scan
-  }
   info.description = std::string("raw ") + typeName(options.type) +
                      (options.endian == Endian::Little ? " little-endian " : " big-endian ") +
                      dimsText(info.dims) + " from " + path;
@@ -229,7 +229,12 @@ Expected<std::unique_ptr<VolumeSource>> openRaw(const std::string& path, const R
   if (fd.get() < 0) return makeError(path + ": cannot open: " + std::strerror(errno));
   VR_TRY_STATUS(checkSize(path, fd.get(), options));
   auto source = std::make_unique<RawSource>(path, std::move(fd), options, rawInfo(path, options));
-  if (options.type == RawType::Float32) VR_TRY_STATUS(source->scanFloatRange());
+  switch (options.type) {
+    case RawType::UInt8: source->setMapping(detail::mappingFor<std::uint8_t>({}, {})); break;
+    case RawType::UInt16: source->setMapping(detail::mappingFor<std::uint16_t>({}, {})); break;
+    case RawType::Int16: source->setMapping(detail::mappingFor<std::int16_t>({}, {})); break;
+    case RawType::Float32: VR_TRY_STATUS(source->scanFloatRange()); break;
+  }
   return std::unique_ptr<VolumeSource>(std::move(source));
 }
 
