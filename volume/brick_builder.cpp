@@ -141,20 +141,22 @@ class PyramidBuilder {
     const glm::u32vec3 nb = layout_.levelBricks(level);
     for (std::uint32_t by = 0; by < nb.y; ++by)
       for (std::uint32_t bx = 0; bx < nb.x; ++bx) {
-        Scalar lo = 65535, hi = 0;
+        const std::int64_t x0 = std::int64_t(bx) * c - 1;
+        const bool inside_x = x0 >= 0 && x0 + b <= s.dims.x;
         std::size_t o = 0;
         for (std::uint32_t k = 0; k < b; ++k) {
           const Scalar* sl = s.slice(clampIndex(std::int64_t(row) * c - 1 + k, s.dims.z));
-          for (std::uint32_t j = 0; j < b; ++j) {
+          for (std::uint32_t j = 0; j < b; ++j, o += b) {
             const Scalar* line = sl + std::size_t(clampIndex(std::int64_t(by) * c - 1 + j, s.dims.y)) * s.dims.x;
-            for (std::uint32_t i = 0; i < b; ++i) {
-              const Scalar v = line[clampIndex(std::int64_t(bx) * c - 1 + i, s.dims.x)];
-              brick_[o++] = v;
-              lo = std::min(lo, v);
-              hi = std::max(hi, v);
+            if (inside_x) {
+              std::memcpy(&brick_[o], line + x0, b * sizeof(Scalar));
+            } else {
+              for (std::uint32_t i = 0; i < b; ++i) brick_[o + i] = line[clampIndex(x0 + i, s.dims.x)];
             }
           }
         }
+        const auto [lo_it, hi_it] = std::minmax_element(brick_.begin(), brick_.end());
+        const Scalar lo = *lo_it, hi = *hi_it;
         const std::uint32_t id = layout_.nodeId(level, {bx, by, row});
         StoreNodeRecord& r = records_[id];
         r.own_min = lo;
@@ -366,7 +368,7 @@ class HistogramBuilder {
               const std::uint32_t i0 = ax.i0[x - lo.x] - ax.lo;
               const float wx = ax.w[x - lo.x];
               const float rec = line[i0] + (line[i0 + 1] - line[i0]) * wx;
-              const auto rq = static_cast<Scalar>(std::lround(rec));
+              const auto rq = static_cast<Scalar>(rec + 0.5f);  // rec >= 0: rounds half up
               ++counts[std::size_t(lut_[fline[x - lo.x]]) * binning_.bins + lut_[rq]];
             }
           }

@@ -1,0 +1,120 @@
+// `volroam bench preprocess`: throughput and peak RSS of building a brick store from 16-bit
+// procedural inputs. Each size runs in a child process, so its peak RSS is its own.
+#include <cstdio>
+#include <filesystem>
+#include <sstream>
+#include <sys/resource.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include "app/bench_util.h"
+#include "app/command.h"
+#include "volume/brick_builder.h"
+#include "volume/procedural.h"
+
+namespace volroam::app {
+namespace {
+
+struct BenchPreprocessOptions {
+  std::string json;
+  std::vector<std::uint32_t> sizes{256, 1024};
+  std::string generator = "angio";
+  std::string dir = std::filesystem::temp_directory_path().string();
+};
+
+struct CaseResult {
+  bool ok = false;
+  std::string error;
+  BuildStats stats;
+  double peak_rss_mb = 0;
+};
+
+// Runs one build in a child; the child reports its stats as JSON through a pipe.
+CaseResult runCase(const std::string& spec, const std::filesystem::path& out) {
+  int fds[2];
+  if (::pipe(fds) != 0) return {false, "pipe failed", {}, 0};
+  const pid_t pid = ::fork();
+  if (pid == 0) {
+    ::close(fds[0]);
+    nlohmann::json j;
+    auto source = openVolume(spec);
+    if (!source) {
+      j["error"] = source.error().message;
+    } else {
+      auto stats = buildBrickStore(**source, out);
+      if (!stats) j["error"] = stats.error().message;
+      else j = {{"input_bytes", stats->input_bytes}, {"store_bytes", stats->store_bytes},
+                {"nodes", stats->nodes}, {"levels", stats->levels},
+                {"pass1_s", stats->pass1_seconds}, {"pass2_s", stats->pass2_seconds}};
+    }
+    const std::string s = j.dump();
+    if (::write(fds[1], s.data(), s.size()) < 0) _exit(2);
+    _exit(0);
+  }
+  ::close(fds[1]);
+  std::string text;
+  char buf[4096];
+  for (ssize_t n; (n = ::read(fds[0], buf, sizeof buf)) > 0;) text.append(buf, std::size_t(n));
+  ::close(fds[0]);
+  int status = 0;
+  struct rusage usage {};
+  ::wait4(pid, &status, 0, &usage);
+  CaseResult r;
+  r.peak_rss_mb = double(usage.ru_maxrss) / 1024.0;  // KiB -> MiB
+  auto j = nlohmann::json::parse(text, nullptr, false);
+  if (j.is_discarded() || !WIFEXITED(status)) return {false, "benchmark child failed", {}, r.peak_rss_mb};
+  if (j.contains("error")) return {false, j["error"], {}, r.peak_rss_mb};
+  r.ok = true;
+  r.stats.input_bytes = j["input_bytes"];
+  r.stats.store_bytes = j["store_bytes"];
+  r.stats.nodes = j["nodes"];
+  r.stats.levels = j["levels"];
+  r.stats.pass1_seconds = j["pass1_s"];
+  r.stats.pass2_seconds = j["pass2_s"];
+  return r;
+}
+
+int runBench(const BenchPreprocessOptions& o) {
+  nlohmann::json report;
+  report["benchmark"] = "preprocess";
+  report["machine"] = machineDescription();
+  report["command"] = commandLine();
+  report["cases"] = nlohmann::json::array();
+  std::printf("volroam bench preprocess on %s\ncommand: %s\n\n", machineDescription().c_str(), commandLine().c_str());
+  std::printf("%-18s %9s %9s %8s %8s %8s %10s %10s\n", "input", "input MB", "store MB", "pass1 s",
+              "pass2 s", "total s", "MB/s", "peak RSS MB");
+  for (std::uint32_t size : o.sizes) {
+    const std::string spec = o.generator + ":" + std::to_string(size);
+    const auto out = std::filesystem::path(o.dir) / ("volroam-bench-" + std::to_string(::getpid()) + ".vrs");
+    const CaseResult r = runCase(spec, out);
+    std::filesystem::remove(out);
+    if (!r.ok) return fail(spec + ": " + r.error);
+    const double total = r.stats.pass1_seconds + r.stats.pass2_seconds;
+    const double mbps = double(r.stats.input_bytes) / 1e6 / total;
+    std::printf("%-18s %9.1f %9.1f %8.2f %8.2f %8.2f %10.1f %10.1f\n", spec.c_str(),
+                double(r.stats.input_bytes) / 1e6, double(r.stats.store_bytes) / 1e6,
+                r.stats.pass1_seconds, r.stats.pass2_seconds, total, mbps, r.peak_rss_mb);
+    std::fflush(stdout);
+    report["cases"].push_back({{"input", spec}, {"input_bytes", r.stats.input_bytes},
+                               {"store_bytes", r.stats.store_bytes}, {"nodes", r.stats.nodes},
+                               {"levels", r.stats.levels}, {"pass1_s", r.stats.pass1_seconds},
+                               {"pass2_s", r.stats.pass2_seconds}, {"throughput_mb_s", mbps},
+                               {"peak_rss_mib", r.peak_rss_mb}});
+  }
+  if (!o.json.empty())
+    if (auto s = writeJsonAtomically(o.json, report); !s) return fail(s.error().message);
+  return 0;
+}
+
+const BenchRegistrar reg("preprocess", [](CLI::App& bench, int& exit_code) {
+  auto o = std::make_shared<BenchPreprocessOptions>();
+  CLI::App* cmd = bench.add_subcommand("preprocess", "Preprocessing throughput (MB/s) and peak RSS per input size");
+  cmd->add_option("--json", o->json, "Write the results as JSON");
+  cmd->add_option("--sizes", o->sizes, "Cube edges of the 16-bit procedural inputs")->delimiter(',')->capture_default_str();
+  cmd->add_option("--generator", o->generator, "Procedural generator")->capture_default_str();
+  cmd->add_option("--dir", o->dir, "Folder for the temporary stores")->capture_default_str();
+  cmd->callback([o, &exit_code] { exit_code = runBench(*o); });
+});
+
+}  // namespace
+}  // namespace volroam::app
