@@ -50,7 +50,8 @@ double fraction(const VolumeSource& source, const std::vector<Scalar>& voxels, d
 // Mean data value of the 3x3x3 block around the voxel nearest normalised [-1,1]^3 point p.
 double blockMean(const VolumeSource& source, const std::vector<Scalar>& voxels, glm::dvec3 p) {
   const std::uint32_t n = source.info().dims.x;
-  const glm::ivec3 c = glm::ivec3((p + 1.0) * (n / 2.0));
+  // The 3x3x3 block must stay inside the volume (p = 0.99 would reach past the last slice).
+  const glm::ivec3 c = glm::clamp(glm::ivec3((p + 1.0) * (n / 2.0)), glm::ivec3(1), glm::ivec3(int(n) - 2));
   double sum = 0.0;
   for (int dz = -1; dz <= 1; ++dz)
     for (int dy = -1; dy <= 1; ++dy)
