@@ -34,7 +34,8 @@ std::string teemProblem() {
   const auto colon = line.find(": ");
   if (colon != std::string::npos && line.find(' ') > colon) line.erase(0, colon + 2);
   if (line.empty()) return "unknown Teem error";
-  // Teem words short data as I/O counts; say what it means for the file.
+  // Teem words short data as I/O counts; say what it means for the file. (Teem 1.12~2016 leaks
+  // its gzip stream state, about 56 KB, when a gzip read fails; LeakSanitizer shows it.)
   if (line.rfind("fread got only", 0) == 0 || line.rfind("expected ", 0) == 0)
     return "data is truncated (" + line + ")";
   return line;
