@@ -26,9 +26,10 @@ constexpr double kNode[kQ] = {0.5 - 0.5 * 0.8611363115940526, 0.5 - 0.5 * 0.3399
 constexpr double kWeight[kQ] = {0.5 * 0.3478548451374538, 0.5 * 0.6521451548625461,
                                 0.5 * 0.6521451548625461, 0.5 * 0.3478548451374538};
 // Largest optical depth of one Gauss cell (the 4-point rule on exp(-Z v) errs by ~6e-10 Z^8).
-constexpr double kZmax = 1.0;
-// Pieces whose transmittance falls below this are opaque: what lies behind cannot be seen.
-constexpr double kOpaque = 1e-30;
+constexpr double kZmax = 0.5;
+// Pieces whose transmittance falls below this are opaque: what lies behind changes no entry by
+// more than this, far below float resolution.
+constexpr double kOpaque = 1e-12;
 
 // 1 - log1p(r) / r, accurate for small r.
 double oneMinusLogRatio(double r) {
@@ -58,13 +59,18 @@ double cellPhi(const Cell& c, double v, double reference) {
   return c.w * v * (oneMinusLogRatio(r) - std::log1p(-a)) / reference;
 }
 
-// Where alpha approaches 1, tau = -ln(1 - alpha) has a log singularity just outside the cell;
-// grade the cell so 1 - alpha at most halves inside each part, which keeps Gauss accurate.
-void gradeNearOpaque(double a0, double a1, double x0, double x1, std::vector<double>& cuts) {
+// tau = -ln(1 - alpha) has a log singularity where alpha would reach 1, which limits the Gauss
+// rule when it lies within a few cell lengths. Grade the cell geometrically in y = 1 - alpha so
+// that |dy| <= y_min / kGrade inside each part: the singularity is then >= kGrade part lengths away.
+constexpr double kGrade = 3.0;
+void gradeAlpha(double a0, double a1, double x0, double x1, std::vector<double>& cuts) {
   const double y0 = 1.0 - std::min(a0, kMaxAlpha), y1 = 1.0 - std::min(a1, kMaxAlpha);
-  if (std::min(y0, y1) >= 0.5 || y0 == y1) return;
-  for (double y = 0.5; y > 1e-12; y *= 0.5) {
-    if ((y - y0) * (y - y1) < 0.0) cuts.push_back(x0 + (y - y0) / (y1 - y0) * (x1 - x0));
+  if (y0 == y1) return;
+  const double ratio = std::max(y0, y1) / std::min(y0, y1);
+  const int parts = static_cast<int>(std::ceil(std::log(ratio) / std::log1p(1.0 / kGrade)));
+  for (int m = 1; m < parts; ++m) {
+    const double y = y0 * std::pow(y1 / y0, static_cast<double>(m) / parts);
+    cuts.push_back(x0 + (y - y0) / (y1 - y0) * (x1 - x0));
   }
 }
 
@@ -95,7 +101,7 @@ Bin makeBin(const PiecewiseTf& tf, double lo, double hi, bool reversed) {
     const int seg = tf.segmentAt(0.5 * (x0 + x1));
     const glm::dvec4 r0 = tf.evalIn(seg, x0), r1 = tf.evalIn(seg, x1);
     cuts.assign(1, x0);
-    gradeNearOpaque(r0.a, r1.a, x0, x1, cuts);
+    gradeAlpha(r0.a, r1.a, x0, x1, cuts);
     std::sort(cuts.begin() + 1, cuts.end());
     cuts.push_back(x1);
     for (std::size_t p = 0; p + 1 < cuts.size(); ++p) {
@@ -135,7 +141,7 @@ Piece thickCell(const Cell& c, double l, double z, double reference) {
 Piece cellPiece(const Cell& c, double l, double reference) {
   const double z = l * c.phi1;
   const double t = std::exp(-z);
-  const double opacity = -std::expm1(-z);
+  const double opacity = 1.0 - t;  // absolute accuracy is what the table needs
   if (c.constant_colour) return {c.c0.r * opacity, c.c0.g * opacity, c.c0.b * opacity, t};
   double j;
   if (c.constant_alpha) {
@@ -148,6 +154,26 @@ Piece cellPiece(const Cell& c, double l, double reference) {
   }
   const glm::dvec3 col = c.c0 - c.c1 * t + (c.c1 - c.c0) * j;
   return {col.r, col.g, col.b, t};
+}
+
+// Both directions of a one-cell bin at once. The backward cell's nodes are the forward ones
+// mirrored, so its exponentials are T / E (E >= exp(-kZmax) here, so the division is harmless).
+bool thinPair(const Cell& c, double l, Piece& fwd, Piece& bwd) {
+  const double z = l * c.phi1;
+  if (z > kZmax || c.constant_colour || c.constant_alpha) return false;
+  const double t = std::exp(-z);
+  double jf = 0.0, jb = 0.0;
+  for (int q = 0; q < kQ; ++q) {
+    const double e = std::exp(-l * c.phi[q]);
+    jf += kWeight[q] * e;
+    jb += kWeight[q] / e;  // the nodes and weights are symmetric
+  }
+  jb *= t;
+  const glm::dvec3 cf = c.c0 - c.c1 * t + (c.c1 - c.c0) * jf;
+  const glm::dvec3 cb = c.c1 - c.c0 * t + (c.c0 - c.c1) * jb;
+  fwd = {cf.r, cf.g, cf.b, t};
+  bwd = {cb.r, cb.g, cb.b, t};
+  return true;
 }
 
 Piece binPiece(const Bin& bin, double l, double reference) {
@@ -172,11 +198,6 @@ int smallestPrimeFactor(int g) {
   for (int p = 2; p * p <= g; ++p)
     if (g % p == 0) return p;
   return g;
-}
-
-Piece load(const PreintTable& table, int slice, int i_f, int i_b) {
-  const glm::vec4 e = table.entry(slice, i_f, i_b);
-  return {e.r, e.g, e.b, 1.0 - static_cast<double>(e.a)};
 }
 
 class FastBuilder {
@@ -256,8 +277,15 @@ class FastBuilder {
     s.fwd.resize(bins);
     s.bwd.resize(bins);
     for (std::size_t k = 0; k < bins; ++k) {
-      s.fwd[k] = binPiece(up_[k], l, ref);
-      s.bwd[k] = binPiece(down_[bins - 1 - k], l, ref);
+      const Bin& up = up_[k];
+      Piece& f = s.fwd[k];
+      Piece& b = s.bwd[bins - 1 - k];
+      if (up.clear) {
+        f = b = Piece{};
+      } else if (up.cells.size() != 1 || !thinPair(up.cells[0], l, f, b)) {
+        f = binPiece(up, l, ref);
+        b = binPiece(down_[k], l, ref);
+      }
     }
     blockWindow(s.fwd, item.d, s.up, s.blocks);
     blockWindow(s.bwd, item.d, s.down, s.blocks);
@@ -266,11 +294,17 @@ class FastBuilder {
 
   void composite(const Item& item) {
     const int n = table_.n(), d = item.d, q = d / item.p;
+    // Raw reads: this loop is the hot path of the 3D layouts (one load per source entry).
+    const float* src = table_.data().data() + static_cast<std::size_t>(item.src) * n * n * 4;
+    auto load = [&](int i_f, int i_b) {
+      const float* e = src + (static_cast<std::size_t>(i_b) * n + i_f) * 4;
+      return Piece{e[0], e[1], e[2], 1.0 - static_cast<double>(e[3])};
+    };
     for (int f = 0; f + d < n; ++f) {
       Piece up, down;
       for (int t = 0; t < item.p; ++t) {
-        up = over(up, load(table_, item.src, f + t * q, f + (t + 1) * q));
-        down = over(down, load(table_, item.src, n - 1 - f - t * q, n - 1 - f - (t + 1) * q));
+        up = over(up, load(f + t * q, f + (t + 1) * q));
+        down = over(down, load(n - 1 - f - t * q, n - 1 - f - (t + 1) * q));
       }
       storeEntry(table_, item.slice, f, f + d, up);
       storeEntry(table_, item.slice, n - 1 - f, n - 1 - f - d, down);
