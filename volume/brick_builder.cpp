@@ -12,6 +12,7 @@
 
 #include "volume/brick_store.h"
 #include "volume/error_metric.h"
+#include "volume/file_io.h"
 #include "volume/octree.h"
 
 namespace volroam {
@@ -24,32 +25,6 @@ double secondsSince(Clock::time_point t) {
 
 std::uint32_t clampIndex(std::int64_t i, std::uint32_t n) {
   return static_cast<std::uint32_t>(std::clamp<std::int64_t>(i, 0, std::int64_t(n) - 1));
-}
-
-Status pwriteAll(int fd, const void* data, std::size_t bytes, std::uint64_t offset) {
-  const auto* p = static_cast<const char*>(data);
-  while (bytes > 0) {
-    const ssize_t n = ::pwrite(fd, p, bytes, static_cast<off_t>(offset));
-    if (n < 0 && errno == EINTR) continue;
-    if (n < 0) return makeError(std::string("write failed: ") + std::strerror(errno));
-    p += n;
-    bytes -= static_cast<std::size_t>(n);
-    offset += static_cast<std::uint64_t>(n);
-  }
-  return Ok{};
-}
-
-Status preadAll(int fd, void* data, std::size_t bytes, std::uint64_t offset) {
-  auto* p = static_cast<char*>(data);
-  while (bytes > 0) {
-    const ssize_t n = ::pread(fd, p, bytes, static_cast<off_t>(offset));
-    if (n < 0 && errno == EINTR) continue;
-    if (n <= 0) return makeError(std::string("read back failed: ") + (n < 0 ? std::strerror(errno) : "end of file"));
-    p += n;
-    bytes -= static_cast<std::size_t>(n);
-    offset += static_cast<std::uint64_t>(n);
-  }
-  return Ok{};
 }
 
 // The temporary output file: removed unless committed.
@@ -163,7 +138,7 @@ class PyramidBuilder {
         r.own_max = hi;
         const std::size_t bytes = brick_.size() * sizeof(Scalar);
         r.brick_crc = crc32Bytes(brick_.data(), bytes);
-        VR_TRY_STATUS(pwriteAll(fd_, brick_.data(), bytes, kStoreHeaderBytes + std::uint64_t(id) * bytes));
+        VR_TRY_STATUS(writeExactly(fd_, brick_.data(), bytes, kStoreHeaderBytes + std::uint64_t(id) * bytes));
       }
     return Ok{};
   }
@@ -298,7 +273,7 @@ class HistogramBuilder {
     for (std::uint32_t by = 0; by < nb.y; ++by)
       for (std::uint32_t bx = 0; bx < nb.x; ++bx) {
         const std::uint32_t id = layout_.nodeId(level, {bx, by, row});
-        VR_TRY_STATUS(preadAll(fd_, cr.bricks.data() + (std::size_t(by) * nb.x + bx) * brick_samples_,
+        VR_TRY_STATUS(readExactly(fd_, cr.bricks.data() + (std::size_t(by) * nb.x + bx) * brick_samples_,
                                bytes, kStoreHeaderBytes + std::uint64_t(id) * bytes));
       }
     cr.row = row;
@@ -478,7 +453,7 @@ Expected<BuildStats> buildBrickStore(VolumeSource& source, const std::filesystem
       for (std::uint32_t by = 0; by < nbf.y; ++by)
         for (std::uint32_t bx = 0; bx < nbf.x; ++bx) {
           const std::uint32_t id = layout.nodeId(f, {bx, by, row});
-          auto status = preadAll(file.fd(), row_bricks.data() + (std::size_t(by) * nbf.x + bx) * (bytes / sizeof(Scalar)),
+          auto status = readExactly(file.fd(), row_bricks.data() + (std::size_t(by) * nbf.x + bx) * (bytes / sizeof(Scalar)),
                                  bytes, kStoreHeaderBytes + std::uint64_t(id) * bytes);
           if (!status) return makeError(where + status.error().message);
         }
@@ -510,9 +485,9 @@ Expected<BuildStats> buildBrickStore(VolumeSource& source, const std::filesystem
   h.file_bytes = h.histogram_offset + all.size() * sizeof(HistogramEntry);
   h.header_crc = 0;
   h.header_crc = crc32Bytes(&h, sizeof h);
-  for (const Status& s : {pwriteAll(file.fd(), records.data(), table_bytes, h.node_table_offset),
-                          pwriteAll(file.fd(), all.data(), all.size() * sizeof(HistogramEntry), h.histogram_offset),
-                          pwriteAll(file.fd(), &h, sizeof h, 0)})
+  for (const Status& s : {writeExactly(file.fd(), records.data(), table_bytes, h.node_table_offset),
+                          writeExactly(file.fd(), all.data(), all.size() * sizeof(HistogramEntry), h.histogram_offset),
+                          writeExactly(file.fd(), &h, sizeof h, 0)})
     if (!s) return makeError(where + s.error().message);
   VR_TRY_STATUS(file.commit());
   stats.store_bytes = h.file_bytes;

@@ -1,5 +1,7 @@
 #include "volume/brick_store.h"
 
+#include "volume/file_io.h"
+
 #include <cerrno>
 #include <cstring>
 #include <fcntl.h>
@@ -10,20 +12,6 @@
 
 namespace volroam {
 namespace {
-
-Status preadAll(int fd, void* out, std::size_t bytes, std::uint64_t offset) {
-  auto* p = static_cast<char*>(out);
-  while (bytes > 0) {
-    const ssize_t n = ::pread(fd, p, bytes, static_cast<off_t>(offset));
-    if (n < 0 && errno == EINTR) continue;
-    if (n < 0) return makeError(std::strerror(errno));
-    if (n == 0) return makeError("unexpected end of file");
-    p += n;
-    bytes -= static_cast<std::size_t>(n);
-    offset += static_cast<std::uint64_t>(n);
-  }
-  return Ok{};
-}
 
 std::string fixedString(const char* s, std::size_t n) { return std::string(s, strnlen(s, n)); }
 
@@ -58,7 +46,7 @@ Expected<std::unique_ptr<BrickStore>> BrickStore::open(const std::filesystem::pa
   if (actual_bytes < kStoreHeaderBytes) return fail("not a brick store (file too small for a header)");
 
   StoreHeader h{};
-  if (auto r = preadAll(s->fd_, &h, sizeof h, 0); !r) return fail("reading header: " + r.error().message);
+  if (auto r = readExactly(s->fd_, &h, sizeof h, 0); !r) return fail("reading header: " + r.error().message);
   if (std::memcmp(h.magic, kStoreMagic, sizeof kStoreMagic) != 0) return fail("not a brick store (bad magic)");
   if (h.version != kStoreVersion)
     return fail("brick store version " + std::to_string(h.version) + " is not supported (expected " +
@@ -86,13 +74,13 @@ Expected<std::unique_ptr<BrickStore>> BrickStore::open(const std::filesystem::pa
       h.histogram_offset + h.histogram_entries * sizeof(HistogramEntry) > actual_bytes ||
       h.brick_offset + bricks_bytes > actual_bytes)
     return fail("section offsets beyond the end of the file (corrupted store)");
-  if (auto r = preadAll(s->fd_, s->records_.data(), table_bytes, h.node_table_offset); !r)
+  if (auto r = readExactly(s->fd_, s->records_.data(), table_bytes, h.node_table_offset); !r)
     return fail("reading node table: " + r.error().message);
   if (crc32Bytes(s->records_.data(), table_bytes) != h.node_table_crc)
     return fail("node table checksum mismatch (corrupted store)");
   s->histograms_.resize(h.histogram_entries);
   const std::size_t hist_bytes = s->histograms_.size() * sizeof(HistogramEntry);
-  if (auto r = preadAll(s->fd_, s->histograms_.data(), hist_bytes, h.histogram_offset); !r)
+  if (auto r = readExactly(s->fd_, s->histograms_.data(), hist_bytes, h.histogram_offset); !r)
     return fail("reading histograms: " + r.error().message);
   if (crc32Bytes(s->histograms_.data(), hist_bytes) != h.histogram_crc)
     return fail("histogram checksum mismatch (corrupted store)");
@@ -147,7 +135,7 @@ Status BrickStore::readBrick(std::uint32_t id, Scalar* out) const { return readB
 Status BrickStore::readBricks(std::uint32_t first, std::uint32_t count, Scalar* out) const {
   VR_CHECK(std::uint64_t(first) + count <= records_.size(), "readBricks: node id out of range");
   const std::size_t bytes = brickBytes();
-  auto r = preadAll(fd_, out, bytes * count, brick_offset_ + std::uint64_t(first) * bytes);
+  auto r = readExactly(fd_, out, bytes * count, brick_offset_ + std::uint64_t(first) * bytes);
   if (!r)
     return makeError(path_.string() + ": reading bricks " + std::to_string(first) + ".." +
                      std::to_string(first + count - 1) + ": " + r.error().message);

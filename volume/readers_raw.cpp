@@ -13,6 +13,7 @@
 #include <vector>
 
 #include "volume/readers.h"
+#include "volume/file_io.h"
 #include "volume/readers_convert.h"
 
 namespace volroam {
@@ -61,19 +62,11 @@ class FileDescriptor {
   int fd_;
 };
 
-// Reads exactly size bytes at offset; pread may return less than asked, so loop.
+// Reads exactly size bytes at offset, naming the file in the error.
 Status readExactly(int fd, std::uint64_t offset, std::byte* out, std::size_t size,
                    const std::string& path) {
-  std::size_t done = 0;
-  while (done < size) {
-    const ssize_t n = ::pread(fd, out + done, size - done, static_cast<off_t>(offset + done));
-    if (n < 0 && errno == EINTR) continue;
-    if (n < 0) return makeError(path + ": read failed: " + std::strerror(errno));
-    if (n == 0)
-      return makeError(path + ": file ended at byte " + std::to_string(offset + done) +
-                       " (it was truncated after opening?)");
-    done += static_cast<std::size_t>(n);
-  }
+  auto status = volroam::readExactly(fd, out, size, offset);
+  if (!status) return makeError(path + ": " + status.error().message + " (was it truncated after opening?)");
   return Ok{};
 }
 
