@@ -20,6 +20,7 @@ struct BenchPreprocessOptions {
   std::vector<std::uint32_t> sizes{256, 1024};
   std::string generator = "angio";
   std::string dir = std::filesystem::temp_directory_path().string();
+  bool raw = false;  // preprocess from a raw uint16 file written first (the streamed file path)
 };
 
 struct CaseResult {
@@ -29,15 +30,35 @@ struct CaseResult {
   double peak_rss_mb = 0;
 };
 
+// Writes the generator's volume to a raw little-endian uint16 file, slab by slab.
+Status writeRaw(const std::string& spec, const std::filesystem::path& path) {
+  VR_TRY(auto source, openVolume(spec));
+  const VolumeInfo& info = source->info();
+  const std::size_t slice = std::size_t(info.dims.x) * info.dims.y;
+  std::vector<Scalar> buffer(slice * 16);
+  std::FILE* f = std::fopen(path.c_str(), "wb");
+  if (!f) return makeError(path.string() + ": cannot create");
+  for (std::uint32_t z = 0; z < info.dims.z; z += 16) {
+    const std::uint32_t n = std::min<std::uint32_t>(16, info.dims.z - z);
+    VR_TRY_STATUS(source->readSlices(z, n, buffer.data()));
+    if (std::fwrite(buffer.data(), sizeof(Scalar), slice * n, f) != slice * n) {
+      std::fclose(f);
+      return makeError(path.string() + ": write failed");
+    }
+  }
+  std::fclose(f);
+  return Ok{};
+}
+
 // Runs one build in a child; the child reports its stats as JSON through a pipe.
-CaseResult runCase(const std::string& spec, const std::filesystem::path& out) {
+CaseResult runCase(const std::string& spec, const RawOptions& raw, const std::filesystem::path& out) {
   int fds[2];
   if (::pipe(fds) != 0) return {false, "pipe failed", {}, 0};
   const pid_t pid = ::fork();
   if (pid == 0) {
     ::close(fds[0]);
     nlohmann::json j;
-    auto source = openVolume(spec);
+    auto source = openVolume(spec, raw);
     if (!source) {
       j["error"] = source.error().message;
     } else {
@@ -84,10 +105,21 @@ int runBench(const BenchPreprocessOptions& o) {
   std::printf("%-18s %9s %9s %8s %8s %8s %10s %10s\n", "input", "input MB", "store MB", "pass1 s",
               "pass2 s", "total s", "MB/s", "peak RSS MB");
   for (std::uint32_t size : o.sizes) {
-    const std::string spec = o.generator + ":" + std::to_string(size);
-    const auto out = std::filesystem::path(o.dir) / ("volroam-bench-" + std::to_string(::getpid()) + ".vrs");
-    const CaseResult r = runCase(spec, out);
+    std::string spec = o.generator + ":" + std::to_string(size);
+    const auto base = std::filesystem::path(o.dir) / ("volroam-bench-" + std::to_string(::getpid()));
+    const auto out = base.string() + ".vrs";
+    RawOptions raw;
+    if (o.raw) {
+      const std::string raw_path = base.string() + ".raw";
+      if (auto s = writeRaw(spec, raw_path); !s) return fail(s.error().message);
+      raw.dims = glm::u32vec3(size);
+      raw.type = RawType::UInt16;
+      spec = raw_path;
+    }
+    const CaseResult r = runCase(spec, raw, out);
     std::filesystem::remove(out);
+    if (o.raw) std::filesystem::remove(spec);
+    if (o.raw) spec = "raw uint16 " + std::to_string(size) + "^3";
     if (!r.ok) return fail(spec + ": " + r.error);
     const double total = r.stats.pass1_seconds + r.stats.pass2_seconds;
     const double mbps = double(r.stats.input_bytes) / 1e6 / total;
@@ -113,6 +145,7 @@ const BenchRegistrar reg("preprocess", [](CLI::App& bench, int& exit_code) {
   cmd->add_option("--sizes", o->sizes, "Cube edges of the 16-bit procedural inputs")->delimiter(',')->capture_default_str();
   cmd->add_option("--generator", o->generator, "Procedural generator")->capture_default_str();
   cmd->add_option("--dir", o->dir, "Folder for the temporary stores")->capture_default_str();
+  cmd->add_flag("--raw", o->raw, "Write each input to a raw uint16 file first and preprocess that file");
   cmd->callback([o, &exit_code] { exit_code = runBench(*o); });
 });
 
