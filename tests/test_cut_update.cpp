@@ -15,9 +15,10 @@ namespace {
 
 constexpr CutPriority kAll[] = {CutPriority::Naive, CutPriority::Improved, CutPriority::ImprovedNet};
 
-CutUpdateOptions checked(CutPriority p = CutPriority::Improved) {
+CutUpdateOptions checked(CutPriority p = CutPriority::Improved, bool skip = false) {
   CutUpdateOptions o;
   o.priority = p;
+  o.skip_unaffordable = skip;
   o.check_every_frame = true;
   return o;
 }
@@ -146,6 +147,34 @@ TEST(CutUpdate, StopRuleCollapseWouldExceedUploads) {
   }
 }
 
+TEST(CutUpdate, SkipUnaffordableTriesTheNextSplit) {
+  // Root with A (2 resident children, gain 1) and B (8 non-resident children, gain 3): with
+  // M = 2 the literal rule (2) stops at B; skipping B lets the cheaper split of A use the budget.
+  std::vector<std::uint32_t> parent{kNoNode, 0, 0, 1, 1};
+  for (int i = 0; i < 8; ++i) parent.push_back(2);
+  std::vector<double> err(parent.size(), 0.0);
+  err[0] = 10.0, err[1] = 1.0, err[2] = 3.0;
+  std::vector<std::uint8_t> resident(parent.size(), 0);
+  resident[1] = resident[2] = 1;
+  const CutTree base = CutTree::fromParents(parent, err, std::vector<std::uint64_t>(parent.size(), 1), resident);
+  for (bool skip : {false, true}) {
+    CutTree tree = base;
+    CutUpdateOptions o = checked(CutPriority::Naive);
+    o.skip_unaffordable = skip;
+    CutUpdater up(tree, o);
+    ASSERT_TRUE(up.setCut(std::vector<std::uint32_t>{1, 2}).ok());
+    const CutDelta d = up.update({}, {20, 2});
+    if (!skip) {
+      EXPECT_EQ(up.lastStats().stop, StopRule::UploadBudget);
+      EXPECT_TRUE(d.entered.empty());
+    } else {
+      EXPECT_EQ(sorted(up.cut()), (std::vector<std::uint32_t>{2, 3, 4}));
+      EXPECT_EQ(d.uploads.size(), 2u);
+      ASSERT_TRUE(up.checkInvariant({20, 2}).ok());
+    }
+  }
+}
+
 TEST(CutUpdate, OverBudgetWithNothingToCollapse) {
   CutTree tree = twoGroups(4.0, 3.0);
   CutUpdater up(tree, checked());
@@ -191,9 +220,10 @@ TEST(CutUpdate, StaticPiConvergesAndStopsChanging) {
   Scene s = makeScene(128, 16, 1);  // 10^3 leaves
   const Importance imp{{40.0, 70.0, 60.0}, 1.0};
   const CutBudgets budgets{256, 16};
-  for (CutPriority p : kAll) {
+  for (int variant = 0; variant < 6; ++variant) {
+    const CutPriority p = kAll[variant % 3];
     CutTree tree = s.tree;
-    CutUpdater up(tree, checked(p));
+    CutUpdater up(tree, checked(p, variant >= 3));
     const int frames = framesToConverge(up, imp, budgets, 400);
     EXPECT_LE(frames, 400) << priorityName(p);
     for (int i = 0; i < 30; ++i) EXPECT_EQ(churn(up.update(imp, budgets)), 0u) << priorityName(p);
@@ -209,9 +239,10 @@ TEST(CutUpdate, JitteringPiHasBoundedChurn) {
   Scene s = makeScene(128, 16, 2);
   const glm::dvec3 pi{64.0, 50.0, 70.0};
   const CutBudgets budgets{256, 16};
-  for (CutPriority p : kAll) {
+  for (int variant = 0; variant < 6; ++variant) {
+    const CutPriority p = kAll[variant % 3];
     CutTree tree = s.tree;
-    CutUpdater up(tree, checked(p));
+    CutUpdater up(tree, checked(p, variant >= 3));
     ASSERT_LE(framesToConverge(up, {pi, 1.0}, budgets, 400), 400);
     std::mt19937_64 rng(9);
     std::uniform_real_distribution<double> jitter(-2.0, 2.0);
@@ -227,9 +258,10 @@ TEST(CutUpdate, JitteringPiHasBoundedChurn) {
 TEST(CutUpdate, GreedyNeverBeatsOptimalFrameByFrame) {
   Scene s = makeScene(96, 16, 3);
   const CutBudgets budgets{96, 8};
-  for (CutPriority p : kAll) {
+  for (int variant = 0; variant < 6; ++variant) {
+    const CutPriority p = kAll[variant % 3];
     CutTree tree = s.tree;
-    CutUpdater up(tree, checked(p));
+    CutUpdater up(tree, checked(p, variant >= 3));
     for (int f = 0; f < 30; ++f) {
       const Importance imp{{3.0 * f, 40.0, 50.0}, 1.0};
       CutTree before = tree;  // residency = the previous cut
@@ -270,7 +302,7 @@ TEST(CutUpdate, TfEditOnRandomTreesLeavesAValidCut) {
     CutTree tree = test::randomTree(rng, {.max_nodes = 20, .resident_probability = 0.0});
     const auto start = test::randomCut(tree, rng, 0.6);
     for (std::uint32_t b : start) tree.setResident(b, true);
-    CutUpdater up(tree, checked(kAll[trial % 3]));
+    CutUpdater up(tree, checked(kAll[trial % 3], trial % 2 == 0));
     ASSERT_TRUE(up.setCut(start).ok());
     std::vector<std::uint8_t> t(tree.size(), 0);
     for (std::uint32_t b = 1; b < tree.size(); ++b) t[b] = rng() % 4 == 0 ? 1 : 0;

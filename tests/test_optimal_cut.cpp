@@ -74,10 +74,13 @@ TEST(OptimalCut, GreedyIsValidAndNeverBetter) {
     const CutBudgets budgets{std::max<std::uint32_t>(nd(rng), static_cast<std::uint32_t>(start.size())), md(rng)};
     const auto opt = optimalCut(tree, {}, budgets);
     ASSERT_TRUE(opt.ok());  // the start cut itself fits
-    for (CutPriority p : {CutPriority::Naive, CutPriority::Improved, CutPriority::ImprovedNet}) {
+    for (int variant = 0; variant < 6; ++variant) {
+      const CutPriority p = variant % 3 == 0 ? CutPriority::Naive
+                            : variant % 3 == 1 ? CutPriority::Improved : CutPriority::ImprovedNet;
       CutTree copy = tree;
       CutUpdateOptions options;
       options.priority = p;
+      options.skip_unaffordable = variant >= 3;
       options.check_every_frame = true;
       CutUpdater up(copy, options);
       ASSERT_TRUE(up.setCut(start).ok());
@@ -90,7 +93,7 @@ TEST(OptimalCut, GreedyIsValidAndNeverBetter) {
       ++compared;
     }
   }
-  EXPECT_EQ(compared, 900);
+  EXPECT_EQ(compared, 1800);
 }
 
 TEST(OptimalCut, InfeasibleBudgetsAreAnError) {

@@ -420,32 +420,49 @@ bool CutUpdater::exchange(std::uint32_t b, std::uint32_t uploads_after_split,
   return true;
 }
 
+bool CutUpdater::setAside(std::uint32_t b, std::uint32_t& skips, std::uint32_t limit) {
+  if (!opt_.skip_unaffordable || skips >= limit) return false;
+  aside_.push_back({split_.key(b), b});
+  split_.remove(b);
+  ++skips;
+  return true;
+}
+
 void CutUpdater::splitAndCollapse(const CutBudgets& budgets) {
   const std::size_t max_bricks = std::max<std::uint32_t>(budgets.max_bricks, 1);
   const std::uint64_t cap = std::uint64_t(opt_.operation_cap_factor) *
                             (std::uint64_t(budgets.max_bricks) + budgets.max_uploads + 16);
+  const std::uint32_t skip_limit = 2 * budgets.max_uploads + 16;
+  std::uint32_t skips = 0;
+  aside_.clear();
   while (true) {
     if (std::uint64_t(stats_.splits) + stats_.collapses >= cap) {
       stats_.stop = StopRule::OperationCap;
-      return;
+      break;
     }
     const std::uint32_t b = splitTop();
     if (b == kNoNode || !(split_.topKey() > 0.0)) {
       stats_.stop = StopRule::ZeroError;
-      return;
+      break;
     }
     const std::uint32_t uploads = splitUploads(b);
     if (uploads > allowance_) {
       stats_.stop = StopRule::UploadBudget;
-      return;
+      if (setAside(b, skips, skip_limit)) continue;
+      break;
     }
     if (cut_.size() + tree_.visibleChildren(b) - 1 <= max_bricks) {
       split(b);
       ++stats_.splits;
       continue;
     }
-    if (!exchange(b, uploads, budgets)) return;
+    if (exchange(b, uploads, budgets)) continue;
+    if (!setAside(b, skips, skip_limit)) break;
   }
+  // Set-aside nodes are still in S: their exact keys go back into its queue.
+  for (const auto& e : aside_)
+    if (inCut(e.id)) split_.push(e.id, e.key);
+  aside_.clear();
 }
 
 CutDelta CutUpdater::finishFrame(const CutBudgets& budgets) {

@@ -39,6 +39,11 @@ struct CutUpdateOptions {
   // the cut converges, and a jittering PI cannot flip an exchange back and forth.
   double hysteresis = 0.05;
   bool exchange_check = true;
+  // Rules (2) and (3) end the frame as section 4 states them (false). With `skip_unaffordable`
+  // a split that does not fit this frame's M (or whose exchange is refused) is set aside for the
+  // frame and the loop goes on with the next node of S, at most 2M + 16 times per frame, so a
+  // cheaper split can still use the uploads left (our variant, measured against the literal one).
+  bool skip_unaffordable = false;
   // Safety cap on operations per frame (splits + collapses), as a multiple of N + M + 16. Only
   // the unstabilised settings (hysteresis 0, no exchange check) ever reach it.
   std::uint32_t operation_cap_factor = 4;
@@ -126,6 +131,7 @@ class CutUpdater {
   void recoverVisible();
   bool exchange(std::uint32_t b, std::uint32_t uploads_after_split, const CutBudgets& budgets);
   std::uint32_t splitTop();
+  bool setAside(std::uint32_t b, std::uint32_t& skips, std::uint32_t limit);
 
   void addToCut(std::uint32_t b);
   void removeFromCut(std::uint32_t b);
@@ -150,6 +156,7 @@ class CutUpdater {
   std::vector<std::uint32_t> dl_, dl_pos_;
   std::vector<std::uint8_t> touched_, was_in_cut_, mark_;
   std::vector<std::uint32_t> touched_list_;
+  std::vector<IndexedHeap<true>::Entry> aside_;  // splits set aside this frame
   CutFrameStats stats_;
   std::uint32_t allowance_ = 0;  // this frame's effective upload allowance (M or forced)
 };
