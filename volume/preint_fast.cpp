@@ -3,7 +3,7 @@
 //    gives C = c0 - c1 T + (c1 - c0) J with J = int_0^1 exp(-l Phi(v)) dv, Phi the cell's optical
 //    depth per unit length (closed form for tau = -ln(1 - alpha)). Phi at the Gauss nodes does not
 //    depend on l, so it is computed once per bin; J is then a 4-point Gauss-Legendre sum. Cells
-//    whose optical depth at this l is large are split into parts of depth <= kZmax.
+//    whose optical depth at this l is large are split into parts of depth <= kZpart (8-point Gauss).
 // 2. A diagonal's windows by block suffix/prefix composites: 3 compositing steps per entry.
 // 3. A (slice, diagonal) whose multiplier and diagonal share a prime p is p entries of the slice
 //    with multiplier m/p composited (for p = 2: the table for 2h from the table for h through the
@@ -116,10 +116,16 @@ Bin makeBin(const PiecewiseTf& tf, double lo, double hi, bool reversed) {
   return bin;
 }
 
-// An optically thick cell with varying alpha and colour: parts of depth <= kZmax, stopping once
-// the cell has become opaque.
+// An optically thick cell with varying alpha and colour: parts of depth <= kZpart, each by an
+// 8-point Gauss rule (its error on exp(-Z v) is ~3e-15 Z^16: ~2e-10 at Z = 2), stopping once the
+// cell has become opaque.
+constexpr int kQ8 = 8;
+constexpr double kX8[4] = {0.1834346424956498, 0.5255324099163290, 0.7966664774136267, 0.9602898564975363};
+constexpr double kW8[4] = {0.3626837833783620, 0.3137066458778873, 0.2223810344533745, 0.1012285362903763};
+constexpr double kZpart = 2.0;
+
 Piece thickCell(const Cell& c, double l, double z, double reference) {
-  const int parts = static_cast<int>(std::ceil(z / kZmax));
+  const int parts = static_cast<int>(std::ceil(z / kZpart));
   Piece acc;
   double phi_prev = 0.0;
   for (int p = 0; p < parts && acc.t >= kOpaque; ++p) {
@@ -127,8 +133,11 @@ Piece thickCell(const Cell& c, double l, double z, double reference) {
     const double phi_end = p + 1 == parts ? c.phi1 : cellPhi(c, v1, reference);
     const double t = std::exp(-l * (phi_end - phi_prev));
     double j = 0.0;
-    for (int q = 0; q < kQ; ++q)
-      j += kWeight[q] * std::exp(-l * (cellPhi(c, v0 + (v1 - v0) * kNode[q], reference) - phi_prev));
+    for (int q = 0; q < kQ8; ++q) {
+      const double x = q < 4 ? 0.5 - 0.5 * kX8[q] : 0.5 + 0.5 * kX8[q - 4];
+      const double v = v0 + (v1 - v0) * x;
+      j += 0.5 * kW8[q % 4] * std::exp(-l * (cellPhi(c, v, reference) - phi_prev));
+    }
     const glm::dvec3 cs = c.c0 + (c.c1 - c.c0) * v0, ce = c.c0 + (c.c1 - c.c0) * v1;
     const glm::dvec3 col = cs - ce * t + (ce - cs) * j;
     acc = over(acc, {col.r, col.g, col.b, t});
