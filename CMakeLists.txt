@@ -35,6 +35,8 @@ find_package(glm CONFIG REQUIRED)
 find_package(nlohmann_json CONFIG REQUIRED)
 find_package(CLI11 CONFIG REQUIRED)
 find_package(PkgConfig REQUIRED)
+find_package(Vulkan REQUIRED)
+find_package(PNG REQUIRED)
 
 # Teem ships no CMake config.
 find_library(TEEM_LIBRARY teem REQUIRED)
@@ -55,6 +57,7 @@ set_target_properties(nifti::nifti2 PROPERTIES IMPORTED_LOCATION ${NIFTI2_LIBRAR
 enable_testing()
 
 add_subdirectory(volume)
+add_subdirectory(renderer)
 add_subdirectory(app)
 if(VOLROAM_TESTS)
   add_subdirectory(tests)

@@ -11,6 +11,7 @@ PACKAGES=(
   libteem-dev libnifti2-dev
   libgtest-dev libbenchmark-dev
   libpng-dev libstb-dev
+  libvulkan-dev mesa-vulkan-drivers vulkan-validationlayers vulkan-tools glslang-tools spirv-tools
   gnuplot-nox
 )
 

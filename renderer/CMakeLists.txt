@@ -1,0 +1,32 @@
+# renderer: the Vulkan ray caster over the cut (context, brick atlas, page table, stereo ray
+# casting, reference renderer and image metric). Depends on volume only.
+find_program(GLSLANG_VALIDATOR glslangValidator REQUIRED)
+
+# Shaders compile at build time into headers holding uint32_t arrays; --depfile lists the
+# #includes, so editing shaders/gpu_shared.h rebuilds the SPIR-V and the C++ that embeds it.
+set(SHADER_DIR ${PROJECT_SOURCE_DIR}/shaders)
+set(SHADER_OUT ${CMAKE_CURRENT_BINARY_DIR}/shaders)
+file(MAKE_DIRECTORY ${SHADER_OUT})
+set(SHADER_HEADERS)
+foreach(shader raycast.comp)
+  string(REPLACE "." "_" symbol ${shader})
+  string(REPLACE "_comp" "" symbol ${symbol})
+  set(out ${SHADER_OUT}/${shader}.spv.h)
+  add_custom_command(
+    OUTPUT ${out}
+    COMMAND ${GLSLANG_VALIDATOR} -V --target-env vulkan1.2 -I${SHADER_DIR} --vn ${symbol}_spv
+            --depfile ${out}.d -o ${out} ${SHADER_DIR}/${shader}
+    MAIN_DEPENDENCY ${SHADER_DIR}/${shader}
+    DEPFILE ${out}.d
+    COMMENT "glslang ${shader}"
+    VERBATIM)
+  list(APPEND SHADER_HEADERS ${out})
+endforeach()
+
+file(GLOB RENDERER_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*.cpp)
+add_library(renderer STATIC ${RENDERER_SOURCES} ${SHADER_HEADERS})
+target_include_directories(renderer PRIVATE ${SHADER_OUT})
+target_link_libraries(renderer PUBLIC volume Vulkan::Vulkan PRIVATE PNG::PNG volroam_warnings)
+# Vulkan create-info structs are written with designated initializers that name only what
+# differs from zero (STYLE.md); GCC's -Wextra would flag every omitted member.
+target_compile_options(renderer PRIVATE -Wno-missing-field-initializers)

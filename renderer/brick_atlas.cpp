@@ -1,0 +1,152 @@
+#include "renderer/brick_atlas.h"
+
+#include <algorithm>
+#include <cmath>
+
+#include "renderer/vk_check.h"
+
+namespace volroam {
+
+BrickAtlas::BrickAtlas(const Context& ctx, const BrickStore& store, const AtlasOptions& options)
+    : ctx_(ctx), store_(store), options_(options) {
+  VR_CHECK(options.max_bricks > 0 && options.max_uploads > 0, "atlas budgets must be positive");
+  const std::uint32_t b = store.layout().brickSize();
+  capacity_ = std::min<std::uint32_t>(options.max_bricks + options.max_uploads,
+                                      static_cast<std::uint32_t>(store.layout().nodeCount()) + options.max_uploads);
+  const auto edge = static_cast<std::uint32_t>(std::ceil(std::cbrt(static_cast<double>(capacity_))));
+  slot_grid_.x = edge;
+  slot_grid_.y = static_cast<std::uint32_t>(std::ceil(std::sqrt(double(capacity_) / edge)));
+  slot_grid_.z = (capacity_ + slot_grid_.x * slot_grid_.y - 1) / (slot_grid_.x * slot_grid_.y);
+  texels_ = slot_grid_ * b;
+  const std::uint32_t limit = ctx.properties().limits.maxImageDimension3D;
+  if (texels_.x > limit || texels_.y > limit || texels_.z > limit)
+    throw VulkanError("brick atlas of " + std::to_string(capacity_) + " slots exceeds the device's 3D image limit " +
+                          std::to_string(limit),
+                      VK_ERROR_FORMAT_NOT_SUPPORTED);
+  ImageDesc desc{.format = VK_FORMAT_R16_UNORM, .extent = {texels_.x, texels_.y, texels_.z}};
+  image_ = createImage(ctx, desc, "volume/brick-atlas");
+  ctx.submitAndWait([&](VkCommandBuffer cmd) {
+    imageBarrier(cmd, image_.get(), VK_PIPELINE_STAGE_TOP_OF_PIPE_BIT, 0, VK_IMAGE_LAYOUT_UNDEFINED,
+                 VK_PIPELINE_STAGE_TRANSFER_BIT, VK_ACCESS_TRANSFER_WRITE_BIT, VK_IMAGE_LAYOUT_GENERAL);
+    const VkClearColorValue zero{};
+    const VkImageSubresourceRange range{VK_IMAGE_ASPECT_COLOR_BIT, 0, 1, 0, 1};
+    vkCmdClearColorImage(cmd, image_.get(), VK_IMAGE_LAYOUT_GENERAL, &zero, 1, &range);
+    imageBarrier(cmd, image_.get(), VK_PIPELINE_STAGE_TRANSFER_BIT, VK_ACCESS_TRANSFER_WRITE_BIT,
+                 VK_IMAGE_LAYOUT_GENERAL, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT,
+                 VK_ACCESS_SHADER_READ_BIT, VK_IMAGE_LAYOUT_GENERAL);
+  });
+  brick_bytes_ = store.brickBytes();
+  staging_ = createBuffer(ctx, brick_bytes_ * options.max_uploads * kFramesInFlight,
+                          VK_BUFFER_USAGE_TRANSFER_SRC_BIT, MemoryIntent::Upload, "volume/staging-ring");
+  free_.resize(capacity_);
+  for (std::uint32_t i = 0; i < capacity_; ++i) free_[i] = capacity_ - 1 - i;  // slot 0 first
+  slot_of_node_.assign(store.layout().nodeCount(), kNoSlot);
+  node_of_slot_.assign(capacity_, kNoNode);
+  in_cut_.assign(store.layout().nodeCount(), 0);
+}
+
+glm::uvec3 BrickAtlas::slotTexel(std::uint32_t slot) const {
+  const glm::uvec3 c{slot % slot_grid_.x, (slot / slot_grid_.x) % slot_grid_.y,
+                     slot / (slot_grid_.x * slot_grid_.y)};
+  return c * store_.layout().brickSize();
+}
+
+std::uint32_t BrickAtlas::retiredSlots() const {
+  std::uint32_t n = 0;
+  for (const auto& q : retire_) n += static_cast<std::uint32_t>(q.size());
+  return n;
+}
+
+void BrickAtlas::beginFrame(std::uint32_t frame_slot) {
+  auto& queue = retire_[frame_slot];
+  free_.insert(free_.end(), queue.begin(), queue.end());
+  queue.clear();
+  pending_[frame_slot].clear();
+}
+
+Expected<std::uint32_t> BrickAtlas::prepare(std::span<const std::uint32_t> cut,
+                                            std::uint32_t frame_slot) {
+  const auto node_count = static_cast<std::uint32_t>(slot_of_node_.size());
+  std::uint32_t missing = 0;
+  for (std::uint32_t node : cut) {
+    VR_CHECK(node < node_count, "cut node id out of range");
+    VR_CHECK(!in_cut_[node], "a node appears twice in the cut");
+    in_cut_[node] = 1;
+    if (slot_of_node_[node] == kNoSlot) ++missing;
+  }
+  const auto clear_marks = [&] {
+    for (std::uint32_t node : cut) in_cut_[node] = 0;
+  };
+  if (missing > options_.max_uploads) {
+    clear_marks();
+    return makeError("brick atlas: the cut needs " + std::to_string(missing) +
+                     " uploads, more than this frame's allowance M = " +
+                     std::to_string(options_.max_uploads));
+  }
+  if (cut.size() > options_.max_bricks) {
+    clear_marks();
+    return makeError("brick atlas: cut of " + std::to_string(cut.size()) +
+                     " bricks exceeds N = " + std::to_string(options_.max_bricks));
+  }
+  // Nodes of the previous cut that left were last sampled by the frame before this one: their
+  // slots are free once that frame slot's fence has signalled.
+  auto& retire = retire_[(frame_slot + kFramesInFlight - 1) % kFramesInFlight];
+  for (std::uint32_t node : resident_cut_) {
+    if (in_cut_[node]) continue;
+    retire.push_back(slot_of_node_[node]);
+    node_of_slot_[slot_of_node_[node]] = kNoNode;
+    slot_of_node_[node] = kNoSlot;
+  }
+  auto& pending = pending_[frame_slot];
+  pending.clear();
+  auto* staging = static_cast<std::uint8_t*>(staging_.mapped);
+  const VkDeviceSize region = brick_bytes_ * options_.max_uploads * frame_slot;
+  Status status = Ok{};
+  for (std::uint32_t node : cut) {
+    if (slot_of_node_[node] != kNoSlot) continue;
+    VR_CHECK(!free_.empty(), "brick atlas has no free slot (N + M slots should always suffice)");
+    const std::uint32_t slot = free_.back();
+    free_.pop_back();
+    const VkDeviceSize offset = region + brick_bytes_ * pending.size();
+    status = store_.readBrick(node, reinterpret_cast<Scalar*>(staging + offset));
+    if (!status) {
+      free_.push_back(slot);
+      break;
+    }
+    slot_of_node_[node] = slot;
+    node_of_slot_[slot] = node;
+    pending.push_back({slot, offset});
+  }
+  clear_marks();
+  resident_cut_.assign(cut.begin(), cut.end());
+  if (!status) return status.error();
+  return static_cast<std::uint32_t>(pending.size());
+}
+
+void BrickAtlas::recordUploads(VkCommandBuffer cmd, std::uint32_t frame_slot) const {
+  const auto& pending = pending_[frame_slot];
+  if (pending.empty()) return;
+  // The copies write slots no in-flight frame samples (retire queues), but the layout and the
+  // memory still need ordering against earlier dispatches on this queue.
+  imageBarrier(cmd, image_.get(), VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, VK_ACCESS_SHADER_READ_BIT,
+               VK_IMAGE_LAYOUT_GENERAL, VK_PIPELINE_STAGE_TRANSFER_BIT, VK_ACCESS_TRANSFER_WRITE_BIT,
+               VK_IMAGE_LAYOUT_GENERAL);
+  const std::uint32_t b = store_.layout().brickSize();
+  std::vector<VkBufferImageCopy> regions;
+  regions.reserve(pending.size());
+  for (const PendingCopy& p : pending) {
+    const glm::uvec3 t = slotTexel(p.slot);
+    regions.push_back({.bufferOffset = p.staging_offset,
+                       .imageSubresource = {VK_IMAGE_ASPECT_COLOR_BIT, 0, 0, 1},
+                       .imageOffset = {static_cast<std::int32_t>(t.x), static_cast<std::int32_t>(t.y),
+                                       static_cast<std::int32_t>(t.z)},
+                       .imageExtent = {b, b, b}});
+  }
+  vkCmdCopyBufferToImage(cmd, staging_.get(), image_.get(), VK_IMAGE_LAYOUT_GENERAL,
+                         static_cast<std::uint32_t>(regions.size()), regions.data());
+  imageBarrier(cmd, image_.get(), VK_PIPELINE_STAGE_TRANSFER_BIT, VK_ACCESS_TRANSFER_WRITE_BIT,
+               VK_IMAGE_LAYOUT_GENERAL, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT,
+               VK_ACCESS_SHADER_READ_BIT, VK_IMAGE_LAYOUT_GENERAL);
+}
+
+}  // namespace volroam

@@ -1,0 +1,38 @@
+// The cut the renderer draws, kept by the split-and-collapse updater (volume/cut_update.h) over a
+// brick store under a transfer function, with the point of interest taken from the head pose.
+// Each step() is one frame's update under N and M; the renderer then uploads that frame's bricks.
+#pragma once
+
+#include <memory>
+#include <vector>
+
+#include "renderer/stereo_view.h"
+#include "volume/brick_store.h"
+#include "volume/cut_update.h"
+#include "volume/transfer_function.h"
+
+namespace volroam {
+
+class CutSession {
+ public:
+  CutSession(const BrickStore& store, const TransferFunction& tf, CutBudgets budgets);
+
+  // One frame of split-and-collapse with the PI in front of `head`.
+  CutDelta step(const Pose& head);
+  const std::vector<std::uint32_t>& cut() const { return updater_->cut(); }
+  const CutUpdater& updater() const { return *updater_; }
+  const CutTree& tree() const { return *tree_; }
+  const CutBudgets& budgets() const { return budgets_; }
+
+ private:
+  const BrickStore& store_;
+  CutBudgets budgets_;
+  std::unique_ptr<CutTree> tree_;  // the updater keeps a reference: stable address
+  std::unique_ptr<CutUpdater> updater_;
+};
+
+// Cuts built directly from the octree (tests, benchmarks): every visible node of one level
+// (each finest brick whose subtree the TF leaves visible is covered by exactly one of them).
+std::vector<std::uint32_t> levelCut(const OctreeLayout& layout, const CutTree& tree, int level);
+
+}  // namespace volroam

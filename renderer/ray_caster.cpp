@@ -1,0 +1,518 @@
+#include "renderer/ray_caster.h"
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+
+#include "renderer/vk_check.h"
+#include "shaders/gpu_shared.h"
+#include "volume/preintegration.h"
+#include "raycast.comp.spv.h"  // generated at build time: uint32_t raycast_spv[]
+
+namespace volroam {
+
+namespace {
+constexpr std::uint32_t kQueriesPerFrame = 4;  // begin, after uploads, after ray cast, end
+constexpr std::uint32_t kBindingCount = 8;
+}  // namespace
+
+const char* samplingModeName(SamplingMode mode) {
+  switch (mode) {
+    case SamplingMode::Constant: return "constant";
+    case SamplingMode::Lod: return "adaptive-lod";
+    case SamplingMode::Opacity: return "adaptive-opacity";
+    case SamplingMode::LodOpacity: return "adaptive-lod-opacity";
+  }
+  return "?";
+}
+
+RayCastSettings referenceSettings(float step) {
+  return {.sampling = SamplingMode::Constant,
+          .classification = Classification::PostClassified,
+          .base_step = step,
+          .ert_threshold = kNoEarlyTermination};
+}
+
+struct Renderer::Tables {
+  Image tf;
+  Image preint;        // a 1x1x1 stand-in when pre-integration is off
+  Image plain;         // the finest level as one texture (1x1x1 stand-in when off)
+  glm::vec2 tf_domain{0.0f, 1.0f};  // normalised internal values of the TF's first/last point
+  float preint_h0 = 1.0f;
+  int preint_slices = 1, preint_n = 1;
+  bool has_preint = false, has_plain = false;
+};
+
+struct Renderer::FrameSlot {
+  VkCommandBuffer cmd = VK_NULL_HANDLE;
+  FenceOwner fence;
+  VkDescriptorSet set = VK_NULL_HANDLE;
+  Buffer uniforms, grid, nodes, counter, readback;
+  Image output;
+  std::uint32_t index = 0;
+  std::uint64_t frame = 0;
+  bool in_flight = false, wants_readback = false;
+  std::uint32_t uploads = 0;
+  FrameResult result;
+};
+
+Renderer::Renderer(const Context& ctx, const BrickStore& store, const RendererOptions& options)
+    : ctx_(ctx), store_(store), options_(options) {}
+
+Renderer::~Renderer() {
+  // Every frame slot's fence, not vkDeviceWaitIdle: only our own work must finish.
+  for (auto& slot : slots_)
+    if (slot->in_flight) {
+      VkFence f = slot->fence.get();
+      vkWaitForFences(ctx_.device(), 1, &f, VK_TRUE, UINT64_MAX);
+    }
+  if (!slots_.empty()) {
+    std::vector<VkCommandBuffer> cmds;
+    for (auto& slot : slots_) cmds.push_back(slot->cmd);
+    vkFreeCommandBuffers(ctx_.device(), ctx_.commandPool(), static_cast<std::uint32_t>(cmds.size()), cmds.data());
+  }
+}
+
+Expected<std::unique_ptr<Renderer>> Renderer::create(const Context& ctx, const BrickStore& store,
+                                                     const TransferFunction& tf,
+                                                     const RendererOptions& options) {
+  if (options.width == 0 || options.height == 0 || options.width > 8192 || options.height > 8192)
+    return makeError("renderer: image size " + std::to_string(options.width) + "x" +
+                     std::to_string(options.height) + " is outside 1..8192");
+  for (VkFormat f : {VK_FORMAT_R16_UNORM, VK_FORMAT_R32G32B32A32_SFLOAT})
+    if (!supportsLinearSampling(ctx, f))
+      return makeError("renderer: the device cannot filter format " + std::to_string(f) + " linearly");
+  std::unique_ptr<Renderer> r(new Renderer(ctx, store, options));
+  try {
+    r->atlas_ = std::make_unique<BrickAtlas>(ctx, store, options.atlas);
+    r->createTables(tf);
+    r->createPipelineLayout();
+    r->createFrameSlots();
+  } catch (const VulkanError& e) {
+    return makeError(std::string("renderer: ") + e.what());
+  }
+  return r;
+}
+
+void Renderer::createTables(const TransferFunction& tf) {
+  tables_ = std::make_unique<Tables>();
+  Tables& t = *tables_;
+  const ValueMapping& mapping = store_.info().mapping;
+  const double lo = tf.points().front().value, hi = std::max(tf.points().back().value, lo + 1e-6);
+  t.tf_domain = {static_cast<float>(mapping.toInternal(lo) / kInternalMax),
+                 static_cast<float>(mapping.toInternal(hi) / kInternalMax)};
+  // Premultiplied linear RGBA at node-centred points over the TF's domain.
+  const std::uint32_t n = std::max<std::uint32_t>(options_.tf_texels, 2);
+  std::vector<float> texels(std::size_t(n) * 4);
+  for (std::uint32_t i = 0; i < n; ++i) {
+    const glm::dvec4 c = tf.evaluate(lo + (hi - lo) * i / (n - 1));
+    for (int k = 0; k < 3; ++k) texels[i * 4 + k] = static_cast<float>(c[k] * c.a);
+    texels[i * 4 + 3] = static_cast<float>(c.a);
+  }
+  t.tf = createImageWithData(ctx_, {.type = VK_IMAGE_TYPE_1D, .view_type = VK_IMAGE_VIEW_TYPE_1D,
+                                    .format = VK_FORMAT_R32G32B32A32_SFLOAT, .extent = {n, 1, 1}},
+                             texels.data(), texels.size() * sizeof(float),
+                             VK_IMAGE_LAYOUT_SHADER_READ_ONLY_OPTIMAL, "classification/tf");
+
+  const ImageDesc rgba3d{.format = VK_FORMAT_R32G32B32A32_SFLOAT};
+  const float zero4[4] = {0, 0, 0, 0};
+  if (options_.preintegration) {
+    PreintSpec spec{.n = options_.preint_n, .s_min = lo, .s_max = hi,
+                    .layout = PreintLayout::Exponential, .k = options_.preint_slices,
+                    .h0 = options_.preint_h0};
+    auto table = buildPreintegration(tf, spec);
+    if (!table) throw VulkanError("pre-integration: " + table.error().message, VK_ERROR_INITIALIZATION_FAILED);
+    ImageDesc desc = rgba3d;
+    const auto un = static_cast<std::uint32_t>(table->n());
+    desc.extent = {un, un, static_cast<std::uint32_t>(table->slices())};
+    t.preint = createImageWithData(ctx_, desc, table->data().data(), table->data().size() * sizeof(float),
+                                   VK_IMAGE_LAYOUT_SHADER_READ_ONLY_OPTIMAL, "classification/preint-3d");
+    t.preint_h0 = options_.preint_h0;
+    t.preint_slices = table->slices();
+    t.preint_n = table->n();
+    t.has_preint = true;
+  } else {
+    t.preint = createImageWithData(ctx_, rgba3d, zero4, sizeof(zero4),
+                                   VK_IMAGE_LAYOUT_SHADER_READ_ONLY_OPTIMAL, "classification/preint-unused");
+  }
+
+  if (options_.plain_volume) {
+    // The finest level's bricks, interiors only, put back into one volume.
+    const OctreeLayout& layout = store_.layout();
+    const glm::u32vec3 dims = layout.dims();
+    const std::uint32_t b = layout.brickSize(), c = layout.interior();
+    std::vector<Scalar> volume(std::size_t(dims.x) * dims.y * dims.z);
+    std::vector<Scalar> brick(store_.brickSamples());
+    for (std::uint32_t id = layout.levelBegin(layout.finest()); id < layout.levelBegin(layout.finest() + 1); ++id) {
+      const Status s = store_.readBrick(id, brick.data());
+      if (!s) throw VulkanError("plain volume: " + s.error().message, VK_ERROR_INITIALIZATION_FAILED);
+      const OctreeNode& node = layout.node(id);
+      for (std::uint32_t z = node.voxel_lo.z; z < node.voxel_hi.z; ++z)
+        for (std::uint32_t y = node.voxel_lo.y; y < node.voxel_hi.y; ++y) {
+          const std::uint32_t bz = z - node.voxel_lo.z + 1, by = y - node.voxel_lo.y + 1;
+          const Scalar* src = &brick[(std::size_t(bz) * b + by) * b + 1];
+          std::copy(src, src + (node.voxel_hi.x - node.voxel_lo.x),
+                    &volume[(std::size_t(z) * dims.y + y) * dims.x + node.voxel_lo.x]);
+        }
+      (void)c;
+    }
+    t.plain = createImageWithData(ctx_, {.format = VK_FORMAT_R16_UNORM, .extent = {dims.x, dims.y, dims.z}},
+                                  volume.data(), volume.size() * sizeof(Scalar),
+                                  VK_IMAGE_LAYOUT_SHADER_READ_ONLY_OPTIMAL, "volume/plain-finest");
+    t.has_plain = true;
+  } else {
+    const Scalar zero = 0;
+    t.plain = createImageWithData(ctx_, {.format = VK_FORMAT_R16_UNORM}, &zero, sizeof(zero),
+                                  VK_IMAGE_LAYOUT_SHADER_READ_ONLY_OPTIMAL, "volume/plain-unused");
+  }
+
+  const VkSamplerCreateInfo sampler_info{.sType = VK_STRUCTURE_TYPE_SAMPLER_CREATE_INFO,
+                                         .magFilter = VK_FILTER_LINEAR,
+                                         .minFilter = VK_FILTER_LINEAR,
+                                         .mipmapMode = VK_SAMPLER_MIPMAP_MODE_NEAREST,
+                                         .addressModeU = VK_SAMPLER_ADDRESS_MODE_CLAMP_TO_EDGE,
+                                         .addressModeV = VK_SAMPLER_ADDRESS_MODE_CLAMP_TO_EDGE,
+                                         .addressModeW = VK_SAMPLER_ADDRESS_MODE_CLAMP_TO_EDGE,
+                                         .maxLod = 0.0f};
+  VkSampler sampler = VK_NULL_HANDLE;
+  VK_CHECK(vkCreateSampler(ctx_.device(), &sampler_info, nullptr, &sampler));
+  sampler_ = SamplerOwner(ctx_.device(), sampler);
+  ctx_.name(sampler, VK_OBJECT_TYPE_SAMPLER, "raycast/linear-clamp");
+}
+
+void Renderer::createPipelineLayout() {
+  const VkDevice device = ctx_.device();
+  const VkDescriptorType types[kBindingCount] = {
+      VK_DESCRIPTOR_TYPE_UNIFORM_BUFFER,         VK_DESCRIPTOR_TYPE_COMBINED_IMAGE_SAMPLER,
+      VK_DESCRIPTOR_TYPE_COMBINED_IMAGE_SAMPLER, VK_DESCRIPTOR_TYPE_COMBINED_IMAGE_SAMPLER,
+      VK_DESCRIPTOR_TYPE_STORAGE_BUFFER,         VK_DESCRIPTOR_TYPE_STORAGE_BUFFER,
+      VK_DESCRIPTOR_TYPE_STORAGE_IMAGE,          VK_DESCRIPTOR_TYPE_STORAGE_BUFFER};
+  static_assert(gpu::kBindingCounters + 1 == kBindingCount);
+  VkDescriptorSetLayoutBinding bindings[kBindingCount];
+  for (std::uint32_t i = 0; i < kBindingCount; ++i)
+    bindings[i] = {.binding = i, .descriptorType = types[i], .descriptorCount = 1,
+                   .stageFlags = VK_SHADER_STAGE_COMPUTE_BIT};
+  const VkDescriptorSetLayoutCreateInfo set_info{.sType = VK_STRUCTURE_TYPE_DESCRIPTOR_SET_LAYOUT_CREATE_INFO,
+                                                 .bindingCount = kBindingCount,
+                                                 .pBindings = bindings};
+  VkDescriptorSetLayout set_layout = VK_NULL_HANDLE;
+  VK_CHECK(vkCreateDescriptorSetLayout(device, &set_info, nullptr, &set_layout));
+  set_layout_ = DescriptorSetLayoutOwner(device, set_layout);
+  ctx_.name(set_layout, VK_OBJECT_TYPE_DESCRIPTOR_SET_LAYOUT, "raycast/set-layout");
+  const VkPipelineLayoutCreateInfo layout_info{.sType = VK_STRUCTURE_TYPE_PIPELINE_LAYOUT_CREATE_INFO,
+                                               .setLayoutCount = 1,
+                                               .pSetLayouts = &set_layout};
+  VkPipelineLayout layout = VK_NULL_HANDLE;
+  VK_CHECK(vkCreatePipelineLayout(device, &layout_info, nullptr, &layout));
+  pipeline_layout_ = PipelineLayoutOwner(device, layout);
+  ctx_.name(layout, VK_OBJECT_TYPE_PIPELINE_LAYOUT, "raycast/pipeline-layout");
+
+  const VkShaderModuleCreateInfo module_info{.sType = VK_STRUCTURE_TYPE_SHADER_MODULE_CREATE_INFO,
+                                             .codeSize = sizeof(raycast_spv),
+                                             .pCode = raycast_spv};
+  VkShaderModule module = VK_NULL_HANDLE;
+  VK_CHECK(vkCreateShaderModule(device, &module_info, nullptr, &module));
+  shader_ = ShaderModuleOwner(device, module);
+  ctx_.name(module, VK_OBJECT_TYPE_SHADER_MODULE, "raycast/shader");
+
+  VkDescriptorPoolSize sizes[4] = {{VK_DESCRIPTOR_TYPE_UNIFORM_BUFFER, kFramesInFlight},
+                                   {VK_DESCRIPTOR_TYPE_COMBINED_IMAGE_SAMPLER, 3 * kFramesInFlight},
+                                   {VK_DESCRIPTOR_TYPE_STORAGE_BUFFER, 3 * kFramesInFlight},
+                                   {VK_DESCRIPTOR_TYPE_STORAGE_IMAGE, kFramesInFlight}};
+  const VkDescriptorPoolCreateInfo pool_info{.sType = VK_STRUCTURE_TYPE_DESCRIPTOR_POOL_CREATE_INFO,
+                                             .maxSets = kFramesInFlight,
+                                             .poolSizeCount = 4,
+                                             .pPoolSizes = sizes};
+  VkDescriptorPool pool = VK_NULL_HANDLE;
+  VK_CHECK(vkCreateDescriptorPool(device, &pool_info, nullptr, &pool));
+  descriptor_pool_ = DescriptorPoolOwner(device, pool);
+  ctx_.name(pool, VK_OBJECT_TYPE_DESCRIPTOR_POOL, "raycast/descriptor-pool");
+
+  const VkQueryPoolCreateInfo query_info{.sType = VK_STRUCTURE_TYPE_QUERY_POOL_CREATE_INFO,
+                                         .queryType = VK_QUERY_TYPE_TIMESTAMP,
+                                         .queryCount = kQueriesPerFrame * kFramesInFlight};
+  VkQueryPool queries = VK_NULL_HANDLE;
+  VK_CHECK(vkCreateQueryPool(device, &query_info, nullptr, &queries));
+  queries_ = QueryPoolOwner(device, queries);
+  ctx_.name(queries, VK_OBJECT_TYPE_QUERY_POOL, "frame/timestamps");
+}
+
+void Renderer::createFrameSlots() {
+  const VkDevice device = ctx_.device();
+  const glm::u32vec3 grid = store_.layout().levelBricks(store_.layout().finest());
+  const VkDeviceSize cells = VkDeviceSize(grid.x) * grid.y * grid.z;
+  const VkDeviceSize pixels = VkDeviceSize(options_.width) * options_.height * 2;
+  for (std::uint32_t i = 0; i < kFramesInFlight; ++i) {
+    auto slot = std::make_unique<FrameSlot>();
+    slot->index = i;
+    const std::string prefix = "frame" + std::to_string(i) + "/";
+    const VkCommandBufferAllocateInfo alloc{.sType = VK_STRUCTURE_TYPE_COMMAND_BUFFER_ALLOCATE_INFO,
+                                            .commandPool = ctx_.commandPool(),
+                                            .level = VK_COMMAND_BUFFER_LEVEL_PRIMARY,
+                                            .commandBufferCount = 1};
+    VK_CHECK(vkAllocateCommandBuffers(device, &alloc, &slot->cmd));
+    ctx_.name(slot->cmd, VK_OBJECT_TYPE_COMMAND_BUFFER, prefix + "commands");
+    const VkFenceCreateInfo fence_info{.sType = VK_STRUCTURE_TYPE_FENCE_CREATE_INFO,
+                                       .flags = VK_FENCE_CREATE_SIGNALED_BIT};
+    VkFence fence = VK_NULL_HANDLE;
+    VK_CHECK(vkCreateFence(device, &fence_info, nullptr, &fence));
+    slot->fence = FenceOwner(device, fence);
+    ctx_.name(fence, VK_OBJECT_TYPE_FENCE, prefix + "fence");
+    slot->uniforms = createBuffer(ctx_, sizeof(gpu::FrameUniforms), VK_BUFFER_USAGE_UNIFORM_BUFFER_BIT,
+                                  MemoryIntent::Upload, prefix + "uniforms");
+    slot->grid = createBuffer(ctx_, cells * sizeof(std::uint32_t), VK_BUFFER_USAGE_STORAGE_BUFFER_BIT,
+                              MemoryIntent::Upload, prefix + "page-table/grid");
+    slot->nodes = createBuffer(ctx_, std::max<VkDeviceSize>(options_.atlas.max_bricks, 1) * sizeof(gpu::GpuNode),
+                               VK_BUFFER_USAGE_STORAGE_BUFFER_BIT, MemoryIntent::Upload, prefix + "page-table/nodes");
+    slot->counter = createBuffer(ctx_, sizeof(std::uint32_t), VK_BUFFER_USAGE_STORAGE_BUFFER_BIT,
+                                 MemoryIntent::Readback, prefix + "sample-counter");
+    slot->readback = createBuffer(ctx_, pixels * 16, VK_BUFFER_USAGE_TRANSFER_DST_BIT, MemoryIntent::Readback,
+                                  prefix + "readback");
+    slot->output = createImage(ctx_, {.type = VK_IMAGE_TYPE_2D, .view_type = VK_IMAGE_VIEW_TYPE_2D_ARRAY,
+                                      .format = VK_FORMAT_R32G32B32A32_SFLOAT,
+                                      .extent = {options_.width, options_.height, 1}, .layers = 2,
+                                      .usage = VK_IMAGE_USAGE_STORAGE_BIT | VK_IMAGE_USAGE_TRANSFER_SRC_BIT},
+                               prefix + "stereo-colour");
+    ctx_.submitAndWait([&](VkCommandBuffer cmd) {
+      imageBarrier(cmd, slot->output.get(), VK_PIPELINE_STAGE_TOP_OF_PIPE_BIT, 0, VK_IMAGE_LAYOUT_UNDEFINED,
+                   VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, VK_ACCESS_SHADER_WRITE_BIT, VK_IMAGE_LAYOUT_GENERAL);
+      vkCmdResetQueryPool(cmd, queries_.get(), i * kQueriesPerFrame, kQueriesPerFrame);
+    });
+    const VkDescriptorSetLayout layout = set_layout_.get();
+    const VkDescriptorSetAllocateInfo set_alloc{.sType = VK_STRUCTURE_TYPE_DESCRIPTOR_SET_ALLOCATE_INFO,
+                                                .descriptorPool = descriptor_pool_.get(),
+                                                .descriptorSetCount = 1,
+                                                .pSetLayouts = &layout};
+    VK_CHECK(vkAllocateDescriptorSets(device, &set_alloc, &slot->set));
+    ctx_.name(slot->set, VK_OBJECT_TYPE_DESCRIPTOR_SET, prefix + "descriptors");
+    slots_.push_back(std::move(slot));
+  }
+}
+
+VkPipeline Renderer::pipeline(bool bricked, SamplingMode sampling, bool preint) {
+  const auto key = std::make_tuple(bricked, sampling, preint);
+  auto it = pipelines_.find(key);
+  if (it != pipelines_.end()) return it->second.get();
+  const std::uint32_t values[3] = {bricked ? 1u : 0u, static_cast<std::uint32_t>(sampling), preint ? 1u : 0u};
+  const VkSpecializationMapEntry entries[3] = {{gpu::kSpecBricked, 0, 4},
+                                               {gpu::kSpecSampling, 4, 4},
+                                               {gpu::kSpecPreint, 8, 4}};
+  const VkSpecializationInfo spec{.mapEntryCount = 3, .pMapEntries = entries, .dataSize = sizeof(values),
+                                  .pData = values};
+  const VkComputePipelineCreateInfo info{
+      .sType = VK_STRUCTURE_TYPE_COMPUTE_PIPELINE_CREATE_INFO,
+      .stage = {.sType = VK_STRUCTURE_TYPE_PIPELINE_SHADER_STAGE_CREATE_INFO,
+                .stage = VK_SHADER_STAGE_COMPUTE_BIT,
+                .module = shader_.get(),
+                .pName = "main",
+                .pSpecializationInfo = &spec},
+      .layout = pipeline_layout_.get()};
+  VkPipeline handle = VK_NULL_HANDLE;
+  VK_CHECK(vkCreateComputePipelines(ctx_.device(), VK_NULL_HANDLE, 1, &info, nullptr, &handle));
+  ctx_.name(handle, VK_OBJECT_TYPE_PIPELINE,
+            std::string("raycast/") + (bricked ? "bricked-" : "plain-") + samplingModeName(sampling) +
+                (preint ? "-preint" : "-post"));
+  return pipelines_.emplace(key, PipelineOwner(ctx_.device(), handle)).first->second.get();
+}
+
+void Renderer::writeUniforms(FrameSlot& slot, const FrameRequest& request) const {
+  const OctreeLayout& layout = store_.layout();
+  const VolumeInfo& info = store_.info();
+  const glm::dmat4 world_from_voxel = worldFromVoxel(info);
+  gpu::FrameUniforms u{};
+  for (int e = 0; e < 2; ++e) {
+    const EyeView& eye = request.view.eye[e];
+    const glm::dmat4 clip_from_voxel = eye.clip_from_eye * eye.eye_from_world * world_from_voxel;
+    u.eye[e].voxel_from_clip = glm::mat4(glm::inverse(clip_from_voxel));
+    const glm::dvec4 origin = glm::inverse(eye.eye_from_world * world_from_voxel) * glm::dvec4(0, 0, 0, 1);
+    u.eye[e].origin_voxel = glm::vec4(glm::dvec3(origin) / origin.w, 1.0);
+  }
+  const RayCastSettings& s = request.settings;
+  u.volume_dims = glm::vec4(glm::vec3(layout.dims()), 1.0f);
+  u.step = {s.base_step, s.h_min, s.h_max, s.opacity_exponent};
+  u.tf_range = {tables_->tf_domain.x, tables_->tf_domain.y, s.ert_threshold, static_cast<float>(tables_->tf.desc.extent.width)};
+  const glm::uvec3 atlas = request.plain ? layout.dims() : atlas_->texels();
+  u.atlas_dims = glm::vec4(glm::vec3(atlas), static_cast<float>(layout.brickSize()));
+  u.preint = {tables_->preint_h0, static_cast<float>(tables_->preint_slices), static_cast<float>(tables_->preint_n), 0.0f};
+  u.grid_dims = glm::ivec4(glm::ivec3(layout.levelBricks(layout.finest())), static_cast<int>(layout.interior()));
+  u.image = {static_cast<int>(options_.width), static_cast<int>(options_.height), layout.finest(), 0};
+  std::memcpy(slot.uniforms.mapped, &u, sizeof(u));
+}
+
+// The page table: GpuNode per cut node (slot, level, box) and the finest-brick grid, each cell
+// naming the cut node that covers it. A level-L node covers an aligned block of 2^(finest-L)
+// finest bricks per axis (all levels share the interior C), so the grid is exact.
+void Renderer::writePageTable(FrameSlot& slot, std::span<const std::uint32_t> cut) const {
+  const OctreeLayout& layout = store_.layout();
+  const glm::u32vec3 grid = layout.levelBricks(layout.finest());
+  const std::uint32_t c = layout.interior();
+  auto* cells = static_cast<std::uint32_t*>(slot.grid.mapped);
+  std::fill(cells, cells + std::size_t(grid.x) * grid.y * grid.z, gpu::kEmptyCell);
+  auto* nodes = static_cast<gpu::GpuNode*>(slot.nodes.mapped);
+  for (std::uint32_t i = 0; i < cut.size(); ++i) {
+    const OctreeNode& n = layout.node(cut[i]);
+    const float scale = static_cast<float>(layout.scale(n.level));
+    const glm::vec3 texel = glm::vec3(atlas_->slotTexel(atlas_->slotOf(cut[i]))) + 1.0f;
+    nodes[i] = {.slot_origin = glm::vec4(texel, 1.0f / scale),
+                .box_lo = glm::vec4(glm::vec3(n.voxel_lo), static_cast<float>(n.level)),
+                .box_hi = glm::vec4(glm::vec3(n.voxel_hi), scale)};
+    const glm::u32vec3 lo = n.voxel_lo / c, hi = (n.voxel_hi + c - 1u) / c;
+    for (std::uint32_t z = lo.z; z < hi.z; ++z)
+      for (std::uint32_t y = lo.y; y < hi.y; ++y)
+        for (std::uint32_t x = lo.x; x < hi.x; ++x) {
+          std::uint32_t& cell = cells[(std::size_t(z) * grid.y + y) * grid.x + x];
+          VR_CHECK(cell == gpu::kEmptyCell, "two cut nodes cover one finest brick: not a cut");
+          cell = i;
+        }
+  }
+}
+
+void Renderer::writeDescriptors(FrameSlot& slot, bool plain) const {
+  const VkDescriptorBufferInfo uniforms{slot.uniforms.get(), 0, VK_WHOLE_SIZE};
+  const VkDescriptorBufferInfo grid{slot.grid.get(), 0, VK_WHOLE_SIZE};
+  const VkDescriptorBufferInfo nodes{slot.nodes.get(), 0, VK_WHOLE_SIZE};
+  const VkDescriptorBufferInfo counter{slot.counter.get(), 0, VK_WHOLE_SIZE};
+  const VkDescriptorImageInfo volume{sampler_.get(), plain ? tables_->plain.view.get() : atlas_->view(),
+                                     plain ? VK_IMAGE_LAYOUT_SHADER_READ_ONLY_OPTIMAL : VK_IMAGE_LAYOUT_GENERAL};
+  const VkDescriptorImageInfo tf{sampler_.get(), tables_->tf.view.get(), VK_IMAGE_LAYOUT_SHADER_READ_ONLY_OPTIMAL};
+  const VkDescriptorImageInfo preint{sampler_.get(), tables_->preint.view.get(), VK_IMAGE_LAYOUT_SHADER_READ_ONLY_OPTIMAL};
+  const VkDescriptorImageInfo output{VK_NULL_HANDLE, slot.output.view.get(), VK_IMAGE_LAYOUT_GENERAL};
+  const auto write = [&](std::uint32_t binding, VkDescriptorType type, const VkDescriptorBufferInfo* b,
+                         const VkDescriptorImageInfo* i) {
+    return VkWriteDescriptorSet{.sType = VK_STRUCTURE_TYPE_WRITE_DESCRIPTOR_SET, .dstSet = slot.set,
+                                .dstBinding = binding, .descriptorCount = 1, .descriptorType = type,
+                                .pImageInfo = i, .pBufferInfo = b};
+  };
+  const VkWriteDescriptorSet writes[kBindingCount] = {
+      write(gpu::kBindingFrame, VK_DESCRIPTOR_TYPE_UNIFORM_BUFFER, &uniforms, nullptr),
+      write(gpu::kBindingVolume, VK_DESCRIPTOR_TYPE_COMBINED_IMAGE_SAMPLER, nullptr, &volume),
+      write(gpu::kBindingTf, VK_DESCRIPTOR_TYPE_COMBINED_IMAGE_SAMPLER, nullptr, &tf),
+      write(gpu::kBindingPreint, VK_DESCRIPTOR_TYPE_COMBINED_IMAGE_SAMPLER, nullptr, &preint),
+      write(gpu::kBindingGrid, VK_DESCRIPTOR_TYPE_STORAGE_BUFFER, &grid, nullptr),
+      write(gpu::kBindingNodes, VK_DESCRIPTOR_TYPE_STORAGE_BUFFER, &nodes, nullptr),
+      write(gpu::kBindingOutput, VK_DESCRIPTOR_TYPE_STORAGE_IMAGE, nullptr, &output),
+      write(gpu::kBindingCounters, VK_DESCRIPTOR_TYPE_STORAGE_BUFFER, &counter, nullptr)};
+  vkUpdateDescriptorSets(ctx_.device(), kBindingCount, writes, 0, nullptr);
+}
+
+void Renderer::record(FrameSlot& slot, const FrameRequest& request) {
+  const VkCommandBuffer cmd = slot.cmd;
+  const std::uint32_t q = slot.index * kQueriesPerFrame;
+  const VkQueryPool queries = queries_.get();
+  VK_CHECK(vkResetCommandBuffer(cmd, 0));
+  const VkCommandBufferBeginInfo begin{.sType = VK_STRUCTURE_TYPE_COMMAND_BUFFER_BEGIN_INFO,
+                                       .flags = VK_COMMAND_BUFFER_USAGE_ONE_TIME_SUBMIT_BIT};
+  VK_CHECK(vkBeginCommandBuffer(cmd, &begin));
+  vkCmdResetQueryPool(cmd, queries, q, kQueriesPerFrame);
+  vkCmdWriteTimestamp(cmd, VK_PIPELINE_STAGE_TOP_OF_PIPE_BIT, queries, q + 0);
+  if (!request.plain) atlas_->recordUploads(cmd, slot.index);
+  vkCmdWriteTimestamp(cmd, VK_PIPELINE_STAGE_TRANSFER_BIT, queries, q + 1);
+  imageBarrier(cmd, slot.output.get(), VK_PIPELINE_STAGE_TRANSFER_BIT, VK_ACCESS_TRANSFER_READ_BIT,
+               VK_IMAGE_LAYOUT_GENERAL, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, VK_ACCESS_SHADER_WRITE_BIT,
+               VK_IMAGE_LAYOUT_GENERAL);
+  const bool preint = request.settings.classification == Classification::PreIntegrated;
+  vkCmdBindPipeline(cmd, VK_PIPELINE_BIND_POINT_COMPUTE, pipeline(!request.plain, request.settings.sampling, preint));
+  vkCmdBindDescriptorSets(cmd, VK_PIPELINE_BIND_POINT_COMPUTE, pipeline_layout_.get(), 0, 1, &slot.set, 0, nullptr);
+  const std::uint32_t local = gpu::kLocalSize;
+  vkCmdDispatch(cmd, (options_.width + local - 1) / local, (options_.height + local - 1) / local, 2);
+  vkCmdWriteTimestamp(cmd, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, queries, q + 2);
+  if (request.readback) {
+    imageBarrier(cmd, slot.output.get(), VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, VK_ACCESS_SHADER_WRITE_BIT,
+                 VK_IMAGE_LAYOUT_GENERAL, VK_PIPELINE_STAGE_TRANSFER_BIT, VK_ACCESS_TRANSFER_READ_BIT,
+                 VK_IMAGE_LAYOUT_GENERAL);
+    const VkBufferImageCopy region{.imageSubresource = {VK_IMAGE_ASPECT_COLOR_BIT, 0, 0, 2},
+                                   .imageExtent = {options_.width, options_.height, 1}};
+    vkCmdCopyImageToBuffer(cmd, slot.output.get(), VK_IMAGE_LAYOUT_GENERAL, slot.readback.get(), 1, &region);
+  }
+  const VkMemoryBarrier to_host{.sType = VK_STRUCTURE_TYPE_MEMORY_BARRIER,
+                                .srcAccessMask = VK_ACCESS_SHADER_WRITE_BIT | VK_ACCESS_TRANSFER_WRITE_BIT,
+                                .dstAccessMask = VK_ACCESS_HOST_READ_BIT};
+  vkCmdPipelineBarrier(cmd, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT | VK_PIPELINE_STAGE_TRANSFER_BIT,
+                       VK_PIPELINE_STAGE_HOST_BIT, 0, 1, &to_host, 0, nullptr, 0, nullptr);
+  vkCmdWriteTimestamp(cmd, VK_PIPELINE_STAGE_BOTTOM_OF_PIPE_BIT, queries, q + 3);
+  VK_CHECK(vkEndCommandBuffer(cmd));
+}
+
+void Renderer::collect(FrameSlot& slot) {
+  if (!slot.in_flight) return;
+  VkFence fence = slot.fence.get();
+  VK_CHECK(vkWaitForFences(ctx_.device(), 1, &fence, VK_TRUE, UINT64_MAX));
+  slot.in_flight = false;
+  FrameStats& st = slot.result.stats;
+  st = FrameStats{};
+  st.frame = slot.frame;
+  st.uploads = slot.uploads;
+  st.samples = *static_cast<const std::uint32_t*>(slot.counter.mapped);
+  if (ctx_.timestampPeriodNs() > 0.0) {
+    std::uint64_t ticks[kQueriesPerFrame];
+    VK_CHECK(vkGetQueryPoolResults(ctx_.device(), queries_.get(), slot.index * kQueriesPerFrame,
+                                   kQueriesPerFrame, sizeof(ticks), ticks, sizeof(std::uint64_t),
+                                   VK_QUERY_RESULT_64_BIT | VK_QUERY_RESULT_WAIT_BIT));
+    const double ms = ctx_.timestampPeriodNs() * 1e-6;
+    st.timestamps = true;
+    st.upload_ms = static_cast<double>(ticks[1] - ticks[0]) * ms;
+    st.raycast_ms = static_cast<double>(ticks[2] - ticks[1]) * ms;
+    st.frame_ms = static_cast<double>(ticks[3] - ticks[0]) * ms;
+  }
+  slot.result.image.reset();
+  if (slot.wants_readback) {
+    StereoImage img;
+    img.width = options_.width;
+    img.height = options_.height;
+    const auto* src = static_cast<const float*>(slot.readback.mapped);
+    img.rgba.assign(src, src + std::size_t(img.width) * img.height * 2 * 4);
+    slot.result.image = std::move(img);
+  }
+}
+
+Expected<std::uint64_t> Renderer::submit(const FrameRequest& request) {
+  if (request.plain && !tables_->has_plain)
+    return makeError("renderer: a plain-volume frame needs RendererOptions.plain_volume");
+  if (request.settings.classification == Classification::PreIntegrated && !tables_->has_preint)
+    return makeError("renderer: a pre-integrated frame needs RendererOptions.preintegration");
+  const RayCastSettings& s = request.settings;
+  if (!(s.base_step > 0.0f && s.h_min > 0.0f && s.h_max >= s.h_min && s.opacity_exponent > 0.0f))
+    return makeError("renderer: steps must be positive with h_max >= h_min");
+  const std::uint64_t frame = next_frame_;
+  FrameSlot& slot = *slots_[frame % kFramesInFlight];
+  collect(slot);  // the frame that used this slot two frames ago
+  atlas_->beginFrame(slot.index);
+  slot.uploads = 0;
+  if (!request.plain) {
+    auto uploads = atlas_->prepare(request.cut, slot.index);
+    if (!uploads) return uploads.error();
+    slot.uploads = *uploads;
+    writePageTable(slot, request.cut);
+  }
+  writeUniforms(slot, request);
+  *static_cast<std::uint32_t*>(slot.counter.mapped) = 0;
+  writeDescriptors(slot, request.plain);
+  record(slot, request);
+  VkFence fence = slot.fence.get();
+  VK_CHECK(vkResetFences(ctx_.device(), 1, &fence));
+  const VkSubmitInfo submit_info{.sType = VK_STRUCTURE_TYPE_SUBMIT_INFO,
+                                 .commandBufferCount = 1,
+                                 .pCommandBuffers = &slot.cmd};
+  VK_CHECK(vkQueueSubmit(ctx_.queue(), 1, &submit_info, fence));
+  slot.frame = frame;
+  slot.in_flight = true;
+  slot.wants_readback = request.readback;
+  ++next_frame_;
+  return frame;
+}
+
+FrameResult Renderer::wait(std::uint64_t frame) {
+  VR_CHECK(frame < next_frame_ && frame + kFramesInFlight >= next_frame_,
+           "Renderer::wait: frame is not one of the last two submitted");
+  FrameSlot& slot = *slots_[frame % kFramesInFlight];
+  collect(slot);
+  return slot.result;
+}
+
+Expected<FrameResult> Renderer::render(const FrameRequest& request) {
+  auto frame = submit(request);
+  if (!frame) return frame.error();
+  return wait(*frame);
+}
+
+}  // namespace volroam

@@ -1,0 +1,139 @@
+// The stereo ray caster: one compute dispatch draws both eyes (a two-layer image, z = eye) over
+// the cut's bricks in the atlas, or over one plain 3D texture of the finest level (the baseline
+// and the reference renderer). Frames are pipelined two deep: submit() waits only for the fence
+// of the frame slot it reuses, and wait() collects a frame's GPU timestamps and image.
+#pragma once
+
+#include <cstdint>
+#include <map>
+#include <memory>
+#include <optional>
+#include <span>
+#include <string>
+#include <tuple>
+#include <vector>
+
+#include <glm/vec4.hpp>
+
+#include "renderer/brick_atlas.h"
+#include "renderer/context.h"
+#include "renderer/gpu_resources.h"
+#include "renderer/stereo_view.h"
+#include "volume/brick_store.h"
+#include "volume/transfer_function.h"
+
+namespace volroam {
+
+enum class SamplingMode : std::uint32_t { Constant = 0, Lod = 1, Opacity = 2, LodOpacity = 3 };
+enum class Classification { PostClassified, PreIntegrated };
+const char* samplingModeName(SamplingMode mode);
+
+struct RayCastSettings {
+  SamplingMode sampling = SamplingMode::Constant;
+  Classification classification = Classification::PostClassified;
+  float base_step = 0.5f;  // finest voxels (constant and LOD modes)
+  float h_min = 0.5f;      // opacity mode: h = h_min + (h_max - h_min) * alpha^p
+  float h_max = 2.0f;
+  float opacity_exponent = 1.0f;
+  // Early ray termination once accumulated opacity reaches it; above 1 it never triggers.
+  float ert_threshold = 0.99f;
+};
+inline constexpr float kNoEarlyTermination = 2.0f;
+
+// The reference renderer's settings: finest level everywhere (a plain texture), a small constant
+// step, post-classification, no early ray termination.
+RayCastSettings referenceSettings(float step = 0.125f);
+
+struct RendererOptions {
+  std::uint32_t width = 256;  // pixels per eye
+  std::uint32_t height = 256;
+  AtlasOptions atlas;
+  bool plain_volume = false;    // also build the plain finest-level texture (reference, baseline)
+  bool preintegration = false;  // build the 3D pre-integration table (volume/preintegration.h)
+  int preint_n = 256;
+  float preint_h0 = 0.125f;     // first slice; slices double up to h0 * 2^(k-1)
+  int preint_slices = 9;
+  std::uint32_t tf_texels = 4096;
+};
+
+struct FrameRequest {
+  std::span<const std::uint32_t> cut;  // ignored for plain frames
+  StereoView view;
+  RayCastSettings settings;
+  bool plain = false;     // the plain finest-level texture instead of the cut's bricks
+  bool readback = false;  // copy the image back for wait()
+};
+
+struct StereoImage {
+  std::uint32_t width = 0, height = 0;  // per eye
+  std::vector<float> rgba;              // [eye][row][column][4], premultiplied linear over black
+  glm::vec4 at(int eye, std::uint32_t x, std::uint32_t y) const {
+    const float* p = &rgba[((std::size_t(eye) * height + y) * width + x) * 4];
+    return {p[0], p[1], p[2], p[3]};
+  }
+};
+
+struct FrameStats {
+  std::uint64_t frame = 0;
+  std::uint32_t uploads = 0;
+  std::uint64_t samples = 0;   // volume samples taken by the ray caster
+  bool timestamps = false;     // false when the queue has no timestamps
+  double upload_ms = 0.0, raycast_ms = 0.0, frame_ms = 0.0;  // GPU time
+};
+
+struct FrameResult {
+  FrameStats stats;
+  std::optional<StereoImage> image;
+};
+
+class Renderer {
+ public:
+  static Expected<std::unique_ptr<Renderer>> create(const Context& ctx, const BrickStore& store,
+                                                    const TransferFunction& tf,
+                                                    const RendererOptions& options);
+  ~Renderer();
+  Renderer(const Renderer&) = delete;
+  Renderer& operator=(const Renderer&) = delete;
+
+  // Records and submits one frame; an error when the cut breaks the atlas budgets, a brick read
+  // fails, or the request needs a table or texture the options did not build.
+  Expected<std::uint64_t> submit(const FrameRequest& request);
+  // Waits for frame `frame` (one of the last two submitted) and returns its stats and image.
+  FrameResult wait(std::uint64_t frame);
+  // submit + wait.
+  Expected<FrameResult> render(const FrameRequest& request);
+
+  const BrickAtlas& atlas() const { return *atlas_; }
+  const RendererOptions& options() const { return options_; }
+
+ private:
+  struct FrameSlot;
+  struct Tables;
+  Renderer(const Context& ctx, const BrickStore& store, const RendererOptions& options);
+  void createTables(const TransferFunction& tf);
+  void createPipelineLayout();
+  void createFrameSlots();
+  VkPipeline pipeline(bool bricked, SamplingMode sampling, bool preint);
+  void collect(FrameSlot& slot);
+  void writeUniforms(FrameSlot& slot, const FrameRequest& request) const;
+  void writePageTable(FrameSlot& slot, std::span<const std::uint32_t> cut) const;
+  void writeDescriptors(FrameSlot& slot, bool plain) const;
+  void record(FrameSlot& slot, const FrameRequest& request);
+
+  const Context& ctx_;
+  const BrickStore& store_;
+  RendererOptions options_;
+  std::unique_ptr<BrickAtlas> atlas_;
+  std::unique_ptr<Tables> tables_;
+  SamplerOwner sampler_;
+  DescriptorSetLayoutOwner set_layout_;
+  PipelineLayoutOwner pipeline_layout_;
+  DescriptorPoolOwner descriptor_pool_;
+  ShaderModuleOwner shader_;
+  QueryPoolOwner queries_;
+  std::map<std::tuple<bool, SamplingMode, bool>, PipelineOwner> pipelines_;
+  std::vector<std::unique_ptr<FrameSlot>> slots_;
+  std::uint64_t next_frame_ = 0;
+};
+
+}  // namespace volroam

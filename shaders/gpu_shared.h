@@ -1,0 +1,81 @@
+// The one place where the ray caster's GPU constants and buffer layouts are written: included by
+// the C++ renderer (which static_asserts the sizes) and by the GLSL compute shader. Every member
+// is 16 bytes (vec4 / ivec4 / uvec4 / mat4), so std140, std430 and C++ agree without padding rules.
+#ifndef VOLROAM_GPU_SHARED_H
+#define VOLROAM_GPU_SHARED_H
+
+#ifdef __cplusplus
+#include <cstdint>
+#include <glm/mat4x4.hpp>
+#include <glm/vec4.hpp>
+namespace volroam::gpu {
+using vec4 = glm::vec4;
+using ivec4 = glm::ivec4;
+using uvec4 = glm::uvec4;
+using mat4 = glm::mat4;
+using uint = std::uint32_t;
+#define VR_CONST inline constexpr
+#else
+#define VR_CONST const
+#endif
+
+// Work-group edge of the ray caster (x and y; z is the eye layer).
+VR_CONST uint kLocalSize = 8u;
+// Grid cells that no cut node covers (transparent regions) hold this.
+VR_CONST uint kEmptyCell = 0xffffffffu;
+// Adaptive sampling by LOD: the step doubles per level, capped at this many base steps.
+VR_CONST float kMaxLodStepFactor = 8.0f;
+
+// Descriptor bindings of the ray casting pass.
+VR_CONST uint kBindingFrame = 0u;    // uniform FrameUniforms
+VR_CONST uint kBindingVolume = 1u;   // sampler3D: brick atlas (R16_UNORM) or the plain volume
+VR_CONST uint kBindingTf = 2u;       // sampler1D: premultiplied RGBA TF over [tf_lo, tf_hi]
+VR_CONST uint kBindingPreint = 3u;   // sampler3D: pre-integration table (s_f, s_b, h slice)
+VR_CONST uint kBindingGrid = 4u;     // buffer: finest-brick cell -> cut node index
+VR_CONST uint kBindingNodes = 5u;    // buffer: GpuNode per cut node
+VR_CONST uint kBindingOutput = 6u;   // image2DArray rgba32f, layer = eye
+VR_CONST uint kBindingCounters = 7u; // buffer: uint samples taken (per frame)
+
+// Specialization constant ids (variants, not copies of the shader).
+VR_CONST uint kSpecBricked = 0u;   // 1: traverse the cut's bricks; 0: one plain 3D texture
+VR_CONST uint kSpecSampling = 1u;  // a SamplingMode value
+VR_CONST uint kSpecPreint = 2u;    // 1: pre-integrated classification; 0: post-classification
+
+VR_CONST uint kSamplingConstant = 0u;
+VR_CONST uint kSamplingLod = 1u;      // h doubles per level coarser than the finest, capped
+VR_CONST uint kSamplingOpacity = 2u;  // h = h_min + (h_max - h_min) * alpha^p
+VR_CONST uint kSamplingLodOpacity = 3u;
+
+struct GpuEye {
+  mat4 voxel_from_clip;  // inverse of clip_from_eye * eye_from_world * world_from_voxel
+  vec4 origin_voxel;     // eye position in finest-voxel coordinates (w = 1)
+};
+
+struct FrameUniforms {
+  GpuEye eye[2];
+  vec4 volume_dims;   // finest voxels (xyz), w: opacity reference length in voxels
+  vec4 step;          // x: base step h (voxels), y: h_min, z: h_max, w: opacity exponent p
+  vec4 tf_range;      // x, y: TF domain lo, hi as normalised internal values; z: ERT threshold; w: TF texels
+  vec4 atlas_dims;    // atlas texels (xyz), w: brick size B
+  vec4 preint;        // x: h0 of slice 0, y: slices, z: table n, w: unused
+  ivec4 grid_dims;    // finest-brick grid (xyz), w: interior C = B - 2
+  ivec4 image;        // x, y: pixels per eye, z: finest level, w: unused
+};
+
+// One node of the cut as the shader sees it.
+struct GpuNode {
+  // Atlas texel position of box_lo: the slot's first texel + 1 (the apron); w: level samples per
+  // finest voxel (1 / 2^(finest - level)). A point p maps to texel slot_origin + (p - box_lo) * w.
+  vec4 slot_origin;
+  vec4 box_lo;  // covered finest voxels [box_lo, box_hi), w: level
+  vec4 box_hi;  // w: 2^(finest - level), the finest voxels per level sample
+};
+
+#ifdef __cplusplus
+static_assert(sizeof(GpuEye) == 80);
+static_assert(sizeof(FrameUniforms) == 2 * 80 + 7 * 16);
+static_assert(sizeof(GpuNode) == 48);
+}  // namespace volroam::gpu
+#endif
+
+#endif  // VOLROAM_GPU_SHARED_H

@@ -1,0 +1,175 @@
+#version 460
+// The stereo ray caster: one invocation per pixel per eye (z = eye layer), front-to-back
+// compositing over the cut's bricks, each sampled at its own level, segments clipped at brick
+// boundaries. Variants by specialization constant (gpu_shared.h): bricks or one plain texture,
+// the sampling mode, and post-classification or pre-integration.
+#extension GL_GOOGLE_include_directive : require
+#include "gpu_shared.h"
+
+layout(local_size_x = kLocalSize, local_size_y = kLocalSize, local_size_z = 1) in;
+
+layout(constant_id = kSpecBricked) const bool kBricked = true;
+layout(constant_id = kSpecSampling) const uint kSampling = kSamplingConstant;
+layout(constant_id = kSpecPreint) const bool kPreint = false;
+
+layout(set = 0, binding = kBindingFrame, std140) uniform FrameBlock { FrameUniforms u; };
+layout(set = 0, binding = kBindingVolume) uniform sampler3D volumeTex;
+layout(set = 0, binding = kBindingTf) uniform sampler1D tfTex;
+layout(set = 0, binding = kBindingPreint) uniform sampler3D preintTex;
+layout(set = 0, binding = kBindingGrid, std430) readonly buffer GridBlock { uint cells[]; };
+layout(set = 0, binding = kBindingNodes, std430) readonly buffer NodeBlock { GpuNode nodes[]; };
+layout(set = 0, binding = kBindingOutput, rgba32f) uniform writeonly image2DArray outImage;
+layout(set = 0, binding = kBindingCounters, std430) buffer CounterBlock { uint samples_taken; };
+
+// Where a segment samples: texel = tex_origin + (p - box_lo) * tex_scale, in atlas texels.
+struct Segment {
+  vec3 tex_origin;
+  float tex_scale;
+  vec3 box_lo;
+  float level_factor;  // finest voxels per sample of the segment's level
+};
+
+float sampleValue(Segment s, vec3 p) {
+  vec3 texel = s.tex_origin + (p - s.box_lo) * s.tex_scale;
+  return texture(volumeTex, texel / u.atlas_dims.xyz).r;
+}
+
+// Normalised internal value -> TF domain coordinate in [0, 1].
+float tfDomain(float v) {
+  return clamp((v - u.tf_range.x) / (u.tf_range.y - u.tf_range.x), 0.0, 1.0);
+}
+
+// Post-classification, opacity-corrected for a step of dt voxels. The TF texture holds
+// premultiplied colour, so interpolation between texels does not bleed colour.
+vec4 classifyPost(float v, float dt) {
+  float n = u.tf_range.w;
+  vec4 e = texture(tfTex, (tfDomain(v) * (n - 1.0) + 0.5) / n);
+  if (e.a <= 0.0) return vec4(0.0);
+  float a = min(e.a, 0.999999);
+  float corrected = 1.0 - pow(1.0 - a, dt / u.volume_dims.w);
+  return vec4(e.rgb * (corrected / e.a), corrected);
+}
+
+// Pre-integrated segment from s_f to s_b over dt voxels: exponential slices h_j = h0 2^j,
+// linear between slices; outside the slices' range the nearest slice is opacity-corrected.
+vec4 classifyPreint(float s_f, float s_b, float dt) {
+  float n = u.preint.z;
+  float slices = u.preint.y;
+  float h_lo = u.preint.x;
+  float h_hi = h_lo * exp2(slices - 1.0);
+  float h = clamp(dt, h_lo, h_hi);
+  float slice = log2(h / h_lo);
+  vec3 coord = vec3((tfDomain(s_f) * (n - 1.0) + 0.5) / n, (tfDomain(s_b) * (n - 1.0) + 0.5) / n,
+                    (slice + 0.5) / slices);
+  vec4 e = texture(preintTex, coord);
+  if (h == dt || e.a <= 0.0) return e;
+  float a = min(e.a, 0.999999);
+  float corrected = 1.0 - pow(1.0 - a, dt / h);
+  return vec4(e.rgb * (corrected / e.a), corrected);
+}
+
+float stepFor(float level_factor, float alpha) {
+  float h = u.step.x;
+  if (kSampling == kSamplingOpacity || kSampling == kSamplingLodOpacity)
+    h = u.step.y + (u.step.z - u.step.y) * pow(alpha, u.step.w);
+  if (kSampling == kSamplingLod || kSampling == kSamplingLodOpacity)
+    h *= min(level_factor, kMaxLodStepFactor);
+  return h;
+}
+
+// Composites [ta, tb] of the ray o + t d inside one segment; steps are shortened so that a whole
+// number of them ends exactly on the segment's boundary.
+void marchSegment(Segment s, vec3 o, vec3 d, float ta, float tb, inout vec4 acc, inout uint count) {
+  float ert = u.tf_range.z;
+  float t = ta;
+  float s_front = kPreint ? sampleValue(s, o + d * ta) : 0.0;
+  if (kPreint) count += 1u;
+  while (t < tb - 1e-4 && acc.a < ert) {
+    float h = stepFor(s.level_factor, acc.a);
+    float remaining = tb - t;
+    float dt = remaining / max(ceil(remaining / h - 1e-3), 1.0);
+    vec4 c;
+    if (kPreint) {
+      float s_back = sampleValue(s, o + d * (t + dt));
+      c = classifyPreint(s_front, s_back, dt);
+      s_front = s_back;
+    } else {
+      c = classifyPost(sampleValue(s, o + d * (t + 0.5 * dt)), dt);
+    }
+    count += 1u;
+    acc += (1.0 - acc.a) * c;
+    t += dt;
+  }
+}
+
+// Exit distance of the ray from the box [lo, hi] (inv_d: 1 / d with zeros made tiny).
+float boxExit(vec3 o, vec3 inv_d, vec3 lo, vec3 hi) {
+  vec3 a = (lo - o) * inv_d;
+  vec3 b = (hi - o) * inv_d;
+  vec3 far_t = max(a, b);
+  return min(far_t.x, min(far_t.y, far_t.z));
+}
+
+float boxEntry(vec3 o, vec3 inv_d, vec3 lo, vec3 hi) {
+  vec3 a = (lo - o) * inv_d;
+  vec3 b = (hi - o) * inv_d;
+  vec3 near_t = min(a, b);
+  return max(near_t.x, max(near_t.y, near_t.z));
+}
+
+void main() {
+  uvec3 gid = gl_GlobalInvocationID;
+  if (gid.x >= uint(u.image.x) || gid.y >= uint(u.image.y)) return;
+  uint eye = gid.z;
+
+  // The ray starts on the near plane (z = 0 in Vulkan clip space), so nothing in front of it
+  // is drawn and nothing behind the eye is either.
+  vec2 ndc = (vec2(gid.xy) + 0.5) / vec2(u.image.xy) * 2.0 - 1.0;
+  vec4 near_h = u.eye[eye].voxel_from_clip * vec4(ndc, 0.0, 1.0);
+  vec3 o = u.eye[eye].origin_voxel.xyz;
+  vec3 near_p = near_h.xyz / near_h.w;
+  vec3 d = normalize(near_p - o);
+  float t_near = length(near_p - o);
+  vec3 inv_d = 1.0 / mix(d, vec3(1e-8), lessThan(abs(d), vec3(1e-8)));
+
+  vec3 dims = u.volume_dims.xyz;
+  float t0 = max(boxEntry(o, inv_d, vec3(0.0), dims), t_near);
+  float t1 = boxExit(o, inv_d, vec3(0.0), dims);
+  vec4 acc = vec4(0.0);
+  uint count = 0u;
+  if (t0 < t1) {
+    if (!kBricked) {
+      Segment whole = Segment(vec3(0.0), 1.0, vec3(0.0), 1.0);
+      marchSegment(whole, o, d, t0, t1, acc, count);
+    } else {
+      float cell_size = float(u.grid_dims.w);
+      ivec3 grid = u.grid_dims.xyz;
+      float t = t0;
+      // Each pass of the loop leaves one node box (or one empty grid cell), so a ray visits at
+      // most the grid's cells; the bound only guards against a malformed page table.
+      for (int guard = 0; guard < 4 * (grid.x + grid.y + grid.z) + 16 && t < t1 &&
+                          acc.a < u.tf_range.z; ++guard) {
+        vec3 p = o + d * (t + 1e-3);
+        ivec3 cell = clamp(ivec3(floor(p / cell_size)), ivec3(0), grid - 1);
+        uint index = cells[(cell.z * grid.y + cell.y) * grid.x + cell.x];
+        vec3 lo, hi;
+        if (index == kEmptyCell) {
+          lo = vec3(cell) * cell_size;
+          hi = min(lo + cell_size, dims);
+        } else {
+          lo = nodes[index].box_lo.xyz;
+          hi = nodes[index].box_hi.xyz;
+        }
+        float t_exit = max(min(boxExit(o, inv_d, lo, hi), t1), t + 1e-3);
+        if (index != kEmptyCell) {
+          GpuNode node = nodes[index];
+          Segment s = Segment(node.slot_origin.xyz, node.slot_origin.w, node.box_lo.xyz, node.box_hi.w);
+          marchSegment(s, o, d, t, t_exit, acc, count);
+        }
+        t = t_exit;
+      }
+    }
+  }
+  imageStore(outImage, ivec3(gid.xy, int(eye)), acc);
+  atomicAdd(samples_taken, count);
+}
