@@ -264,9 +264,9 @@ int runBench(const BenchOptions& o) {
   } else {
     const std::vector<int> big = {64, 128, 256, 512, 1024, 2048}, mid = {64, 128, 256, 512};
     for (auto [name, tf] : {std::pair{"high-frequency", &hf}, std::pair{"almost-linear", &lin}}) {
-      configs.push_back({name, tf, PreintLayout::Exponential, 7, big, 1024});
-      configs.push_back({name, tf, PreintLayout::Exponential, 9, big, 512});
-      configs.push_back({name, tf, PreintLayout::Uniform, 7, mid, 256});
+      configs.push_back({name, tf, PreintLayout::Exponential, 7, big, 2048});
+      configs.push_back({name, tf, PreintLayout::Exponential, 9, big, 1024});
+      configs.push_back({name, tf, PreintLayout::Uniform, 7, mid, 512});
     }
   }
   std::printf("bench preint: machine %s\ncommand: %s\n", machineDescription().c_str(), commandLine().c_str());

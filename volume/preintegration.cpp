@@ -4,10 +4,37 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdlib>
+#include <new>
+
+#include <sys/mman.h>
 
 #include "volume/preint_detail.h"
 
 namespace volroam {
+
+namespace {
+constexpr std::size_t kHugePage = std::size_t{2} << 20;
+}
+
+template <class T>
+T* HugePageAllocator<T>::allocate(std::size_t count) {
+  const std::size_t bytes = count * sizeof(T);
+  if (bytes < kHugePage) return static_cast<T*>(::operator new(bytes));
+  const std::size_t rounded = (bytes + kHugePage - 1) / kHugePage * kHugePage;
+  void* p = std::aligned_alloc(kHugePage, rounded);
+  if (!p) throw std::bad_alloc();
+  ::madvise(p, rounded, MADV_HUGEPAGE);  // advisory: failure only costs speed
+  return static_cast<T*>(p);
+}
+
+template <class T>
+void HugePageAllocator<T>::deallocate(T* p, std::size_t count) {
+  if (count * sizeof(T) < kHugePage) ::operator delete(p);
+  else std::free(p);
+}
+
+template struct HugePageAllocator<float>;
 
 Expected<PreintLayout> parsePreintLayout(std::string_view name) {
   if (name == "2d") return PreintLayout::TwoD;

@@ -33,6 +33,21 @@
 
 namespace volroam {
 
+// Table storage: large blocks are 2 MB aligned and advised as transparent huge pages, because
+// first-touch page faults of a fresh 3D table otherwise cost as much as building it (measured on
+// the 2-core VM: ~30% of a k = 9, n = 256 build). Small blocks use the ordinary heap.
+template <class T>
+struct HugePageAllocator {
+  using value_type = T;
+  HugePageAllocator() = default;
+  template <class U>
+  HugePageAllocator(const HugePageAllocator<U>&) {}  // NOLINT: rebinding
+  T* allocate(std::size_t count);
+  void deallocate(T* p, std::size_t count);
+  bool operator==(const HugePageAllocator&) const { return true; }
+};
+using TableData = std::vector<float, HugePageAllocator<float>>;
+
 enum class PreintLayout { TwoD, Exponential, Uniform };
 
 // reference: every entry by adaptive Simpson to 7 exact decimals (ground truth, slow).
@@ -88,8 +103,8 @@ class PreintTable {
   // below the first slice it blends towards the exact value 0 at h = 0, above the last it clamps.
   glm::vec4 lookup(double s_f, double s_b, double h) const;
 
-  const std::vector<float>& data() const { return data_; }
-  std::vector<float>& data() { return data_; }
+  const TableData& data() const { return data_; }
+  TableData& data() { return data_; }
 
  private:
   glm::vec4 bilinear(int slice, double x_f, double x_b) const;
@@ -98,7 +113,7 @@ class PreintTable {
   double s_min_ = 0.0, s_max_ = 1.0;
   PreintLayout layout_ = PreintLayout::TwoD;
   std::vector<double> h_;
-  std::vector<float> data_;
+  TableData data_;
 };
 
 struct PreintOptions {
