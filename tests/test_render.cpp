@@ -106,7 +106,7 @@ std::unique_ptr<Renderer> RenderTest::makeRenderer(const RenderScene& s, std::ui
                                                    bool preint) {
   RendererOptions o{.width = size, .height = size,
                     .atlas = {.max_bricks = max_bricks, .max_uploads = max_uploads},
-                    .plain_volume = true, .preintegration = preint, .preint_n = 128};
+                    .plain_volume = true, .preintegration = preint, .preint_n = 256};
   auto r = Renderer::create(*ctx_, *s.store, s.tf, o);
   VR_CHECK(r.ok(), "renderer for a test");
   return std::move(r).value();
@@ -214,6 +214,243 @@ TEST_F(RenderTest, TransparentTfGivesACleanBackground) {
                                   : draw(**renderer, session.cut(), frontPose(), constantStep(0.5f));
     for (float v : img.rgba) ASSERT_EQ(v, 0.0f) << (plain ? "plain" : "bricked");
   }
+}
+
+
+// Split-and-collapse run to convergence for a pose (at most 40 frames).
+std::vector<std::uint32_t> convergedCut(const RenderScene& s, std::uint32_t n, const Pose& pose) {
+  CutSession session(*s.store, s.tf, {.max_bricks = n, .max_uploads = n});
+  for (int f = 0; f < 40; ++f) {
+    const CutDelta d = session.step(pose);
+    if (d.entered.empty() && d.left.empty() && f > 0) break;
+  }
+  return session.cut();
+}
+
+bool allFinite(const StereoImage& img) {
+  for (float v : img.rgba)
+    if (!std::isfinite(v)) return false;
+  return true;
+}
+
+// The error against the reference falls as the brick budget N grows (each cut converged for
+// the same pose), down to the finest level's own sampling error.
+TEST_F(RenderTest, ErrorAgainstReferenceFallsAsNGrows) {
+  const RenderScene& s = scene("head:96", "head.json");
+  const Pose pose = frontPose(1.0);
+  auto r = makeRenderer(s, 64, 64, 64);
+  const StereoImage reference = drawPlain(*r, pose, referenceSettings());
+  std::vector<double> errors;
+  for (std::uint32_t n : {1u, 8u, 24u, 64u}) {
+    const auto cut = convergedCut(s, n, pose);
+    EXPECT_LE(cut.size(), n);
+    const StereoImage img = draw(*r, cut, pose, constantStep(0.5f));
+    const ImageDifference d = compareImages(img, reference);
+    printDiff(("N = " + std::to_string(n) + " (" + std::to_string(cut.size()) + " bricks)").c_str(), d);
+    errors.push_back(d.mean);
+  }
+  for (std::size_t i = 1; i < errors.size(); ++i) EXPECT_LE(errors[i], errors[i - 1] + 0.02) << i;
+  EXPECT_LT(errors.back(), 0.5 * errors.front());
+  EXPECT_LT(errors.back(), 0.3);
+}
+
+// Early ray termination at threshold T leaves at most (1 - T) of any channel uncomposited:
+// what follows is attenuated by (1 - alpha) <= 1 - T and premultiplied colour is <= 1.
+TEST_F(RenderTest, EarlyTerminationChangesNoPixelBeyondItsThreshold) {
+  const RenderScene& s = scene("head:64", "head.json");
+  const CutTree tree = treeOf(s);
+  const auto cut = finestCut(s, tree);
+  auto r = makeRenderer(s, 64, static_cast<std::uint32_t>(cut.size()), static_cast<std::uint32_t>(cut.size()));
+  FrameStats full_stats, ert_stats;
+  const StereoImage full = draw(*r, cut, frontPose(1.0), constantStep(0.5f), &full_stats);
+  for (float threshold : {0.9f, 0.99f}) {
+    const StereoImage ert = draw(*r, cut, frontPose(1.0), constantStep(0.5f, threshold), &ert_stats);
+    const double worst = maxChannelDifference(full, ert);
+    std::printf("ERT %.2f: max channel change %.5f, samples %llu of %llu\n", static_cast<double>(threshold), worst,
+                static_cast<unsigned long long>(ert_stats.samples), static_cast<unsigned long long>(full_stats.samples));
+    EXPECT_LE(worst, 1.0 - static_cast<double>(threshold) + 1e-4);
+    EXPECT_LT(ert_stats.samples, full_stats.samples) << "the view must have opaque rays for ERT to matter";
+  }
+}
+
+// Adaptive sampling against constant sampling at the base step, on a mixed-level cut.
+TEST_F(RenderTest, AdaptiveSamplingStaysWithinAStatedDeltaEOfConstant) {
+  const RenderScene& s = scene("head:96", "head.json");
+  const Pose pose = frontPose(1.0);
+  const auto cut = convergedCut(s, 24, pose);
+  auto r = makeRenderer(s, 64, 24, 24);
+  FrameStats constant_stats, stats;
+  const StereoImage constant = draw(*r, cut, pose, constantStep(0.5f), &constant_stats);
+  struct Case {
+    SamplingMode mode;
+    double max_mean_de;
+  };
+  for (const Case& c : {Case{SamplingMode::Lod, 0.3}, Case{SamplingMode::Opacity, 0.3},
+                        Case{SamplingMode::LodOpacity, 0.3}}) {
+    RayCastSettings a = constantStep(0.5f);
+    a.sampling = c.mode;
+    a.h_min = 0.5f;
+    a.h_max = 2.0f;
+    const StereoImage img = draw(*r, cut, pose, a, &stats);
+    const ImageDifference d = compareImages(img, constant);
+    printDiff(samplingModeName(c.mode), d);
+    std::printf("  samples %llu vs constant %llu\n", static_cast<unsigned long long>(stats.samples),
+                static_cast<unsigned long long>(constant_stats.samples));
+    EXPECT_LT(d.mean, c.max_mean_de) << samplingModeName(c.mode);
+    EXPECT_LT(stats.samples, constant_stats.samples) << samplingModeName(c.mode);
+  }
+}
+
+// Where ray casters break: the eye inside the volume, exactly at a brick corner, on a brick face
+// (rays grazing it), and with the near plane cutting into the volume. The bricked finest level
+// must match the plain texture there too: a hole or a clipped corner is a blob of large dE.
+TEST_F(RenderTest, HardEyePositionsHaveNoHoles) {
+  const RenderScene& s = scene("head:64", "head.json");
+  const CutTree tree = treeOf(s);
+  const auto cut = finestCut(s, tree);
+  auto r = makeRenderer(s, 64, static_cast<std::uint32_t>(cut.size()), static_cast<std::uint32_t>(cut.size()));
+  const double voxel = 1.0 / 64.0;  // metres per voxel (longest side 1 m)
+  const double half_ipd = 0.5 * kDefaultIpdMetres;
+  const glm::dquat look_down_z{1.0, 0.0, 0.0, 0.0};
+  const glm::dquat oblique = glm::angleAxis(0.6, glm::normalize(glm::dvec3(1.0, 2.0, 0.5)));
+  struct Case {
+    const char* name;
+    Pose pose;
+  };
+  const glm::dvec3 corner = glm::dvec3(30.0 - 32.0) * voxel;  // finest brick corner (30,30,30)
+  const Case cases[] = {
+      {"inside", {{0.0, 0.05, 0.1}, oblique}},
+      {"brick-corner", {corner + glm::dvec3(half_ipd, 0.0, 0.0), oblique}},
+      {"brick-face", {glm::dvec3(half_ipd + corner.x, 0.0, 0.3), look_down_z}},
+      {"near-plane", {{0.0, 0.0, 0.5 + 0.004}, look_down_z}},
+  };
+  for (const Case& c : cases) {
+    const StereoImage bricked = draw(*r, cut, c.pose, constantStep(0.25f));
+    const StereoImage plain = drawPlain(*r, c.pose, constantStep(0.25f));
+    ASSERT_TRUE(allFinite(bricked)) << c.name;
+    const ImageDifference d = compareImages(bricked, plain);
+    printDiff(c.name, d);
+    EXPECT_GT(meanAlpha(plain), 0.02) << c.name << ": the view should see the volume";
+    EXPECT_LT(d.mean, 0.1) << c.name;
+    EXPECT_LT(d.p95, 0.5) << c.name;
+    EXPECT_LT(d.max, 4.0) << c.name;
+    if (HasFailure()) writeArtefacts(std::string("eye-") + c.name, bricked, plain);
+  }
+}
+
+// Half the volume at the finest level, the other half one level coarser, side by side: the
+// error lies between the two uniform cuts' and no ray loses the volume at the LOD border.
+TEST_F(RenderTest, MixedLevelCutSitsBetweenItsUniformCuts) {
+  const RenderScene& s = scene("head:96", "head.json");
+  const OctreeLayout& layout = s.store->layout();
+  const CutTree tree = treeOf(s);
+  const int fine = layout.finest(), coarse = fine - 1;
+  std::vector<std::uint32_t> mixed;
+  for (std::uint32_t id : levelCut(layout, tree, coarse)) {
+    if (layout.node(id).coord.x == 1) {
+      mixed.push_back(id);
+      continue;
+    }
+    for (std::uint32_t c = layout.node(id).first_child; c < layout.node(id).first_child + layout.node(id).child_count; ++c)
+      if (!tree.transparent(c)) mixed.push_back(c);
+  }
+  const auto fine_cut = levelCut(layout, tree, fine), coarse_cut = levelCut(layout, tree, coarse);
+  auto r = makeRenderer(s, 64, 64, 64);
+  const Pose pose = frontPose(1.0);
+  const StereoImage reference = drawPlain(*r, pose, referenceSettings());
+  const StereoImage img_mixed = draw(*r, mixed, pose, constantStep(0.5f));
+  ASSERT_TRUE(allFinite(img_mixed));
+  const double e_fine = compareImages(draw(*r, fine_cut, pose, constantStep(0.5f)), reference).mean;
+  const double e_coarse = compareImages(draw(*r, coarse_cut, pose, constantStep(0.5f)), reference).mean;
+  const ImageDifference d = compareImages(img_mixed, reference);
+  printDiff("mixed levels vs reference", d);
+  std::printf("  finest %.3f, coarser %.3f\n", e_fine, e_coarse);
+  EXPECT_LT(e_fine, e_coarse);
+  EXPECT_GT(d.mean, e_fine - 0.01);
+  EXPECT_LT(d.mean, e_coarse + 0.01);
+  std::size_t holes = 0;
+  for (std::size_t i = 3; i < reference.rgba.size(); i += 4)
+    if (reference.rgba[i] > 0.2f && img_mixed.rgba[i] < 0.5f * reference.rgba[i]) ++holes;
+  EXPECT_EQ(holes, 0u);
+}
+
+// A moving pose with a small upload allowance: frames in flight two deep, bricks evicted and
+// slots reused every frame. The last frame must equal a fresh renderer's image of the same cut,
+// so no slot was overwritten while it was still mapped.
+TEST_F(RenderTest, AtlasReusesSlotsSafelyUnderAMovingCut) {
+  const RenderScene& s = scene("head:96", "head.json");
+  CutSession session(*s.store, s.tf, {.max_bricks = 24, .max_uploads = 8});
+  auto r = makeRenderer(s, 48, 24, 8);
+  std::uint64_t uploads = 0, last = 0;
+  Pose pose;
+  for (int f = 0; f < 30; ++f) {
+    const double a = 0.25 * f;
+    pose = {{1.0 * std::sin(a), 0.2, 1.0 * std::cos(a)}, glm::angleAxis(a, glm::dvec3(0, 1, 0))};
+    const CutDelta delta = session.step(pose);
+    EXPECT_LE(delta.uploads.size(), 8u);
+    auto frame = r->submit({.cut = session.cut(), .view = stereoView(pose, 1.0), .settings = constantStep(0.5f),
+                            .readback = f == 29});
+    ASSERT_TRUE(frame.ok()) << frame.error().message;
+    last = *frame;
+    if (f > 0) uploads += r->wait(*frame - 1).stats.uploads;
+  }
+  const FrameResult final_frame = r->wait(last);
+  uploads += final_frame.stats.uploads;
+  EXPECT_GT(uploads, 30u) << "the cut should have changed a lot";
+  EXPECT_TRUE(final_frame.stats.timestamps);
+  EXPECT_GT(final_frame.stats.raycast_ms, 0.0);
+  auto fresh = makeRenderer(s, 48, 24, 24);
+  const StereoImage expected = draw(*fresh, session.cut(), pose, constantStep(0.5f));
+  EXPECT_LT(maxChannelDifference(*final_frame.image, expected), 1e-5);  // slots differ: texel rounding
+}
+
+// Pre-integration (3D table from volume/preintegration.h, exponential slices) against the
+// reference: its error falls as the step shrinks, and at the base step it is at least as good as
+// post-classification. (Measured on head:64: it wins at h = 0.5 but not at h >= 1, where the
+// linear-scalar assumption across the thin skull costs more than midpoint sampling; the
+// benchmark reports both.)
+TEST_F(RenderTest, PreintegrationConvergesToTheReference) {
+  const RenderScene& s = scene("head:64", "head.json");
+  const CutTree tree = treeOf(s);
+  const auto cut = finestCut(s, tree);
+  const auto n = static_cast<std::uint32_t>(cut.size());
+  auto r = makeRenderer(s, 64, n, n, /*preint=*/true);
+  const Pose pose = frontPose(1.0);
+  const StereoImage reference = drawPlain(*r, pose, referenceSettings());
+  std::vector<double> pre_errors;
+  double post_error = 0.0;
+  for (float step : {4.0f, 2.0f, 1.0f, 0.5f}) {
+    RayCastSettings post = constantStep(step), pre = constantStep(step);
+    pre.classification = Classification::PreIntegrated;
+    const ImageDifference d_post = compareImages(draw(*r, cut, pose, post), reference);
+    const ImageDifference d_pre = compareImages(draw(*r, cut, pose, pre), reference);
+    std::printf("step %.1f: ", static_cast<double>(step));
+    printDiff("post-classified", d_post);
+    std::printf("step %.1f: ", static_cast<double>(step));
+    printDiff("pre-integrated", d_pre);
+    pre_errors.push_back(d_pre.mean);
+    post_error = d_post.mean;
+  }
+  for (std::size_t i = 1; i < pre_errors.size(); ++i) EXPECT_LT(pre_errors[i], pre_errors[i - 1]);
+  EXPECT_LT(pre_errors.back(), 0.06);
+  EXPECT_LE(pre_errors.back(), post_error);
+}
+
+TEST(ImageMetric, KnownDifferences) {
+  StereoImage black{.width = 2, .height = 1, .rgba = std::vector<float>(16, 0.0f)};
+  StereoImage white = black;
+  for (std::size_t i = 0; i < white.rgba.size(); ++i) white.rgba[i] = 1.0f;
+  const ImageDifference same = compareImages(black, black);
+  EXPECT_EQ(same.max, 0.0);
+  const ImageDifference d = compareImages(black, white);
+  EXPECT_NEAR(d.mean, 100.0, 1e-4);  // L* 0 against L* 100, u* = v* = 0 at the white point
+  EXPECT_NEAR(d.p95, 100.0, 1e-4);
+  StereoImage one = black;
+  one.rgba[0] = one.rgba[1] = one.rgba[2] = 1.0f;  // one pixel of four is white
+  const ImageDifference d1 = compareImages(black, one);
+  EXPECT_NEAR(d1.mean, 25.0, 1e-4);
+  EXPECT_NEAR(d1.max, 100.0, 1e-4);
+  EXPECT_NEAR(d1.p95, 100.0, 1e-4);
 }
 
 }  // namespace
