@@ -183,8 +183,9 @@ std::string errorText(const Result& r, const Row& row) {
 
 void printBlock(const std::vector<Row>& rows, const std::string& tf, const std::string& layout, int k) {
   const bool uni = layout == "uniform";
-  std::printf("\nTF %s, %s table, k = %d (%s entries), seconds\n", tf.c_str(), layout.c_str(), k,
-              uni ? "2k n^2" : "k n^2");
+  if (layout == "2d") std::printf("\nTF %s, one 2d table (h = 1), seconds\n", tf.c_str());
+  else std::printf("\nTF %s, %s table, k = %d (%s entries), seconds\n", tf.c_str(), layout.c_str(), k,
+                   uni ? "2k n^2" : "k n^2");
   std::printf("%6s %10s %10s %7s %10s %10s %9s | max/mean abs error vs reference: %-12s %-17s %-17s %-17s %s\n",
               "n", "Naive", "Reuse", "%Impr", "Fast 1t", "Fast 2t", "x naive", "naive", "reuse",
               "fast-1t", "fast-2t", "(reference)");
@@ -258,7 +259,8 @@ int runBench(const BenchOptions& o) {
   if (o.quick) {
     configs = {{"high-frequency", &hf, PreintLayout::Exponential, 7, {32, 64}, 64},
                {"almost-linear", &lin, PreintLayout::Exponential, 9, {32, 64}, 64},
-               {"almost-linear", &lin, PreintLayout::Uniform, 3, {32}, 64}};
+               {"almost-linear", &lin, PreintLayout::Uniform, 3, {32}, 64},
+               {"almost-linear", &lin, PreintLayout::TwoD, 1, {256}, 256}};
     full_ref_max_n = 32;
     samples = 100;
   } else {
@@ -267,6 +269,8 @@ int runBench(const BenchOptions& o) {
       configs.push_back({name, tf, PreintLayout::Exponential, 7, big, 2048});
       configs.push_back({name, tf, PreintLayout::Exponential, 9, big, 1024});
       configs.push_back({name, tf, PreintLayout::Uniform, 7, mid, 512});
+      // The paper's TF-editing case: one 256 x 256 table at constant step.
+      configs.push_back({name, tf, PreintLayout::TwoD, 1, {256}, 256});
     }
   }
   std::printf("bench preint: machine %s\ncommand: %s\n", machineDescription().c_str(), commandLine().c_str());

@@ -288,3 +288,30 @@ TEST(PreintSpecs, BadInputIsAnError) {
 
 }  // namespace
 }  // namespace volroam
+
+namespace volroam {
+namespace {
+
+TEST(PreintCli, BuildsChecksAndRejectsBadInput) {
+  test::ScratchDir dir("preint-cli");
+  test::writeFile(dir / "tf.json", R"({"colour_space": "linear", "points": [
+      {"value": 0, "rgba": [0.1, 0.2, 0.9, 0.0]}, {"value": 100, "rgba": [1.0, 0.5, 0.1, 0.3]}]})");
+  const std::string tf = (dir / "tf.json").string(), out = (dir / "t.preint").string();
+  auto r = test::runVolroam("preint --tf " + tf + " --n 24 --layout exponential --k 4 --method fast --out " +
+                            out + " --check");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("max abs error"), std::string::npos) << r.output;
+  auto t = readPreintTable(out);
+  ASSERT_TRUE(t.ok()) << t.error().message;
+  EXPECT_EQ(t->slices(), 4);
+  EXPECT_DOUBLE_EQ(t->sMax(), 100.0);
+  r = test::runVolroam("preint --tf " + tf + " --n 8 --method lum --out " + out);
+  EXPECT_NE(r.exit_code, 0);
+  EXPECT_NE(r.output.find("unknown pre-integration method"), std::string::npos) << r.output;
+  r = test::runVolroam("preint --tf " + tf + " --n 8 --range 5 --out " + out);
+  EXPECT_NE(r.exit_code, 0);
+  EXPECT_NE(r.output.find("--range"), std::string::npos) << r.output;
+}
+
+}  // namespace
+}  // namespace volroam
