@@ -446,7 +446,7 @@ int runBench(const BenchOptions& o) {
   // Table 3 on the phantoms (real D(b) from the brick stores' histograms and the scenes' TFs).
   const std::uint32_t size = o.quick ? 128 : 512;
   const CutBudgets t3 = o.quick ? CutBudgets{128, 8} : CutBudgets{1024, 32};
-  const int pi_frames = o.quick ? 4 : 30, tf_frames = o.quick ? 3 : 16, warm = o.quick ? 30 : 60;
+  const int pi_frames = o.quick ? 4 : 50, tf_frames = o.quick ? 3 : 25, warm = o.quick ? 30 : 60;
   std::vector<Scenario> scenarios;
   std::vector<Phantom> phantoms;
   for (const char* name : {"angio", "head"}) {

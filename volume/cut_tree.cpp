@@ -16,29 +16,25 @@ CutTree CutTree::fromLayout(const OctreeLayout& layout, std::vector<double> dist
   const std::size_t k = layout.nodeCount();
   VR_CHECK(distortion.size() == k && transparent.size() == k, "CutTree: per-node arrays of wrong size");
   CutTree t;
+  t.hot_.resize(k);
   t.parent_.resize(k);
-  t.first_child_.resize(k);
-  t.child_count_.resize(k);
   t.voxels_.resize(k);
-  t.box_lo_.resize(k);
-  t.box_hi_.resize(k);
-  t.diag_.resize(k);
+  t.has_boxes_ = true;
   for (std::size_t b = 0; b < k; ++b) {
     const OctreeNode& n = layout.node(static_cast<std::uint32_t>(b));
+    Hot& h = t.hot_[b];
     t.parent_[b] = n.parent;
-    t.first_child_[b] = n.first_child;
-    t.child_count_[b] = n.child_count;
+    h.first_child = n.first_child;
+    h.child_count = n.child_count;
     t.voxels_[b] = n.voxels();
-    t.box_lo_[b] = glm::vec3(n.voxel_lo);
-    t.box_hi_[b] = glm::vec3(n.voxel_hi);
-    const glm::vec3 e = t.box_hi_[b] - t.box_lo_[b];
-    t.diag_[b] = std::sqrt(e.x * e.x + e.y * e.y + e.z * e.z);
+    h.lo = glm::vec3(n.voxel_lo);
+    h.hi = glm::vec3(n.voxel_hi);
+    const glm::vec3 e = h.hi - h.lo;
+    h.diag = std::sqrt(e.x * e.x + e.y * e.y + e.z * e.z);
+    h.distortion = distortion[b];
   }
   t.total_voxels_ = layout.voxelCount();
-  t.resident_.assign(k, 0);
-  t.distortion_ = std::move(distortion);
-  t.transparent_ = std::move(transparent);
-  t.finishTopology();
+  t.finishTopology(transparent);
   return t;
 }
 
@@ -50,68 +46,79 @@ CutTree CutTree::fromParents(const std::vector<std::uint32_t>& parent, std::vect
            "CutTree: per-node arrays of wrong size");
   CutTree t;
   t.parent_ = parent;
-  t.first_child_.assign(k, kNoNode);
-  t.child_count_.assign(k, 0);
+  t.hot_.resize(k);
   for (std::uint32_t b = 1; b < k; ++b) {
     const std::uint32_t p = parent[b];
     VR_CHECK(p < b, "CutTree: parents must precede their children");
-    if (t.child_count_[p] == 0) t.first_child_[p] = b;
-    VR_CHECK(t.first_child_[p] + t.child_count_[p] == b, "CutTree: children must be contiguous");
-    ++t.child_count_[p];
+    Hot& h = t.hot_[p];
+    if (h.child_count == 0) h.first_child = b;
+    VR_CHECK(h.first_child + h.child_count == b, "CutTree: children must be contiguous");
+    VR_CHECK(h.child_count < 0xffff, "CutTree: more than 65535 children");
+    ++h.child_count;
   }
   t.voxels_ = std::move(voxels);
   t.total_voxels_ = 0;
-  for (std::uint32_t b = 0; b < k; ++b)
-    if (t.child_count_[b] == 0) t.total_voxels_ += t.voxels_[b];
-  t.distortion_ = std::move(error);
-  t.resident_ = std::move(resident);
-  t.transparent_.assign(k, 0);
-  t.finishTopology();
+  for (std::uint32_t b = 0; b < k; ++b) {
+    if (t.hot_[b].child_count == 0) t.total_voxels_ += t.voxels_[b];
+    t.hot_[b].distortion = error[b];
+    t.hot_[b].resident = resident[b];
+  }
+  t.finishTopology(std::vector<std::uint8_t>(k, 0));
   return t;
 }
 
-void CutTree::finishTopology() {
-  visible_children_.assign(size(), 0);
+void CutTree::finishTopology(const std::vector<std::uint8_t>& transparent) {
   visible_leaves_.assign(size(), 0);
+  for (std::uint32_t b = 0; b < size(); ++b) hot_[b].transparent = transparent[b] ? 1 : 0;
   normaliseTransparency();
+}
+
+std::vector<double> CutTree::distortions() const {
+  std::vector<double> d(size());
+  for (std::uint32_t b = 0; b < size(); ++b) d[b] = hot_[b].distortion;
+  return d;
 }
 
 void CutTree::setDistortionAndTransparency(std::vector<double> distortion,
                                            std::vector<std::uint8_t> transparent) {
   VR_CHECK(distortion.size() == size() && transparent.size() == size(),
            "CutTree: per-node arrays of wrong size");
-  distortion_ = std::move(distortion);
-  transparent_ = std::move(transparent);
+  for (std::uint32_t b = 0; b < size(); ++b) {
+    hot_[b].distortion = distortion[b];
+    hot_[b].transparent = transparent[b] ? 1 : 0;
+  }
   normaliseTransparency();
 }
 
 void CutTree::normaliseTransparency() {
   const std::uint32_t k = size();
   for (std::uint32_t b = 1; b < k; ++b)
-    if (transparent_[parent_[b]]) transparent_[b] = 1;
+    if (hot_[parent_[b]].transparent) hot_[b].transparent = 1;
   for (std::uint32_t b = k; b-- > 0;) {
+    Hot& h = hot_[b];
     std::uint32_t visible = 0;
     std::uint64_t leaves = 0;
-    for (std::uint32_t i = 0; i < child_count_[b]; ++i) {
-      const std::uint32_t c = first_child_[b] + i;
-      if (!transparent_[c]) {
+    for (std::uint32_t i = 0; i < h.child_count; ++i) {
+      const std::uint32_t c = h.first_child + i;
+      if (!hot_[c].transparent) {
         ++visible;
         leaves += visible_leaves_[c];
       }
     }
-    if (child_count_[b] > 0 && visible == 0) transparent_[b] = 1;
-    if (child_count_[b] == 0 && !transparent_[b]) leaves = 1;
-    visible_children_[b] = transparent_[b] ? 0 : visible;
-    visible_leaves_[b] = transparent_[b] ? 0 : leaves;
+    if (h.child_count > 0 && visible == 0) h.transparent = 1;
+    if (h.child_count == 0 && !h.transparent) leaves = 1;
+    h.visible_children = h.transparent ? 0 : visible;
+    visible_leaves_[b] = h.transparent ? 0 : leaves;
   }
 }
 
 double CutTree::importance(std::uint32_t b, const Importance& imp) const {
-  if (!hasBoxes()) return 1.0;
-  const glm::dvec3 lo(box_lo_[b]), hi(box_hi_[b]);
+  if (!has_boxes_) return 1.0;
+  const Hot& h = hot_[b];
+  const glm::dvec3 lo(h.lo), hi(h.hi);
   const glm::dvec3 d = glm::max(glm::max(lo - imp.pi, glm::dvec3(0.0)), imp.pi - hi);
   const double dist = std::sqrt(d.x * d.x + d.y * d.y + d.z * d.z);
-  const double diag = static_cast<double>(diag_[b]);
+  const double diag = static_cast<double>(h.diag);
   const double i = diag / (diag + dist);
   return imp.exponent == 1.0 ? i : std::pow(i, imp.exponent);
 }

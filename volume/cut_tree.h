@@ -34,55 +34,66 @@ class CutTree {
   static CutTree fromParents(const std::vector<std::uint32_t>& parent, std::vector<double> error,
                              std::vector<std::uint64_t> voxels, std::vector<std::uint8_t> resident);
 
-  std::uint32_t size() const { return static_cast<std::uint32_t>(parent_.size()); }
+  std::uint32_t size() const { return static_cast<std::uint32_t>(hot_.size()); }
   std::uint32_t root() const { return 0; }
   std::uint32_t parent(std::uint32_t b) const { return parent_[b]; }
-  std::uint32_t firstChild(std::uint32_t b) const { return first_child_[b]; }
-  std::uint32_t childCount(std::uint32_t b) const { return child_count_[b]; }
-  bool isLeaf(std::uint32_t b) const { return child_count_[b] == 0; }
+  std::uint32_t firstChild(std::uint32_t b) const { return hot_[b].first_child; }
+  std::uint32_t childCount(std::uint32_t b) const { return hot_[b].child_count; }
+  bool isLeaf(std::uint32_t b) const { return hot_[b].child_count == 0; }
   std::uint64_t voxels(std::uint32_t b) const { return voxels_[b]; }
   std::uint64_t totalVoxels() const { return total_voxels_; }
   void setTotalVoxels(std::uint64_t n) { total_voxels_ = n; }
 
   // Transparency after normalisation: a node is transparent when flagged, when an ancestor is,
   // or when all its children are (it then covers no visible leaf).
-  bool transparent(std::uint32_t b) const { return transparent_[b] != 0; }
+  bool transparent(std::uint32_t b) const { return hot_[b].transparent != 0; }
   // m(b): non-transparent children.
-  std::uint32_t visibleChildren(std::uint32_t b) const { return visible_children_[b]; }
+  std::uint32_t visibleChildren(std::uint32_t b) const { return hot_[b].visible_children; }
   // Non-transparent leaves below (or equal to) b: the cover the invariant counts.
   std::uint64_t visibleLeaves(std::uint32_t b) const { return visible_leaves_[b]; }
   // A node the split loop may split: visible, with at least one visible child.
-  bool splittable(std::uint32_t b) const { return !transparent(b) && visible_children_[b] > 0; }
+  bool splittable(std::uint32_t b) const { return !transparent(b) && hot_[b].visible_children > 0; }
 
-  double distortion(std::uint32_t b) const { return distortion_[b]; }
-  const std::vector<double>& distortions() const { return distortion_; }
+  double distortion(std::uint32_t b) const { return hot_[b].distortion; }
+  std::vector<double> distortions() const;
   // A TF change: new D for every node and new transparency flags (O(K), outside the frame).
   void setDistortionAndTransparency(std::vector<double> distortion,
                                     std::vector<std::uint8_t> transparent);
 
-  bool resident(std::uint32_t b) const { return resident_[b] != 0; }
-  void setResident(std::uint32_t b, bool r) { resident_[b] = r ? 1 : 0; }
+  bool resident(std::uint32_t b) const { return hot_[b].resident != 0; }
+  void setResident(std::uint32_t b, bool r) { hot_[b].resident = r ? 1 : 0; }
 
-  bool hasBoxes() const { return !box_lo_.empty(); }
+  bool hasBoxes() const { return has_boxes_; }
   // I(b) = (diag / (diag + dist(PI, box)))^exponent; 1 without boxes.
   double importance(std::uint32_t b, const Importance& imp) const;
   // E(b) = I(b) * D(b).
   double error(std::uint32_t b, const Importance& imp) const {
-    return hasBoxes() ? importance(b, imp) * distortion_[b] : distortion_[b];
+    return has_boxes_ ? importance(b, imp) * hot_[b].distortion : hot_[b].distortion;
   }
-  glm::dvec3 boxLo(std::uint32_t b) const { return glm::dvec3(box_lo_[b]); }
-  glm::dvec3 boxHi(std::uint32_t b) const { return glm::dvec3(box_hi_[b]); }
+  glm::dvec3 boxLo(std::uint32_t b) const { return glm::dvec3(hot_[b].lo); }
+  glm::dvec3 boxHi(std::uint32_t b) const { return glm::dvec3(hot_[b].hi); }
 
  private:
-  void finishTopology();
+  void finishTopology(const std::vector<std::uint8_t>& transparent);
   void normaliseTransparency();
 
-  std::vector<std::uint32_t> parent_, first_child_, child_count_, visible_children_;
+  // What one frame reads per node, in one 48-byte record: a split or refresh touches one or two
+  // cache lines per node, however large the tree (flat per-frame cost in the dataset size).
+  struct Hot {
+    glm::vec3 lo{0.0f}, hi{0.0f};
+    float diag = 0.0f;
+    std::uint32_t visible_children = 0;
+    double distortion = 0.0;
+    std::uint32_t first_child = kNoNode;
+    std::uint16_t child_count = 0;
+    std::uint8_t transparent = 0, resident = 0;
+  };
+  static_assert(sizeof(Hot) == 48);
+
+  std::vector<Hot> hot_;
+  std::vector<std::uint32_t> parent_;
   std::vector<std::uint64_t> voxels_, visible_leaves_;
-  std::vector<double> distortion_;
-  std::vector<std::uint8_t> transparent_, resident_;
-  std::vector<glm::vec3> box_lo_, box_hi_;
-  std::vector<float> diag_;
+  bool has_boxes_ = false;
   std::uint64_t total_voxels_ = 0;
 };
 

@@ -62,20 +62,13 @@ Status CutUpdater::setCut(std::span<const std::uint32_t> cut) {
   VR_TRY_STATUS(checkCut(tree_, cut, std::uint64_t(-1), std::uint64_t(-1)));
   const std::uint32_t k = tree_.size();
   cut_.clear();
-  cut_pos_.assign(k, kNoNode);
-  children_in_cut_.assign(k, 0);
-  err_.assign(k, 0.0);
+  st_.assign(k, NodeState{});
   split_.resize(k);
   collapse_.resize(k);
-  exact_.assign(k, 0);
   dl_.clear();
-  dl_pos_.assign(k, kNoNode);
-  touched_.assign(k, 0);
-  was_in_cut_.assign(k, 0);
-  mark_.assign(k, 0);
   touched_list_.clear();
   for (std::uint32_t b : cut) addToCut(b);
-  for (std::uint32_t t : touched_list_) touched_[t] = 0;
+  for (std::uint32_t t : touched_list_) st_[t].touched = 0;
   touched_list_.clear();
   rebuildHeaps();
   refreshErrors();
@@ -85,9 +78,9 @@ Status CutUpdater::setCut(std::span<const std::uint32_t> cut) {
 // ---- bookkeeping -------------------------------------------------------------------------
 
 void CutUpdater::touch(std::uint32_t b) {
-  if (touched_[b]) return;
-  touched_[b] = 1;
-  was_in_cut_[b] = inCut(b) ? 1 : 0;
+  if (st_[b].touched) return;
+  st_[b].touched = 1;
+  st_[b].was_in_cut = inCut(b) ? 1 : 0;
   touched_list_.push_back(b);
 }
 
@@ -114,19 +107,19 @@ double CutUpdater::cutChildErrorSum(std::uint32_t p) const {
   double sum = 0.0;
   const std::uint32_t first = tree_.firstChild(p);
   for (std::uint32_t i = 0; i < tree_.childCount(p); ++i)
-    if (inCut(first + i)) sum += err_[first + i];
+    if (inCut(first + i)) sum += st_[first + i].err;
   return sum;
 }
 
 double CutUpdater::splitPriority(std::uint32_t b) const {
-  const double e = inCut(b) ? err_[b] : tree_.error(b, imp_);
+  const double e = inCut(b) ? st_[b].err : tree_.error(b, imp_);
   if (opt_.priority == CutPriority::Naive) return e;
   return perBrick(e - childErrorSum(b), tree_.visibleChildren(b), true);
 }
 
 double CutUpdater::splitBound(std::uint32_t b) const {
   // E(c) >= 0, so E(b) per brick bounds the exact reduction per brick from above.
-  return perBrick(err_[b], tree_.visibleChildren(b), true);
+  return perBrick(st_[b].err, tree_.visibleChildren(b), true);
 }
 
 double CutUpdater::collapsePriority(std::uint32_t p) const {
@@ -139,12 +132,12 @@ int CutUpdater::uploadChange(std::uint32_t p) const {
   int change = tree_.resident(p) ? 0 : 1;
   const std::uint32_t first = tree_.firstChild(p);
   for (std::uint32_t i = 0; i < tree_.childCount(p); ++i)
-    if (dl_pos_[first + i] != kNoNode) --change;
+    if (st_[first + i].dl_pos != kNoNode) --change;
   return change;
 }
 
 std::uint32_t CutUpdater::splitUploads(std::uint32_t b) const {
-  std::uint32_t n = static_cast<std::uint32_t>(dl_.size()) - (dl_pos_[b] != kNoNode ? 1 : 0);
+  std::uint32_t n = static_cast<std::uint32_t>(dl_.size()) - (st_[b].dl_pos != kNoNode ? 1 : 0);
   const std::uint32_t first = tree_.firstChild(b);
   for (std::uint32_t i = 0; i < tree_.childCount(b); ++i)
     if (!tree_.transparent(first + i) && !tree_.resident(first + i)) ++n;
@@ -153,50 +146,50 @@ std::uint32_t CutUpdater::splitUploads(std::uint32_t b) const {
 
 void CutUpdater::updateCollapsible(std::uint32_t p) {
   const bool should = !inCut(p) && tree_.visibleChildren(p) > 0 &&
-                      children_in_cut_[p] == tree_.visibleChildren(p);
+                      st_[p].children_in_cut == tree_.visibleChildren(p);
   if (should && !collapse_.contains(p)) collapse_.push(p, collapsePriority(p));
   else if (!should && collapse_.contains(p)) collapse_.remove(p);
 }
 
 void CutUpdater::addToCut(std::uint32_t b) {
   touch(b);
-  cut_pos_[b] = static_cast<std::uint32_t>(cut_.size());
+  st_[b].cut_pos = static_cast<std::uint32_t>(cut_.size());
   cut_.push_back(b);
-  err_[b] = tree_.error(b, imp_);
+  st_[b].err = tree_.error(b, imp_);
   if (tree_.splittable(b)) {
     const bool naive = opt_.priority == CutPriority::Naive;
-    exact_[b] = naive ? 1 : 0;
-    split_.push(b, naive ? err_[b] : splitBound(b));
+    st_[b].exact = naive ? 1 : 0;
+    split_.push(b, naive ? st_[b].err : splitBound(b));
   }
   if (!tree_.resident(b)) {
-    dl_pos_[b] = static_cast<std::uint32_t>(dl_.size());
+    st_[b].dl_pos = static_cast<std::uint32_t>(dl_.size());
     dl_.push_back(b);
   }
   const std::uint32_t p = tree_.parent(b);
   if (p != kNoNode) {
-    ++children_in_cut_[p];
+    ++st_[p].children_in_cut;
     updateCollapsible(p);
   }
 }
 
 void CutUpdater::removeFromCut(std::uint32_t b) {
   touch(b);
-  const std::uint32_t i = cut_pos_[b];
+  const std::uint32_t i = st_[b].cut_pos;
   cut_[i] = cut_.back();
-  cut_pos_[cut_[i]] = i;
+  st_[cut_[i]].cut_pos = i;
   cut_.pop_back();
-  cut_pos_[b] = kNoNode;
+  st_[b].cut_pos = kNoNode;
   if (split_.contains(b)) split_.remove(b);
-  if (dl_pos_[b] != kNoNode) {
-    const std::uint32_t j = dl_pos_[b];
+  if (st_[b].dl_pos != kNoNode) {
+    const std::uint32_t j = st_[b].dl_pos;
     dl_[j] = dl_.back();
-    dl_pos_[dl_[j]] = j;
+    st_[dl_[j]].dl_pos = j;
     dl_.pop_back();
-    dl_pos_[b] = kNoNode;
+    st_[b].dl_pos = kNoNode;
   }
   const std::uint32_t p = tree_.parent(b);
   if (p != kNoNode) {
-    --children_in_cut_[p];
+    --st_[p].children_in_cut;
     updateCollapsible(p);
   }
 }
@@ -224,11 +217,11 @@ void CutUpdater::collapse(std::uint32_t p) {
 // ---- the frame ---------------------------------------------------------------------------
 
 void CutUpdater::refreshErrors() {
-  for (std::uint32_t b : cut_) err_[b] = tree_.error(b, imp_);
+  for (std::uint32_t b : cut_) st_[b].err = tree_.error(b, imp_);
   const bool naive = opt_.priority == CutPriority::Naive;
   split_.rekeyAll([&](std::uint32_t b) {
-    exact_[b] = naive ? 1 : 0;
-    return naive ? err_[b] : splitBound(b);
+    st_[b].exact = naive ? 1 : 0;
+    return naive ? st_[b].err : splitBound(b);
   });
   collapse_.rekeyAll([&](std::uint32_t p) { return collapsePriority(p); });
 }
@@ -245,14 +238,14 @@ void CutUpdater::rebuildHeaps() {
 
 void CutUpdater::beginFrame() {
   stats_ = CutFrameStats{};
-  for (std::uint32_t t : touched_list_) touched_[t] = 0;
+  for (std::uint32_t t : touched_list_) st_[t].touched = 0;
   touched_list_.clear();
 }
 
-static double sumErrors(const std::vector<std::uint32_t>& cut, const std::vector<double>& err,
+static double sumErrors(const std::vector<std::uint32_t>& cut, const std::vector<CutUpdater::NodeState>& st,
                         std::uint64_t total) {
   double s = 0.0;
-  for (std::uint32_t b : cut) s += err[b];
+  for (std::uint32_t b : cut) s += st[b].err;
   return total > 0 ? s / static_cast<double>(total) : s;
 }
 
@@ -260,7 +253,7 @@ CutDelta CutUpdater::update(const Importance& imp, const CutBudgets& budgets) {
   beginFrame();
   imp_ = imp;
   refreshErrors();
-  stats_.input_error = sumErrors(cut_, err_, tree_.totalVoxels());
+  stats_.input_error = sumErrors(cut_, st_, tree_.totalVoxels());
   restoreBudgets(budgets);
   splitAndCollapse(budgets);
   return finishFrame(budgets);
@@ -272,7 +265,7 @@ CutDelta CutUpdater::updateAfterTfChange(const Importance& imp, const CutBudgets
   recoverVisible();
   rebuildHeaps();
   refreshErrors();
-  stats_.input_error = sumErrors(cut_, err_, tree_.totalVoxels());
+  stats_.input_error = sumErrors(cut_, st_, tree_.totalVoxels());
   restoreBudgets(budgets);
   splitAndCollapse(budgets);
   return finishFrame(budgets);
@@ -286,8 +279,8 @@ void CutUpdater::recoverVisible() {
     if (tree_.transparent(b)) removeFromCut(b);
   std::vector<std::uint32_t> above;
   for (std::uint32_t b : cut_)
-    for (std::uint32_t a = tree_.parent(b); a != kNoNode && !mark_[a]; a = tree_.parent(a)) {
-      mark_[a] = 1;
+    for (std::uint32_t a = tree_.parent(b); a != kNoNode && !st_[a].mark; a = tree_.parent(a)) {
+      st_[a].mark = 1;
       above.push_back(a);
     }
   std::sort(above.begin(), above.end());  // breadth-first ids: top-down
@@ -295,11 +288,11 @@ void CutUpdater::recoverVisible() {
     const std::uint32_t first = tree_.firstChild(a);
     for (std::uint32_t i = 0; i < tree_.childCount(a); ++i) {
       const std::uint32_t c = first + i;
-      if (!tree_.transparent(c) && !mark_[c] && !inCut(c)) addToCut(c);
+      if (!tree_.transparent(c) && !st_[c].mark && !inCut(c)) addToCut(c);
     }
   }
   if (cut_.empty() && tree_.size() > 0 && !tree_.transparent(tree_.root())) addToCut(tree_.root());
-  for (std::uint32_t a : above) mark_[a] = 0;
+  for (std::uint32_t a : above) st_[a].mark = 0;
 }
 
 // Bring the cut back under N and M (after a TF change, a budget change or a start cut over
@@ -356,8 +349,8 @@ void CutUpdater::restoreBudgets(const CutBudgets& budgets) {
 std::uint32_t CutUpdater::splitTop() {
   while (!split_.empty()) {
     const std::uint32_t b = split_.top();
-    if (exact_[b]) return b;
-    exact_[b] = 1;
+    if (st_[b].exact) return b;
+    st_[b].exact = 1;
     split_.update(b, splitPriority(b));
   }
   return kNoNode;
@@ -405,7 +398,7 @@ bool CutUpdater::exchange(std::uint32_t b, std::uint32_t uploads_after_split,
     plan.push_back(p);
   }
   if (ok && opt_.exchange_check) {
-    const double gain = err_[b] - childErrorSum(b);
+    const double gain = st_[b].err - childErrorSum(b);
     if (!(cost < gain * keep)) {
       stats_.stop = StopRule::CollapseCost;
       ok = false;
@@ -432,7 +425,7 @@ void CutUpdater::splitAndCollapse(const CutBudgets& budgets) {
   const std::size_t max_bricks = std::max<std::uint32_t>(budgets.max_bricks, 1);
   const std::uint64_t cap = std::uint64_t(opt_.operation_cap_factor) *
                             (std::uint64_t(budgets.max_bricks) + budgets.max_uploads + 16);
-  const std::uint32_t skip_limit = 2 * budgets.max_uploads + 16;
+  const std::uint32_t skip_limit = 8 * budgets.max_uploads + 64;
   std::uint32_t skips = 0;
   aside_.clear();
   while (true) {
@@ -473,17 +466,17 @@ CutDelta CutUpdater::finishFrame(const CutBudgets& budgets) {
       VR_CHECK(false, "the cut invariant is broken after a frame");
     }
   }
-  stats_.output_error = sumErrors(cut_, err_, tree_.totalVoxels());
+  stats_.output_error = sumErrors(cut_, st_, tree_.totalVoxels());
   CutDelta delta;
   for (std::uint32_t t : touched_list_) {
     const bool now = inCut(t);
-    if (now && !was_in_cut_[t]) delta.entered.push_back(t);
-    if (!now && was_in_cut_[t]) delta.left.push_back(t);
+    if (now && !st_[t].was_in_cut) delta.entered.push_back(t);
+    if (!now && st_[t].was_in_cut) delta.left.push_back(t);
   }
   delta.uploads = dl_;
   for (std::uint32_t u : dl_) {
     tree_.setResident(u, true);
-    dl_pos_[u] = kNoNode;
+    st_[u].dl_pos = kNoNode;
   }
   dl_.clear();
   for (std::uint32_t l : delta.left) tree_.setResident(l, false);
@@ -498,7 +491,7 @@ Status CutUpdater::checkInvariant(const CutBudgets& budgets) const {
   for (std::uint32_t b : cut_) {
     if (!tree_.resident(b)) {
       ++non_resident;
-      if (dl_pos_[b] == kNoNode) return makeError("node " + std::to_string(b) + " needs an upload but is not in DL");
+      if (st_[b].dl_pos == kNoNode) return makeError("node " + std::to_string(b) + " needs an upload but is not in DL");
     }
     if (tree_.splittable(b)) {
       ++splittable;
@@ -512,7 +505,7 @@ Status CutUpdater::checkInvariant(const CutBudgets& budgets) const {
   for (std::uint32_t p : parents) {
     std::uint32_t actual = 0;
     for (std::uint32_t i = 0; i < tree_.childCount(p); ++i) actual += inCut(tree_.firstChild(p) + i) ? 1 : 0;
-    if (actual != children_in_cut_[p]) return makeError("children count of node " + std::to_string(p) + " is stale");
+    if (actual != st_[p].children_in_cut) return makeError("children count of node " + std::to_string(p) + " is stale");
     const bool should = actual == tree_.visibleChildren(p);
     if (should != collapse_.contains(p))
       return makeError("node " + std::to_string(p) + (should ? " belongs in C but is not there" : " is in C but not collapsible"));

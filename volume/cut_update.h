@@ -41,7 +41,7 @@ struct CutUpdateOptions {
   bool exchange_check = true;
   // Rules (2) and (3) end the frame as section 4 states them (false). With `skip_unaffordable`
   // a split that does not fit this frame's M (or whose exchange is refused) is set aside for the
-  // frame and the loop goes on with the next node of S, at most 2M + 16 times per frame, so a
+  // frame and the loop goes on with the next node of S, at most 8M + 64 times per frame, so a
   // cheaper split can still use the uploads left (our variant, measured against the literal one).
   bool skip_unaffordable = false;
   // Safety cap on operations per frame (splits + collapses), as a multiple of N + M + 16. Only
@@ -105,7 +105,7 @@ class CutUpdater {
   const CutFrameStats& lastStats() const { return stats_; }
   const CutTree& tree() const { return tree_; }
   std::size_t collapsibleCount() const { return collapse_.size(); }
-  bool inCut(std::uint32_t b) const { return cut_pos_[b] != kNoNode; }
+  bool inCut(std::uint32_t b) const { return st_[b].cut_pos != kNoNode; }
   bool collapsible(std::uint32_t b) const { return collapse_.contains(b); }
 
   // The cut invariant and the updater's own bookkeeping (heaps, C, DL) against the tree.
@@ -120,6 +120,16 @@ class CutUpdater {
   double splitPriority(std::uint32_t b) const;
   double collapsePriority(std::uint32_t p) const;
   std::uint32_t downloadListSize() const { return static_cast<std::uint32_t>(dl_.size()); }
+
+ public:
+  struct NodeState {
+    double err = 0.0;                    // E(b) this frame, valid for nodes of S
+    std::uint32_t cut_pos = kNoNode;     // index in cut_, kNoNode when not in S
+    std::uint32_t dl_pos = kNoNode;      // index in dl_
+    std::uint32_t children_in_cut = 0;
+    std::uint8_t exact = 0;              // split_ key is exact (else an upper bound, refined lazily)
+    std::uint8_t touched = 0, was_in_cut = 0, mark = 0;
+  };
 
  private:
   void beginFrame();
@@ -147,14 +157,11 @@ class CutUpdater {
   CutTree& tree_;
   CutUpdateOptions opt_;
   Importance imp_;
-  std::vector<std::uint32_t> cut_, cut_pos_;
-  std::vector<std::uint32_t> children_in_cut_;
-  std::vector<double> err_;  // E(b) this frame, valid for nodes of S
+  std::vector<std::uint32_t> cut_;
+  std::vector<NodeState> st_;     // per node, one record (allocated once, touched only when used)
   IndexedHeap<true> split_;       // splittable nodes of S, by split priority
   IndexedHeap<false> collapse_;   // C, by collapse priority
-  std::vector<std::uint8_t> exact_;  // split_ key is exact (else an upper bound, refined lazily)
-  std::vector<std::uint32_t> dl_, dl_pos_;
-  std::vector<std::uint8_t> touched_, was_in_cut_, mark_;
+  std::vector<std::uint32_t> dl_;
   std::vector<std::uint32_t> touched_list_;
   std::vector<IndexedHeap<true>::Entry> aside_;  // splits set aside this frame
   CutFrameStats stats_;
