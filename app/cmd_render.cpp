@@ -1,0 +1,171 @@
+// `volroam render`: one stereo frame of a brick store (or of a volume, preprocessed into a cached
+// store first) with the cut converged for the pose by split-and-collapse under N and M, eyes side
+// by side in a PNG; with --compare-reference, the CIELUV dE against the reference renderer.
+#include <cstdio>
+#include <filesystem>
+#include <memory>
+#include <string>
+
+#include "app/command.h"
+#include "app/volume_input.h"
+#include "renderer/cut_session.h"
+#include "renderer/image_metric.h"
+#include "renderer/ray_caster.h"
+#include "renderer/vk_check.h"
+#include "volume/brick_builder.h"
+
+namespace volroam::app {
+namespace {
+
+struct RenderOptions {
+  std::string input, tf, pose = "0,0,1.2,0,0,0,1", size = "256x256", out;
+  std::string sampling = "constant", classification = "post", cache = "out", heatmap;
+  std::uint32_t budget = 256, uploads = 64, max_frames = 200;
+  float step = 0.5f, h_max = 2.0f, ert = 0.99f;
+  bool compare = false, validation = false;
+  RawFlags raw;
+};
+
+Expected<std::pair<std::uint32_t, std::uint32_t>> parseSize(const std::string& text) {
+  const auto x = text.find('x');
+  try {
+    if (x != std::string::npos) {
+      std::size_t used_w = 0, used_h = 0;
+      const int w = std::stoi(text.substr(0, x), &used_w), h = std::stoi(text.substr(x + 1), &used_h);
+      if (used_w == x && used_h == text.size() - x - 1 && w >= 8 && h >= 8 && w <= 4096 && h <= 4096)
+        return std::make_pair(static_cast<std::uint32_t>(w), static_cast<std::uint32_t>(h));
+    }
+  } catch (const std::exception&) {
+  }
+  return makeError("--size: '" + text + "' is not WxH with 8 <= W, H <= 4096 (pixels per eye)");
+}
+
+Expected<SamplingMode> parseSampling(const std::string& s) {
+  if (s == "constant") return SamplingMode::Constant;
+  if (s == "lod") return SamplingMode::Lod;
+  if (s == "opacity") return SamplingMode::Opacity;
+  if (s == "lod-opacity") return SamplingMode::LodOpacity;
+  return makeError("--sampling: '" + s + "' is not constant, lod, opacity or lod-opacity");
+}
+
+// A brick store as given, or the input preprocessed once into the cache folder.
+Expected<std::unique_ptr<BrickStore>> openOrBuildStore(const RenderOptions& o) {
+  if (isBrickStore(o.input)) return BrickStore::open(o.input);
+  std::string leaf = std::filesystem::path(o.input).filename().string();
+  for (char& c : leaf)
+    if (c == ':' || c == '/') c = '-';
+  const std::filesystem::path path = std::filesystem::path(o.cache) / ("render-" + leaf + ".vrs");
+  if (std::filesystem::exists(path))
+    if (auto cached = BrickStore::open(path)) return cached;
+  auto source = openInput(o.input, o.raw);
+  if (!source) return source.error();
+  std::error_code ec;
+  std::filesystem::create_directories(o.cache, ec);
+  if (ec) return makeError(o.cache + ": cannot create the cache folder: " + ec.message());
+  auto built = buildBrickStore(**source, path);
+  if (!built) return built.error();
+  std::fprintf(stderr, "volroam: preprocessed %s into %s\n", o.input.c_str(), path.c_str());
+  return BrickStore::open(path);
+}
+
+int runRender(const RenderOptions& o) {
+  auto pose = parsePose(o.pose);
+  if (!pose) return fail(pose.error().message);
+  auto size = parseSize(o.size);
+  if (!size) return fail(size.error().message);
+  auto sampling = parseSampling(o.sampling);
+  if (!sampling) return fail(sampling.error().message);
+  if (o.classification != "post" && o.classification != "preint")
+    return fail("--classification: '" + o.classification + "' is not post or preint");
+  auto tf = TransferFunction::load(o.tf);
+  if (!tf) return fail(tf.error().message);
+  auto store = openOrBuildStore(o);
+  if (!store) return fail(store.error().message);
+  auto ctx = Context::create({.validation = o.validation});
+  if (!ctx) return fail(ctx.error().message);
+
+  const auto [width, height] = *size;
+  const bool preint = o.classification == "preint";
+  auto renderer = Renderer::create(**ctx, **store, *tf,
+                                   {.width = width, .height = height,
+                                    .atlas = {.max_bricks = o.budget, .max_uploads = o.uploads},
+                                    .plain_volume = o.compare, .preintegration = preint});
+  if (!renderer) return fail(renderer.error().message);
+  const RayCastSettings settings{.sampling = *sampling,
+                                 .classification = preint ? Classification::PreIntegrated : Classification::PostClassified,
+                                 .base_step = o.step, .h_min = o.step, .h_max = std::max(o.h_max, o.step),
+                                 .ert_threshold = o.ert};
+  const StereoView view = stereoView(*pose, double(width) / height);
+
+  // Converge the cut: one split-and-collapse frame and one rendered frame at a time (at most M
+  // uploads each), pipelined two deep, until a frame changes nothing.
+  CutSession session(**store, *tf, {.max_bricks = o.budget, .max_uploads = o.uploads});
+  std::uint32_t frames = 0;
+  for (; frames < o.max_frames; ++frames) {
+    const CutDelta delta = session.step(*pose);
+    if (frames > 0 && delta.entered.empty() && delta.left.empty()) break;
+    auto f = (*renderer)->submit({.cut = session.cut(), .view = view, .settings = settings});
+    if (!f) return fail(f.error().message);
+  }
+  auto final_frame = (*renderer)->render({.cut = session.cut(), .view = view, .settings = settings, .readback = true});
+  if (!final_frame) return fail(final_frame.error().message);
+  const FrameStats& st = final_frame->stats;
+  const Status written = writeStereoPng(*final_frame->image, o.out);
+  if (!written) return fail(written.error().message);
+  std::printf("device: %s\n", (*ctx)->deviceDescription().c_str());
+  std::printf("cut: %zu bricks (N = %u, M = %u) after %u frames, cut error %.6g\n", session.cut().size(),
+              o.budget, o.uploads, frames, session.updater().lastStats().output_error);
+  std::printf("frame: %ux%u per eye, %s, %s, ERT %.3g; GPU upload %.3f ms, ray cast %.3f ms, frame %.3f ms; %llu samples\n",
+              width, height, samplingModeName(*sampling), preint ? "pre-integrated" : "post-classified",
+              static_cast<double>(o.ert), st.upload_ms, st.raycast_ms, st.frame_ms,
+              static_cast<unsigned long long>(st.samples));
+  std::printf("wrote %s\n", o.out.c_str());
+  if (o.compare) {
+    auto ref = (*renderer)->render({.cut = {}, .view = view, .settings = referenceSettings(), .plain = true, .readback = true});
+    if (!ref) return fail(ref.error().message);
+    const ImageDifference d = compareImages(*final_frame->image, *ref->image);
+    std::printf("dE vs reference (finest level, step %.3g, no ERT): mean %.4f  p95 %.4f  max %.4f\n",
+                static_cast<double>(referenceSettings().base_step), d.mean, d.p95, d.max);
+    if (!o.heatmap.empty()) {
+      const Status h = writeHeatMapPng(d, width, height, 20.0, o.heatmap);
+      if (!h) return fail(h.error().message);
+      std::printf("wrote %s (dE heat map, white at dE 20)\n", o.heatmap.c_str());
+    }
+  }
+  if ((*ctx)->validationErrors() > 0)
+    return fail(std::to_string((*ctx)->validationErrors()) + " Vulkan validation errors (see above)");
+  return 0;
+}
+
+const CommandRegistrar reg("render", [](CLI::App& root, int& exit_code) {
+  auto o = std::make_shared<RenderOptions>();
+  CLI::App* cmd = root.add_subcommand("render", "Render one stereo frame (eyes side by side) with the cut converged for a pose");
+  cmd->add_option("input", o->input, "Brick store, or a volume to preprocess first (file or generator, e.g. head:128)")->required();
+  cmd->add_option("--tf", o->tf, "Transfer function JSON")->required();
+  cmd->add_option("--pose", o->pose, "Head pose x,y,z,qx,qy,qz,qw (metres; looks down -z; store centred, longest side 1 m)")->capture_default_str();
+  cmd->add_option("--size", o->size, "Pixels per eye, WxH")->capture_default_str();
+  cmd->add_option("--budget", o->budget, "N: bricks the GPU holds")->capture_default_str()->check(CLI::Range(1u, 1u << 20));
+  cmd->add_option("--uploads", o->uploads, "M: bricks uploaded per frame")->capture_default_str()->check(CLI::Range(1u, 1u << 20));
+  cmd->add_option("--out", o->out, "PNG to write (temporary name, then renamed)")->required();
+  cmd->add_option("--sampling", o->sampling, "constant | lod | opacity | lod-opacity")->capture_default_str();
+  cmd->add_option("--classification", o->classification, "post | preint")->capture_default_str();
+  cmd->add_option("--step", o->step, "Base step (and h_min) in finest voxels")->capture_default_str()->check(CLI::Range(0.01f, 64.0f));
+  cmd->add_option("--h-max", o->h_max, "Opacity-adaptive h_max in finest voxels")->capture_default_str()->check(CLI::Range(0.01f, 64.0f));
+  cmd->add_option("--ert", o->ert, "Early ray termination threshold (above 1: off)")->capture_default_str()->check(CLI::Range(0.0f, 2.0f));
+  cmd->add_option("--max-frames", o->max_frames, "Frames allowed for the cut to converge")->capture_default_str();
+  cmd->add_flag("--compare-reference", o->compare, "Print dE against the reference renderer");
+  cmd->add_option("--heatmap", o->heatmap, "With --compare-reference: write the dE heat map PNG here");
+  cmd->add_flag("--validation", o->validation, "Enable the Vulkan validation layer (errors fail the command)");
+  cmd->add_option("--cache", o->cache, "Folder for stores preprocessed from a volume input")->capture_default_str();
+  addRawFlags(*cmd, o->raw);
+  cmd->callback([o, &exit_code] {
+    try {
+      exit_code = runRender(*o);
+    } catch (const VulkanError& e) {
+      exit_code = fail(std::string("Vulkan: ") + e.what());
+    }
+  });
+});
+
+}  // namespace
+}  // namespace volroam::app
