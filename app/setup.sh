@@ -10,7 +10,7 @@ PACKAGES=(
   libglm-dev nlohmann-json3-dev libcli11-dev zlib1g-dev
   libteem-dev libnifti2-dev
   libgtest-dev libbenchmark-dev
-  libpng-dev libstb-dev
+  libpng-dev libstb-dev libtinygltf-dev libopencolorio-dev
   libvulkan-dev mesa-vulkan-drivers vulkan-validationlayers vulkan-tools glslang-tools spirv-tools
   gnuplot-nox
 )

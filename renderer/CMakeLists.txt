@@ -30,3 +30,14 @@ target_link_libraries(renderer PUBLIC volume Vulkan::Vulkan PRIVATE PNG::PNG vol
 # Vulkan create-info structs are written with designated initializers that name only what
 # differs from zero (STYLE.md); GCC's -Wextra would flag every omitted member.
 target_compile_options(renderer PRIVATE -Wno-missing-field-initializers)
+
+# Context geometry: tinygltf is compiled once, in gltf_loader.cpp (TINYGLTF_IMPLEMENTATION), rather
+# than linked from Debian's libtinygltf.so; its implementation includes <stb_image.h> from
+# /usr/include/stb and <nlohmann/json.hpp>. SYSTEM so their warnings do not fail -Werror builds.
+find_path(TINYGLTF_INCLUDE_DIR tiny_gltf.h REQUIRED)
+find_path(STB_INCLUDE_DIR stb_image.h PATH_SUFFIXES stb REQUIRED)
+target_include_directories(renderer SYSTEM PRIVATE ${TINYGLTF_INCLUDE_DIR} ${STB_INCLUDE_DIR})
+target_link_libraries(renderer PRIVATE nlohmann_json::nlohmann_json)
+# OpenColorIO 2.1's CMake config points at a non-existent /include: use pkg-config.
+pkg_check_modules(OCIO REQUIRED IMPORTED_TARGET OpenColorIO)
+target_link_libraries(renderer PRIVATE PkgConfig::OCIO)
