@@ -10,8 +10,8 @@ foreach(src ${TEST_SOURCES})
   get_filename_component(name ${src} NAME_WE)
   add_executable(${name} ${src})
   target_link_libraries(${name} PRIVATE volroam_test_support GTest::gtest_main volroam_warnings)
-  if(name MATCHES "^test_render")
-    target_link_libraries(${name} PRIVATE renderer)  # the Vulkan tests of issue 5
+  if(name MATCHES "^test_render|^test_gltf|^test_colour_management")
+    target_link_libraries(${name} PRIVATE renderer)  # issue 5's Vulkan tests; issue 6's glTF, OCIO
   endif()
   target_compile_definitions(${name} PRIVATE
     VOLROAM_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
