@@ -276,7 +276,7 @@ class FastBuilder {
     } else if (item.src < 0) {
       fromPieces(item, h / item.d, s);
     } else {
-      composite(item);
+      composite(item, s);
     }
   }
 
@@ -301,8 +301,12 @@ class FastBuilder {
     storeDiagonal(table_, item.slice, item.d, s.up, s.down);
   }
 
-  void composite(const Item& item) {
+  void composite(const Item& item, Scratch& s) {
     const int n = table_.n(), d = item.d, q = d / item.p;
+    std::vector<Piece>& up_out = s.up;
+    std::vector<Piece>& down_out = s.down;
+    up_out.clear();
+    down_out.clear();
     // Raw reads: this loop is the hot path of the 3D layouts (one load per source entry).
     const float* src = table_.data().data() + static_cast<std::size_t>(item.src) * n * n * 4;
     auto load = [&](int i_f, int i_b) {
@@ -315,9 +319,10 @@ class FastBuilder {
         up = over(up, load(f + t * q, f + (t + 1) * q));
         down = over(down, load(n - 1 - f - t * q, n - 1 - f - (t + 1) * q));
       }
-      storeEntry(table_, item.slice, f, f + d, up);
-      storeEntry(table_, item.slice, n - 1 - f, n - 1 - f - d, down);
+      down_out.push_back(down);
+      up_out.push_back(up);
     }
+    storeDiagonal(table_, item.slice, d, up_out, down_out);
   }
 
   const TransferFunction& tf_;

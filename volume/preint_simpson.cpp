@@ -171,11 +171,22 @@ void storeEntry(PreintTable& table, int slice, int i_f, int i_b, const Piece& p)
 
 void storeDiagonal(PreintTable& table, int slice, int d, const std::vector<Piece>& up,
                    const std::vector<Piece>& down) {
-  const int bins = table.n() - 1;
-  for (std::size_t i = 0; i < up.size(); ++i) {
-    const int f = static_cast<int>(i);
-    storeEntry(table, slice, f, f + d, up[i]);
-    storeEntry(table, slice, bins - f, bins - f - d, down[i]);
+  const int n = table.n();
+  VR_CHECK(d >= 1 && d < n && up.size() == static_cast<std::size_t>(n - d) && down.size() == up.size(),
+           "storeDiagonal: diagonal and window count disagree");
+  // Checked once above; the hot loop steps along the diagonal by raw pointer.
+  const std::ptrdiff_t step = 4 * (n + 1);
+  float* a = table.entryPtr(slice, 0, d);
+  float* b = table.entryPtr(slice, n - 1, n - 1 - d);
+  auto put = [](float* e, const Piece& p) {
+    e[0] = static_cast<float>(p.r);
+    e[1] = static_cast<float>(p.g);
+    e[2] = static_cast<float>(p.b);
+    e[3] = static_cast<float>(1.0 - p.t);
+  };
+  for (std::size_t i = 0; i < up.size(); ++i, a += step, b -= step) {
+    put(a, up[i]);
+    put(b, down[i]);
   }
 }
 
