@@ -58,6 +58,7 @@ enable_testing()
 
 add_subdirectory(volume)
 add_subdirectory(renderer)
+add_subdirectory(xr)
 add_subdirectory(app)
 if(VOLROAM_TESTS)
   add_subdirectory(tests)
