@@ -1,6 +1,7 @@
 // `volroam preint --tf TF.json --n 256 --layout 2d|exponential|uniform --k 9 --method NAME
 // --out FILE [--range MIN,MAX] [--check]`: builds a pre-integration table, writes it, prints the
 // build time and, with --check, the error against the reference builder.
+#include <algorithm>
 #include <chrono>
 #include <cstdio>
 #include <sstream>
@@ -13,7 +14,7 @@ namespace {
 
 struct PreintCliOptions {
   std::string tf, layout = "2d", method = "fast", out, range;
-  int n = 256, k = 9, threads = 2;
+  int n = 256, k = 9, threads = 1;
   double h0 = 1.0, h_max = 0.0;
   bool check = false;
 };
@@ -62,11 +63,13 @@ int runPreint(const PreintCliOptions& o) {
   std::printf("preint: %s, n = %d, %d slice%s (h = %g .. %g), range [%g, %g]\n",
               preintLayoutName(spec.layout), spec.n, table->slices(), table->slices() == 1 ? "" : "s",
               table->h().front(), table->h().back(), spec.s_min, spec.s_max);
+  const bool threaded = *method == PreintMethod::Fast || *method == PreintMethod::Reference;
+  const int threads = threaded ? o.threads : 1;
   std::printf("method %s (%d thread%s): built in %.4f s, wrote %s\n", preintMethodName(*method),
-              o.threads, o.threads == 1 ? "" : "s", seconds, o.out.c_str());
+              threads, threads == 1 ? "" : "s", seconds, o.out.c_str());
   if (o.check) {
     const auto t1 = std::chrono::steady_clock::now();
-    auto ref = buildPreintegration(*tf, spec, {PreintMethod::Reference, o.threads});
+    auto ref = buildPreintegration(*tf, spec, {PreintMethod::Reference, std::max(o.threads, 2)});
     if (!ref) return fail(ref.error().message);
     const double ref_seconds = secondsSince(t1);
     const PreintError e = comparePreintTables(*table, *ref);
@@ -88,7 +91,7 @@ const CommandRegistrar reg("preint", [](CLI::App& root, int& exit_code) {
   cmd->add_option("--h0", o->h0, "Step of the 2d table / first step of exponential (voxels)")->capture_default_str();
   cmd->add_option("--h-max", o->h_max, "uniform: longest step (default 2^(k-1) h0)");
   cmd->add_option("--method", o->method, "reference, naive, reuse or fast")->capture_default_str();
-  cmd->add_option("--threads", o->threads, "Threads for fast and reference")->capture_default_str();
+  cmd->add_option("--threads", o->threads, "Threads for fast (the --check reference uses at least 2)")->capture_default_str();
   cmd->add_option("--range", o->range, "Scalar range MIN,MAX in data units (default: the TF's points)");
   cmd->add_option("--out", o->out, "Output table file")->required();
   cmd->add_flag("--check", o->check, "Also build the reference and print the max abs error");

@@ -118,7 +118,9 @@ class PreintTable {
 
 struct PreintOptions {
   PreintMethod method = PreintMethod::Fast;
-  int threads = 2;  // fast and reference only; naive and reuse are single-threaded as in the paper
+  // fast and reference only; naive and reuse are single-threaded as in the paper. One by default:
+  // on the shared 2-core machine a second thread did not pay off (docs/BENCHMARKS.md).
+  int threads = 1;
 };
 
 Expected<PreintTable> buildPreintegration(const TransferFunction& tf, const PreintSpec& spec,
