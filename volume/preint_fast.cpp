@@ -25,7 +25,9 @@ constexpr double kNode[kQ] = {0.5 - 0.5 * 0.8611363115940526, 0.5 - 0.5 * 0.3399
                               0.5 + 0.5 * 0.3399810435848563, 0.5 + 0.5 * 0.8611363115940526};
 constexpr double kWeight[kQ] = {0.5 * 0.3478548451374538, 0.5 * 0.6521451548625461,
                                 0.5 * 0.6521451548625461, 0.5 * 0.3478548451374538};
-// Largest optical depth of one Gauss cell (the 4-point rule on exp(-Z v) errs by ~6e-10 Z^8).
+// Largest optical depth of one 4-point Gauss cell. Chosen by measurement against the reference,
+// not by the pure-exponential error bound: with tau curving inside the cell, Z = 1 gave errors of
+// 1e-6 on the high-frequency bench TF, Z = 0.5 gives 1.8e-7, Z = 0.25 1.2e-7 (float resolution).
 constexpr double kZmax = 0.5;
 // Pieces whose transmittance falls below this are opaque: what lies behind changes no entry by
 // more than this, far below float resolution.
