@@ -256,5 +256,28 @@ TEST(Replay, PlaysEveryFrameWithRecordedTimes) {
   EXPECT_FALSE(end->has_value());
 }
 
+TEST(DefaultPath, ApproachesLooksAroundAndPassesThrough) {
+  auto path = loadHeadPath(std::filesystem::path(VOLROAM_SOURCE_DIR) / "scenes/paths/default.path");
+  ASSERT_TRUE(path.ok()) << path.error().message;
+  ASSERT_EQ(path->frames.size(), 240u);
+  const auto inside = [](const glm::dvec3& p) { return glm::all(glm::lessThan(glm::abs(p), glm::dvec3(0.5))); };
+  EXPECT_FALSE(inside(path->frames.front().head.position));
+  EXPECT_FALSE(inside(path->frames.back().head.position));
+  int frames_inside = 0;
+  double max_step = 0.0, max_turn = 0.0;
+  for (std::size_t i = 0; i < path->frames.size(); ++i) {
+    const HeadPathFrame& f = path->frames[i];
+    EXPECT_NEAR(f.time, double(i) / 30.0, 1e-6);
+    frames_inside += inside(f.head.position) ? 1 : 0;
+    if (i == 0) continue;
+    const HeadPathFrame& g = path->frames[i - 1];
+    max_step = std::max(max_step, glm::distance(f.head.position, g.head.position));
+    max_turn = std::max(max_turn, 2.0 * std::acos(std::min(1.0, std::abs(glm::dot(f.head.orientation, g.head.orientation)))));
+  }
+  EXPECT_GT(frames_inside, 20);
+  EXPECT_LT(max_step, 0.05);   // metres per frame: smooth, no jumps
+  EXPECT_LT(max_turn, 0.06);   // radians per frame
+}
+
 }  // namespace
 }  // namespace volroam::xr
