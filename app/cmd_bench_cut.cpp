@@ -37,8 +37,9 @@ struct Variant {
 };
 const std::vector<Variant> kVariants = {
     {CutPriority::Naive, false}, {CutPriority::Improved, false}, {CutPriority::ImprovedNet, false},
-    {CutPriority::Naive, true},  {CutPriority::Improved, true},  {CutPriority::ImprovedNet, true}};
-const std::size_t kOpt = 6;  // index of the optimal row
+    {CutPriority::Naive, true},  {CutPriority::Improved, true},  {CutPriority::ImprovedNet, true},
+    {CutPriority::ImprovedUpload, false}, {CutPriority::ImprovedUpload, true}};
+const std::size_t kOpt = 8;  // index of the optimal row
 
 double msSince(Clock::time_point t0) {
   return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
@@ -205,7 +206,7 @@ double percentOfOptimal(const Scenario& sc, std::size_t m) {
 }
 
 void printTable3(const std::vector<Scenario>& scenarios) {
-  const char* letters = "abcdefg";
+  const char* letters = "abcdefghi";
   std::printf("\nTable 3: error E(cut) averaged over the frames (x1e3; input = previous cut under the new PI/TF)\n");
   for (const char* kind : {"moving PI", "TF editing"}) {
     std::printf("\n%-12s %-22s %10s %10s %10s %9s %9s\n", kind, "method", "input", "output", "reduced",
@@ -421,7 +422,9 @@ void writeChart(const std::vector<Scenario>& scenarios, const std::string& png) 
        << "'' index 3 using 1:2 with points pt 7 ps 1.5 title 'naive+skip', "
        << "'' index 4 using 1:2 with points pt 5 ps 1.5 title 'improved+skip', "
        << "'' index 5 using 1:2 with points pt 9 ps 1.5 title 'improved-net+skip', "
-       << "'' index 6 using 1:2 with points pt 13 ps 1.5 title 'optimal (DP)', "
+       << "'' index 6 using 1:2 with points pt 3 ps 1.5 title 'improved-upload', "
+       << "'' index 7 using 1:2 with points pt 11 ps 1.5 title 'improved-upload+skip', "
+       << "'' index 8 using 1:2 with points pt 13 ps 1.5 title 'optimal (DP)', "
        << "'' index 4 using 1:2:3 with labels offset 0,1 font ',8' notitle\n";
   }
   const std::string cmd = "gnuplot " + script.string() + " 2>&1";

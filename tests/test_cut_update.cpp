@@ -13,7 +13,9 @@
 namespace volroam {
 namespace {
 
-constexpr CutPriority kAll[] = {CutPriority::Naive, CutPriority::Improved, CutPriority::ImprovedNet};
+constexpr CutPriority kAll[] = {CutPriority::Naive, CutPriority::Improved, CutPriority::ImprovedNet,
+                                CutPriority::ImprovedUpload};
+constexpr int kPriorities = 4;
 
 CutUpdateOptions checked(CutPriority p = CutPriority::Improved, bool skip = false) {
   CutUpdateOptions o;
@@ -72,9 +74,22 @@ TEST(CutUpdate, SplitAndCollapseKeepSCAndDlConsistent) {
   ASSERT_TRUE(up.checkInvariant(big).ok());
 }
 
+TEST(CutUpdate, ImprovedUploadPricesBricksByTheCheapestCollapse) {
+  CutTree tree = twoGroups(4.0, 3.0);
+  CutUpdater up(tree, checked(CutPriority::ImprovedUpload));
+  ASSERT_TRUE(up.setCut(kASplit).ok());
+  // C = {A}: increase per freed brick 4 / 7. Cut not full for N = 100: lambda = 0.
+  EXPECT_DOUBLE_EQ(up.collapsePriority(1), 4.0 / 7);
+  up.update({}, {100, 0});  // M = 0: nothing moves, but the frame sets lambda
+  EXPECT_DOUBLE_EQ(up.splitPriority(2), 3.0 / (8 + 7.0 / 7));
+  // Full cut (N = 9): each of B's 7 extra bricks is priced at lambda = 4 / 7.
+  up.update({}, {9, 0});
+  EXPECT_DOUBLE_EQ(up.splitPriority(2), (3.0 - 4.0) / (8 + 7.0 / 7));
+}
+
 TEST(CutUpdate, PrioritiesFollowTheDefinitions) {
   CutTree tree = twoGroups(4.0, 3.0);
-  for (CutPriority p : kAll) {
+  for (CutPriority p : {CutPriority::Naive, CutPriority::Improved, CutPriority::ImprovedNet}) {
     CutUpdater up(tree, checked(p));
     ASSERT_TRUE(up.setCut(kASplit).ok());
     const double gain_b = 3.0;  // B's children have zero error
@@ -119,7 +134,11 @@ TEST(CutUpdate, StopRuleCollapseCostAndTheExchange) {
       CutUpdater up(tree, checked(p));
       ASSERT_TRUE(up.setCut(kASplit).ok());
       const CutDelta d = up.update({}, {9, 8});
-      EXPECT_EQ(up.lastStats().stop, StopRule::CollapseCost) << priorityName(p);
+      // improved-upload prices B's 7 extra bricks at A's 4/7 per brick: B's key is negative, so
+      // rule (1) ends the frame before rule (3) is asked.
+      EXPECT_EQ(up.lastStats().stop,
+                p == CutPriority::ImprovedUpload ? StopRule::ZeroError : StopRule::CollapseCost)
+          << priorityName(p);
       EXPECT_TRUE(d.entered.empty());
     }
     {  // Cheap A, valuable B: collapse A, split B (8 uploads, M = 8).
@@ -220,10 +239,10 @@ TEST(CutUpdate, StaticPiConvergesAndStopsChanging) {
   Scene s = makeScene(128, 16, 1);  // 10^3 leaves
   const Importance imp{{40.0, 70.0, 60.0}, 1.0};
   const CutBudgets budgets{256, 16};
-  for (int variant = 0; variant < 6; ++variant) {
-    const CutPriority p = kAll[variant % 3];
+  for (int variant = 0; variant < 2 * kPriorities; ++variant) {
+    const CutPriority p = kAll[variant % kPriorities];
     CutTree tree = s.tree;
-    CutUpdater up(tree, checked(p, variant >= 3));
+    CutUpdater up(tree, checked(p, variant >= kPriorities));
     const int frames = framesToConverge(up, imp, budgets, 400);
     EXPECT_LE(frames, 400) << priorityName(p);
     for (int i = 0; i < 30; ++i) EXPECT_EQ(churn(up.update(imp, budgets)), 0u) << priorityName(p);
@@ -239,10 +258,10 @@ TEST(CutUpdate, JitteringPiHasBoundedChurn) {
   Scene s = makeScene(128, 16, 2);
   const glm::dvec3 pi{64.0, 50.0, 70.0};
   const CutBudgets budgets{256, 16};
-  for (int variant = 0; variant < 6; ++variant) {
-    const CutPriority p = kAll[variant % 3];
+  for (int variant = 0; variant < 2 * kPriorities; ++variant) {
+    const CutPriority p = kAll[variant % kPriorities];
     CutTree tree = s.tree;
-    CutUpdater up(tree, checked(p, variant >= 3));
+    CutUpdater up(tree, checked(p, variant >= kPriorities));
     ASSERT_LE(framesToConverge(up, {pi, 1.0}, budgets, 400), 400);
     std::mt19937_64 rng(9);
     std::uniform_real_distribution<double> jitter(-2.0, 2.0);
@@ -258,10 +277,10 @@ TEST(CutUpdate, JitteringPiHasBoundedChurn) {
 TEST(CutUpdate, GreedyNeverBeatsOptimalFrameByFrame) {
   Scene s = makeScene(96, 16, 3);
   const CutBudgets budgets{96, 8};
-  for (int variant = 0; variant < 6; ++variant) {
-    const CutPriority p = kAll[variant % 3];
+  for (int variant = 0; variant < 2 * kPriorities; ++variant) {
+    const CutPriority p = kAll[variant % kPriorities];
     CutTree tree = s.tree;
-    CutUpdater up(tree, checked(p, variant >= 3));
+    CutUpdater up(tree, checked(p, variant >= kPriorities));
     for (int f = 0; f < 30; ++f) {
       const Importance imp{{3.0 * f, 40.0, 50.0}, 1.0};
       CutTree before = tree;  // residency = the previous cut
@@ -302,7 +321,7 @@ TEST(CutUpdate, TfEditOnRandomTreesLeavesAValidCut) {
     CutTree tree = test::randomTree(rng, {.max_nodes = 20, .resident_probability = 0.0});
     const auto start = test::randomCut(tree, rng, 0.6);
     for (std::uint32_t b : start) tree.setResident(b, true);
-    CutUpdater up(tree, checked(kAll[trial % 3], trial % 2 == 0));
+    CutUpdater up(tree, checked(kAll[trial % kPriorities], trial % 3 == 0));
     ASSERT_TRUE(up.setCut(start).ok());
     std::vector<std::uint8_t> t(tree.size(), 0);
     for (std::uint32_t b = 1; b < tree.size(); ++b) t[b] = rng() % 4 == 0 ? 1 : 0;
@@ -392,6 +411,7 @@ TEST(CutUpdate, ParsePriorityNames) {
   EXPECT_EQ(parsePriority("naive").value(), CutPriority::Naive);
   EXPECT_EQ(parsePriority("improved").value(), CutPriority::Improved);
   EXPECT_EQ(parsePriority("improved-net").value(), CutPriority::ImprovedNet);
+  EXPECT_EQ(parsePriority("improved-upload").value(), CutPriority::ImprovedUpload);
   EXPECT_FALSE(parsePriority("optimal").ok());
 }
 

@@ -74,13 +74,14 @@ TEST(OptimalCut, GreedyIsValidAndNeverBetter) {
     const CutBudgets budgets{std::max<std::uint32_t>(nd(rng), static_cast<std::uint32_t>(start.size())), md(rng)};
     const auto opt = optimalCut(tree, {}, budgets);
     ASSERT_TRUE(opt.ok());  // the start cut itself fits
-    for (int variant = 0; variant < 6; ++variant) {
-      const CutPriority p = variant % 3 == 0 ? CutPriority::Naive
-                            : variant % 3 == 1 ? CutPriority::Improved : CutPriority::ImprovedNet;
+    constexpr CutPriority kAll[] = {CutPriority::Naive, CutPriority::Improved, CutPriority::ImprovedNet,
+                                    CutPriority::ImprovedUpload};
+    for (int variant = 0; variant < 8; ++variant) {
+      const CutPriority p = kAll[variant % 4];
       CutTree copy = tree;
       CutUpdateOptions options;
       options.priority = p;
-      options.skip_unaffordable = variant >= 3;
+      options.skip_unaffordable = variant >= 4;
       options.check_every_frame = true;
       CutUpdater up(copy, options);
       ASSERT_TRUE(up.setCut(start).ok());
@@ -93,7 +94,7 @@ TEST(OptimalCut, GreedyIsValidAndNeverBetter) {
       ++compared;
     }
   }
-  EXPECT_EQ(compared, 1800);
+  EXPECT_EQ(compared, 2400);
 }
 
 TEST(OptimalCut, InfeasibleBudgetsAreAnError) {

@@ -1,6 +1,7 @@
 #include "volume/cut_update.h"
 
 #include <algorithm>
+#include <cmath>
 #include <cstdio>
 #include <functional>
 #include <limits>
@@ -22,6 +23,7 @@ std::string_view priorityName(CutPriority p) {
     case CutPriority::Naive: return "naive";
     case CutPriority::Improved: return "improved";
     case CutPriority::ImprovedNet: return "improved-net";
+    case CutPriority::ImprovedUpload: return "improved-upload";
   }
   return "?";
 }
@@ -30,8 +32,9 @@ Expected<CutPriority> parsePriority(std::string_view name) {
   if (name == "naive") return CutPriority::Naive;
   if (name == "improved") return CutPriority::Improved;
   if (name == "improved-net") return CutPriority::ImprovedNet;
+  if (name == "improved-upload") return CutPriority::ImprovedUpload;
   return makeError("unknown cut priority \"" + std::string(name) +
-                   "\" (expected naive, improved or improved-net)");
+                   "\" (expected naive, improved, improved-net or improved-upload)");
 }
 
 std::string_view stopRuleName(StopRule r) {
@@ -91,6 +94,8 @@ double CutUpdater::perBrick(double value, std::uint32_t m, bool for_split) const
     case CutPriority::ImprovedNet:
       if (m > 1) return value / static_cast<double>(m - 1);
       return for_split ? value * kSingleChildBoost : kInf;
+    case CutPriority::ImprovedUpload:  // splits go through uploadPriced()
+      return m > 1 ? value / static_cast<double>(m - 1) : kInf;
   }
   return value;
 }
@@ -111,14 +116,27 @@ double CutUpdater::cutChildErrorSum(std::uint32_t p) const {
   return sum;
 }
 
+double CutUpdater::uploadPriced(std::uint32_t b, double gain) const {
+  const std::uint32_t m = tree_.visibleChildren(b);
+  std::uint32_t uploads = 0;
+  const std::uint32_t first = tree_.firstChild(b);
+  for (std::uint32_t i = 0; i < tree_.childCount(b); ++i)
+    if (!tree_.transparent(first + i) && !tree_.resident(first + i)) ++uploads;
+  const double extra = static_cast<double>(m - 1);
+  const double cost = std::max(static_cast<double>(uploads) + extra / 7.0, 0.25);
+  return (gain - lambda_ * extra) / cost;
+}
+
 double CutUpdater::splitPriority(std::uint32_t b) const {
   const double e = inCut(b) ? st_[b].err : tree_.error(b, imp_);
   if (opt_.priority == CutPriority::Naive) return e;
+  if (opt_.priority == CutPriority::ImprovedUpload) return uploadPriced(b, e - childErrorSum(b));
   return perBrick(e - childErrorSum(b), tree_.visibleChildren(b), true);
 }
 
 double CutUpdater::splitBound(std::uint32_t b) const {
   // E(c) >= 0, so E(b) per brick bounds the exact reduction per brick from above.
+  if (opt_.priority == CutPriority::ImprovedUpload) return uploadPriced(b, st_[b].err);
   return perBrick(st_[b].err, tree_.visibleChildren(b), true);
 }
 
@@ -219,11 +237,15 @@ void CutUpdater::collapse(std::uint32_t p) {
 void CutUpdater::refreshErrors() {
   for (std::uint32_t b : cut_) st_[b].err = tree_.error(b, imp_);
   const bool naive = opt_.priority == CutPriority::Naive;
+  collapse_.rekeyAll([&](std::uint32_t p) { return collapsePriority(p); });
+  lambda_ = 0.0;
+  if (opt_.priority == CutPriority::ImprovedUpload && !collapse_.empty() &&
+      cut_.size() + 7 > frame_bricks_ && std::isfinite(collapse_.topKey()))
+    lambda_ = collapse_.topKey();
   split_.rekeyAll([&](std::uint32_t b) {
     st_[b].exact = naive ? 1 : 0;
     return naive ? st_[b].err : splitBound(b);
   });
-  collapse_.rekeyAll([&](std::uint32_t p) { return collapsePriority(p); });
 }
 
 void CutUpdater::rebuildHeaps() {
@@ -252,6 +274,7 @@ static double sumErrors(const std::vector<std::uint32_t>& cut, const std::vector
 CutDelta CutUpdater::update(const Importance& imp, const CutBudgets& budgets) {
   beginFrame();
   imp_ = imp;
+  frame_bricks_ = std::max<std::uint32_t>(budgets.max_bricks, 1);
   refreshErrors();
   stats_.input_error = sumErrors(cut_, st_, tree_.totalVoxels());
   restoreBudgets(budgets);
@@ -262,6 +285,7 @@ CutDelta CutUpdater::update(const Importance& imp, const CutBudgets& budgets) {
 CutDelta CutUpdater::updateAfterTfChange(const Importance& imp, const CutBudgets& budgets) {
   beginFrame();
   imp_ = imp;
+  frame_bricks_ = std::max<std::uint32_t>(budgets.max_bricks, 1);
   recoverVisible();
   rebuildHeaps();
   refreshErrors();
@@ -381,7 +405,8 @@ bool CutUpdater::exchange(std::uint32_t b, std::uint32_t uploads_after_split,
     popped.push_back({key, p});
     collapse_.pop();
     if (p == tree_.parent(b) || tree_.visibleChildren(p) < 2) continue;
-    if (!(key < split_key * keep)) {
+    // improved-upload's keys are per upload vs per freed brick: only the true check below applies.
+    if (opt_.priority != CutPriority::ImprovedUpload && !(key < split_key * keep)) {
       stats_.stop = StopRule::CollapseCost;
       ok = false;
       break;

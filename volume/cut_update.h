@@ -21,9 +21,14 @@ enum class CutPriority {
   Naive,        // split the largest E(b), collapse the smallest E(p)
   Improved,     // (E(b) - sum_c E(c)) / m(b), the same quotient for collapses
   ImprovedNet,  // (E(b) - sum_c E(c)) / (m(b) - 1): per extra brick
+  // Ours, for when both budgets bind: reduction per upload with the extra bricks priced by the
+  // cheapest collapse, (E(b) - sum_c E(c) - lambda (m(b) - 1)) / (u(b) + (m(b) - 1) / 7), lambda =
+  // the smallest error increase per freed brick in C when the cut is full (0 otherwise), u(b) =
+  // b's non-resident visible children. Collapses by increase per freed brick.
+  ImprovedUpload,
 };
 std::string_view priorityName(CutPriority p);
-Expected<CutPriority> parsePriority(std::string_view name);  // naive | improved | improved-net
+Expected<CutPriority> parsePriority(std::string_view name);  // naive | improved | improved-net | improved-upload
 
 struct CutBudgets {
   std::uint32_t max_bricks = 0;   // N
@@ -150,6 +155,7 @@ class CutUpdater {
   double childErrorSum(std::uint32_t b) const;      // children not in S: fresh E(c)
   double cutChildErrorSum(std::uint32_t p) const;   // children in S: cached E(c)
   double splitBound(std::uint32_t b) const;
+  double uploadPriced(std::uint32_t b, double gain) const;
   double perBrick(double value, std::uint32_t m, bool for_split) const;
   int uploadChange(std::uint32_t p) const;  // DL change if p were collapsed
   std::uint32_t splitUploads(std::uint32_t b) const;  // DL size after splitting b
@@ -165,7 +171,9 @@ class CutUpdater {
   std::vector<std::uint32_t> touched_list_;
   std::vector<IndexedHeap<true>::Entry> aside_;  // splits set aside this frame
   CutFrameStats stats_;
-  std::uint32_t allowance_ = 0;  // this frame's effective upload allowance (M or forced)
+  std::uint32_t allowance_ = 0;
+  std::uint32_t frame_bricks_ = 0;  // this frame's N
+  double lambda_ = 0.0;             // ImprovedUpload: price of one brick this frame  // this frame's effective upload allowance (M or forced)
 };
 
 }  // namespace volroam
