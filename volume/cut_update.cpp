@@ -116,12 +116,19 @@ double CutUpdater::cutChildErrorSum(std::uint32_t p) const {
   return sum;
 }
 
-double CutUpdater::uploadPriced(std::uint32_t b, double gain) const {
-  const std::uint32_t m = tree_.visibleChildren(b);
+std::uint32_t CutUpdater::countChildUploads(std::uint32_t b) const {
   std::uint32_t uploads = 0;
   const std::uint32_t first = tree_.firstChild(b);
   for (std::uint32_t i = 0; i < tree_.childCount(b); ++i)
     if (!tree_.transparent(first + i) && !tree_.resident(first + i)) ++uploads;
+  return uploads;
+}
+
+// The count is cached while b is in S (residency of its children changes only at the end of a
+// frame, where finishFrame refreshes it), so the O(N) refresh does not touch the children.
+double CutUpdater::uploadPriced(std::uint32_t b, double gain) const {
+  const std::uint32_t m = tree_.visibleChildren(b);
+  const std::uint32_t uploads = inCut(b) ? st_[b].child_uploads : countChildUploads(b);
   const double extra = static_cast<double>(m - 1);
   const double cost = std::max(static_cast<double>(uploads) + extra / 7.0, 0.25);
   return (gain - lambda_ * extra) / cost;
@@ -175,6 +182,7 @@ void CutUpdater::addToCut(std::uint32_t b) {
   cut_.push_back(b);
   st_[b].err = tree_.error(b, imp_);
   if (tree_.splittable(b)) {
+    if (opt_.priority == CutPriority::ImprovedUpload) st_[b].child_uploads = countChildUploads(b);
     const bool naive = opt_.priority == CutPriority::Naive;
     st_[b].exact = naive ? 1 : 0;
     split_.push(b, naive ? st_[b].err : splitBound(b));
@@ -253,6 +261,7 @@ void CutUpdater::rebuildHeaps() {
   collapse_.clear();
   for (std::uint32_t b : cut_) {
     if (tree_.splittable(b)) split_.push(b, 0.0);
+    if (opt_.priority == CutPriority::ImprovedUpload) st_[b].child_uploads = countChildUploads(b);
     const std::uint32_t p = tree_.parent(b);
     if (p != kNoNode) updateCollapsible(p);
   }
@@ -505,6 +514,11 @@ CutDelta CutUpdater::finishFrame(const CutBudgets& budgets) {
   }
   dl_.clear();
   for (std::uint32_t l : delta.left) tree_.setResident(l, false);
+  if (opt_.priority == CutPriority::ImprovedUpload)
+    for (std::uint32_t l : delta.left) {
+      const std::uint32_t p = tree_.parent(l);
+      if (p != kNoNode && inCut(p) && tree_.splittable(p)) st_[p].child_uploads = countChildUploads(p);
+    }
   return delta;
 }
 
@@ -521,6 +535,8 @@ Status CutUpdater::checkInvariant(const CutBudgets& budgets) const {
     if (tree_.splittable(b)) {
       ++splittable;
       if (!split_.contains(b)) return makeError("splittable cut node " + std::to_string(b) + " is not in S's queue");
+      if (opt_.priority == CutPriority::ImprovedUpload && st_[b].child_uploads != countChildUploads(b))
+        return makeError("cached child uploads of node " + std::to_string(b) + " are stale");
     }
     if (tree_.parent(b) != kNoNode) parents.insert(tree_.parent(b));
   }

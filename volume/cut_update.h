@@ -132,6 +132,7 @@ class CutUpdater {
     std::uint32_t cut_pos = kNoNode;     // index in cut_, kNoNode when not in S
     std::uint32_t dl_pos = kNoNode;      // index in dl_
     std::uint32_t children_in_cut = 0;
+    std::uint32_t child_uploads = 0;     // non-resident visible children (kept while in S)
     std::uint8_t exact = 0;              // split_ key is exact (else an upper bound, refined lazily)
     std::uint8_t touched = 0, was_in_cut = 0, mark = 0;
   };
@@ -156,6 +157,7 @@ class CutUpdater {
   double cutChildErrorSum(std::uint32_t p) const;   // children in S: cached E(c)
   double splitBound(std::uint32_t b) const;
   double uploadPriced(std::uint32_t b, double gain) const;
+  std::uint32_t countChildUploads(std::uint32_t b) const;
   double perBrick(double value, std::uint32_t m, bool for_split) const;
   int uploadChange(std::uint32_t p) const;  // DL change if p were collapsed
   std::uint32_t splitUploads(std::uint32_t b) const;  // DL size after splitting b
