@@ -6,6 +6,8 @@
 #include <numbers>
 #include <sstream>
 
+#include <glm/gtc/matrix_transform.hpp>
+
 #include "tests/test_support.h"
 #include "xr/head_path.h"
 
@@ -223,6 +225,16 @@ TEST(Projection, FovEdgesMapToNdcPlusMinusOne) {
   const glm::dmat4 inf = clipFromEye(f, {.near_metres = 0.1, .far_metres = INFINITY, .depth = DepthRange::Reversed});
   EXPECT_NEAR(ndc(inf, {0, 0, -0.1}).z, 1.0, 1e-12);
   EXPECT_NEAR(ndc(inf, {0, 0, -1e9}).z, 0.0, 1e-9);
+}
+
+TEST(Projection, SymmetricMatchesTheRayCastersPerspective) {
+  // renderer/stereo_view.cpp builds perspectiveRH_ZO(fov, aspect 1, 0.01, 1000) with y flipped:
+  // a symmetric Fov must give the same matrix, so FrameViews feed the renderer unchanged.
+  glm::dmat4 expected = glm::perspectiveRH_ZO(glm::radians(90.0), 1.0, 0.01, 1000.0);
+  expected[1][1] *= -1.0;
+  const glm::dmat4 actual = clipFromEye(symmetricFov(90.0));
+  for (int c = 0; c < 4; ++c)
+    for (int r = 0; r < 4; ++r) EXPECT_NEAR(actual[c][r], expected[c][r], 1e-12) << c << "," << r;
 }
 
 TEST(Replay, PlaysEveryFrameWithRecordedTimes) {

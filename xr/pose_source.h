@@ -18,8 +18,10 @@
 
 namespace volroam::xr {
 
+// The same values as renderer/stereo_view.h's, which predates this seam (xr may not depend on the
+// renderer); the frame loop converts FrameViews into the renderer's StereoView.
 inline constexpr double kEyeSeparationMetres = 0.063;
-inline constexpr double kDefaultFovDegreesXr = 90.0;
+inline constexpr double kDefaultFovDegrees = 90.0;
 
 struct Pose {
   glm::dvec3 position{0.0};
@@ -38,7 +40,7 @@ struct Fov {
 };
 
 // Symmetric field of view, `degrees` both horizontally and vertically.
-Fov symmetricFov(double degrees = kDefaultFovDegreesXr);
+Fov symmetricFov(double degrees = kDefaultFovDegrees);
 // An error naming `where` when an angle is not finite, outside (-90, 90) degrees or the field is
 // empty (left >= right or down >= up).
 Status checkFov(const Fov& fov, const std::string& where);
