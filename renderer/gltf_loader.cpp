@@ -42,6 +42,9 @@ std::string oneLine(const std::string& text) {
     if (!out.empty()) out += "; ";
     out += line;
   }
+  // Data URIs are quoted whole in tinygltf's messages; a line stays readable.
+  constexpr std::size_t kMax = 240;
+  if (out.size() > kMax) out = out.substr(0, kMax) + "...";
   return out;
 }
 
@@ -121,6 +124,7 @@ class Converter {
     VR_TRY_STATUS(convertTextures());
     VR_TRY(const std::vector<int> roots, sceneRoots());
     for (int root : roots) VR_TRY_STATUS(walk(root, glm::dmat4(1.0)));
+    if (out_.primitives.empty()) warn("nothing to draw (no triangle primitives in the scene)");
     return std::move(out_);
   }
 
@@ -366,6 +370,11 @@ class Converter {
       const auto& mat = m_.materials[p.material];
       const auto& f = mat.pbrMetallicRoughness.baseColorFactor;
       out.base_colour_factor = glm::vec4(glm::dvec4(f[0], f[1], f[2], f[3]));
+      out.double_sided = mat.doubleSided;
+      out.alpha_cutoff = static_cast<float>(mat.alphaCutoff);
+      if (mat.alphaMode == "MASK") out.alpha_mode = MeshPrimitive::AlphaMode::Mask;
+      else if (mat.alphaMode == "BLEND") out.alpha_mode = MeshPrimitive::AlphaMode::Blend;
+      else if (mat.alphaMode != "OPAQUE") return fail(name + ": unknown alphaMode '" + mat.alphaMode + "'");
       const auto& tex = mat.pbrMetallicRoughness.baseColorTexture;
       if (tex.index >= 0) {
         const int uv = attr("TEXCOORD_" + std::to_string(tex.texCoord));

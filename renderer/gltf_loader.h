@@ -31,6 +31,9 @@ struct MeshPrimitive {
   std::vector<std::uint32_t> indices;  // triangles, every value < positions.size()
   glm::vec4 base_colour_factor{1.0f};  // linear, multiplies the texture
   int base_colour_texture = -1;        // index into ContextModel::textures, -1 for none
+  enum class AlphaMode { Opaque, Mask, Blend } alpha_mode = AlphaMode::Opaque;
+  float alpha_cutoff = 0.5f;           // for Mask
+  bool double_sided = false;           // false: cull back faces
   glm::mat4 world_from_mesh{1.0f};     // the node hierarchy's product, root first
 };
 

@@ -96,7 +96,8 @@ GltfWriter twoPrimitiveScene() {
   const int idx_a = w.indices16({0, 1, 2});
   const int pos_b = w.vec3({0, 0, 1, 1, 0, 1, 0, 1, 1});
   const int nrm_b = w.vec3({0, 0, -1, 0, 0, -1, 0, 0, -1});
-  w.j["materials"] = {{{"pbrMetallicRoughness", {{"baseColorFactor", {0.5, 0.25, 1.0, 0.75}}}}}};
+  w.j["materials"] = {{{"pbrMetallicRoughness", {{"baseColorFactor", {0.5, 0.25, 1.0, 0.75}}}},
+                       {"alphaMode", "MASK"}, {"alphaCutoff", 0.25}, {"doubleSided", true}}};
   w.j["meshes"] = {{{"name", "m"}, {"primitives", {{{"attributes", {{"POSITION", pos_a}}}, {"indices", idx_a}, {"material", 0}},
                                                    {{"attributes", {{"POSITION", pos_b}, {"NORMAL", nrm_b}}}}}}}};
   const double s = std::sqrt(0.5);
@@ -131,6 +132,11 @@ void checkTwoPrimitiveScene(const ContextModel& m) {
   expectNear(a.normals[0], {0, 0, 1});
   EXPECT_EQ(a.base_colour_factor, glm::vec4(0.5f, 0.25f, 1.0f, 0.75f));
   EXPECT_EQ(a.base_colour_texture, -1);
+  EXPECT_EQ(a.alpha_mode, MeshPrimitive::AlphaMode::Mask);
+  EXPECT_EQ(a.alpha_cutoff, 0.25f);
+  EXPECT_TRUE(a.double_sided);
+  EXPECT_FALSE(b.double_sided);
+  EXPECT_EQ(b.alpha_mode, MeshPrimitive::AlphaMode::Opaque);
   // Non-indexed: generated indices, the file's normals, the default material.
   EXPECT_EQ(b.indices, (std::vector<std::uint32_t>{0, 1, 2}));
   expectNear(b.normals[1], {0, 0, -1});
@@ -159,6 +165,38 @@ TEST(Gltf, SameSceneAsGlb) {
 const char* kPng2x2 =
     "iVBORw0KGgoAAAANSUhEUgAAAAIAAAACCAYAAABytg0kAAAAE0lEQVR4nGP4z8DwHwyBNAg0AABJSQl4KKDbdwAAAABJRU5ErkJggg==";
 
+std::string fromBase64(const std::string& text) {
+  std::string out;
+  unsigned v = 0;
+  int bits = 0;
+  for (char ch : text) {
+    const char* abc = "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+    const char* at = std::strchr(abc, ch);
+    if (ch == '=' || !at) break;
+    v = v << 6 | static_cast<unsigned>(at - abc);
+    bits += 6;
+    if (bits >= 8) {
+      bits -= 8;
+      out += static_cast<char>((v >> bits) & 0xFF);
+    }
+  }
+  return out;
+}
+
+void checkTexturedQuad(const ContextModel& m) {
+  ASSERT_EQ(m.primitives.size(), 1u);
+  const MeshPrimitive& p = m.primitives[0];
+  EXPECT_EQ(p.indices, (std::vector<std::uint32_t>{0, 1, 2, 0, 2, 3}));
+  ASSERT_EQ(p.uvs.size(), 4u);
+  EXPECT_EQ(p.uvs[2], glm::vec2(1, 0));
+  ASSERT_EQ(p.base_colour_texture, 0);
+  ASSERT_EQ(m.textures.size(), 1u);
+  const MeshTexture& t = m.textures[0];
+  EXPECT_EQ(t.width, 2u);
+  EXPECT_EQ(t.height, 2u);
+  EXPECT_EQ(t.rgba8, (std::vector<std::uint8_t>{255, 0, 0, 255, 0, 255, 0, 255, 0, 0, 255, 255, 255, 255, 255, 128}));
+}
+
 TEST(Gltf, TexturedQuadDecodesItsTexture) {
   test::ScratchDir dir("gltf_texture");
   GltfWriter w;
@@ -174,17 +212,14 @@ TEST(Gltf, TexturedQuadDecodesItsTexture) {
   w.writeGltf(dir / "quad.gltf");
   auto m = loadGltf(dir / "quad.gltf");
   ASSERT_TRUE(m.ok()) << m.error().message;
-  ASSERT_EQ(m->primitives.size(), 1u);
-  const MeshPrimitive& p = m->primitives[0];
-  EXPECT_EQ(p.indices, (std::vector<std::uint32_t>{0, 1, 2, 0, 2, 3}));
-  ASSERT_EQ(p.uvs.size(), 4u);
-  EXPECT_EQ(p.uvs[2], glm::vec2(1, 0));
-  ASSERT_EQ(p.base_colour_texture, 0);
-  ASSERT_EQ(m->textures.size(), 1u);
-  const MeshTexture& t = m->textures[0];
-  EXPECT_EQ(t.width, 2u);
-  EXPECT_EQ(t.height, 2u);
-  EXPECT_EQ(t.rgba8, (std::vector<std::uint8_t>{255, 0, 0, 255, 0, 255, 0, 255, 0, 0, 255, 255, 255, 255, 255, 128}));
+  checkTexturedQuad(*m);
+  // As a .glb, the PNG lives in the BIN chunk (an image with a bufferView and mimeType).
+  const std::string png = fromBase64(kPng2x2);
+  w.j["images"] = {{{"bufferView", w.view(std::vector<char>(png.begin(), png.end()))}, {"mimeType", "image/png"}}};
+  test::writeFile(dir / "quad.glb", w.glb());
+  auto g = loadGltf(dir / "quad.glb");
+  ASSERT_TRUE(g.ok()) << g.error().message;
+  checkTexturedQuad(*g);
 }
 
 // Loads a file that must fail and returns its one line.
@@ -305,7 +340,15 @@ TEST(GltfValidation, OtherBadFilesAreOneLine) {
   EXPECT_NE(failure(dir / "junk.gltf").find("invalid JSON"), std::string::npos);
   GltfWriter w = singleTriangle();
   w.j.erase("asset");  // tinygltf's own check; its multi-line message arrives as one line
-  EXPECT_NE(failure(w, dir), "(loaded)");
+  const std::string msg = failure(w, dir);
+  EXPECT_NE(msg.find("asset"), std::string::npos) << msg;
+  // tinygltf quotes a bad data URI whole; the line is cut.
+  w = singleTriangle();
+  w.j["buffers"] = {{{"byteLength", 100000}, {"uri", "data:application/octet-stream;base64," + std::string(20000, '!')}}};
+  test::writeFile(dir / "uri.gltf", w.j.dump());
+  const std::string uri = failure(dir / "uri.gltf");
+  EXPECT_LT(uri.size(), 400u) << uri;
+  EXPECT_NE(uri.find("Failed to decode"), std::string::npos) << uri;
 }
 
 TEST(GltfWarnings, SkinsAnimationsAndLinesWarnButLoad) {
@@ -331,6 +374,14 @@ TEST(GltfWarnings, SkinsAnimationsAndLinesWarnButLoad) {
   EXPECT_NE(all.find("1 skin(s) ignored"), std::string::npos) << all;
   EXPECT_NE(all.find("1 animation(s) ignored"), std::string::npos) << all;
   EXPECT_NE(all.find("mode 1 is not a triangle list, skipped"), std::string::npos) << all;
+  // Only lines: it loads, and says there is nothing to draw.
+  w.j["meshes"][0]["primitives"].erase(0);
+  w.writeGltf(dir / "lines.gltf");
+  auto lines = loadGltf(dir / "lines.gltf");
+  ASSERT_TRUE(lines.ok()) << lines.error().message;
+  EXPECT_TRUE(lines->primitives.empty());
+  ASSERT_FALSE(lines->warnings.empty());
+  EXPECT_NE(lines->warnings.back().find("nothing to draw"), std::string::npos) << lines->warnings.back();
 }
 
 }  // namespace
