@@ -226,6 +226,12 @@ colorspaces:
     ASSERT_TRUE(cm.ok()) << cm.error().message;
     EXPECT_EQ(cm->configPath(), other);
     EXPECT_EQ(cm->displays(), std::vector<std::string>{"Test"});
+    // That config has no "srgb": a TF declaring it cannot be converted, and says so.
+    auto tf = TransferFunction::create({{0.0, {0.5, 0.5, 0.5, 0.0}}, {1.0, {1.0, 1.0, 1.0, 1.0}}}, ColourSpace::Srgb);
+    ASSERT_TRUE(tf.ok());
+    auto lin = cm->toSceneLinear(*tf);
+    ASSERT_FALSE(lin.ok());
+    EXPECT_EQ(lin.error().message, other.string() + ": OpenColorIO config has no colour space 'srgb'");
   }
   {
     OcioEnv env((dir / "gone.ocio").c_str());

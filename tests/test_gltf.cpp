@@ -321,6 +321,15 @@ TEST(GltfValidation, MissingPosition) {
   EXPECT_NE(msg.find("primitive 0 (node '') has no POSITION attribute"), std::string::npos) << msg;
 }
 
+TEST(GltfValidation, AttributeCountsMustMatchPosition) {
+  test::ScratchDir dir("gltf_counts");
+  GltfWriter w = singleTriangle();
+  const int normals = w.vec3({0, 0, 1, 0, 0, 1});  // 2 normals for 3 positions
+  w.j["meshes"][0]["primitives"][0]["attributes"]["NORMAL"] = normals;
+  const std::string msg = failure(w, dir);
+  EXPECT_NE(msg.find("attribute counts differ from POSITION's 3"), std::string::npos) << msg;
+}
+
 TEST(GltfValidation, TruncatedGlb) {
   test::ScratchDir dir("gltf_truncated");
   const std::string glb = singleTriangle().glb();
