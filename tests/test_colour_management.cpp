@@ -174,6 +174,21 @@ TEST(DisplayLut, MatchesOcioWithinTolerance) {
   EXPECT_LT(aces65.max, aces.max);
 }
 
+// The layout the renderer uploads: red index fastest, then green, then blue; alpha 1.
+TEST(DisplayLut, TexelLayoutIsRedFastest) {
+  OcioEnv env(nullptr);
+  LOAD_PROJECT_CONFIG(cm);
+  auto lut = cm.bakeDisplayLut("sRGB", "Standard", 5);
+  ASSERT_TRUE(lut.ok()) << lut.error().message;
+  const auto texel = [&](int r, int g, int b) { return &lut->rgba[4 * ((b * 5 + g) * 5 + r)]; };
+  const float top = cm.applyDisplay("sRGB", "Standard", std::vector<glm::vec3>{glm::vec3(16.0f)}).value()[0].r;
+  for (int axis = 0; axis < 3; ++axis) {
+    const float* t = texel(axis == 0 ? 4 : 0, axis == 1 ? 4 : 0, axis == 2 ? 4 : 0);
+    for (int c = 0; c < 3; ++c) EXPECT_NEAR(t[c], c == axis ? top : 0.0f, 1e-5f) << axis << " " << c;
+    EXPECT_EQ(t[3], 1.0f);
+  }
+}
+
 TEST(DisplayLut, UnknownViewIsOneLine) {
   OcioEnv env(nullptr);
   LOAD_PROJECT_CONFIG(cm);
