@@ -2,6 +2,10 @@
 // the cut's bricks in the atlas, or over one plain 3D texture of the finest level (the baseline
 // and the reference renderer). Frames are pipelined two deep: submit() waits only for the fence
 // of the frame slot it reuses, and wait() collects a frame's GPU timestamps and image.
+// Expected failures (budgets, reads, missing tables) come back as errors; a failing Vulkan call
+// (device lost, out of memory) throws VulkanError from VK_CHECK, which commands print as one line.
+// Not done yet: blending across a transition zone between bricks of different levels (ALGORITHMS.md
+// section 7); each brick is sampled at its own level up to its face.
 #pragma once
 
 #include <cstdint>

@@ -1,0 +1,283 @@
+// `volroam bench render`: Table 4 of the seed and further. Per phantom, the cut converged for a
+// pose under N; then frames per second (GPU timestamps) and dE against the reference renderer for
+// constant / adaptive-opacity / adaptive-LOD sampling, each with and without ERT, post-classified
+// and pre-integrated; and, in the same run, the baseline: a plain ray march of one ordinary 3D
+// texture of the same volume with the same step, no bricks, with samples per second of both.
+#include <algorithm>
+#include <chrono>
+#include <cstdio>
+#include <filesystem>
+#include <sstream>
+
+#include "app/bench_util.h"
+#include "app/command.h"
+#include "app/volume_input.h"
+#include "renderer/cut_session.h"
+#include "renderer/image_metric.h"
+#include "renderer/ray_caster.h"
+#include "renderer/vk_check.h"
+#include "volume/brick_builder.h"
+
+namespace volroam::app {
+namespace {
+
+struct BenchRenderOptions {
+  std::string json, chart;
+  std::string size = "256x256";
+  std::vector<std::string> phantoms{"angio", "head"};
+  std::uint32_t volume = 128, budget = 32, repeats = 5;
+  float step = 0.5f;
+  std::string dir = std::filesystem::temp_directory_path().string();
+};
+
+struct Config {
+  std::string name;
+  bool plain = false;
+  RayCastSettings settings;
+};
+
+struct Measured {
+  std::string phantom, name;
+  bool plain = false;
+  // Best of the timed frames (other processes share the 2 cores: the minimum is the least
+  // disturbed), with the median beside it.
+  double frame_ms = 0, raycast_ms = 0, median_frame_ms = 0, fps = 0, samples_per_s = 0;
+  std::uint64_t samples = 0;
+  ImageDifference de;
+};
+
+std::vector<Config> configs(float step) {
+  std::vector<Config> out;
+  const std::pair<const char*, SamplingMode> modes[] = {
+      {"constant", SamplingMode::Constant}, {"adaptive-opacity", SamplingMode::Opacity}, {"adaptive-lod", SamplingMode::Lod}};
+  for (Classification c : {Classification::PostClassified, Classification::PreIntegrated})
+    for (const auto& [name, mode] : modes)
+      for (bool ert : {false, true}) {
+        RayCastSettings s{.sampling = mode, .classification = c, .base_step = step, .h_min = step,
+                          .h_max = 4.0f * step, .ert_threshold = ert ? 0.99f : kNoEarlyTermination};
+        out.push_back({std::string(name) + (ert ? "+ert" : "") +
+                           (c == Classification::PreIntegrated ? " preint" : " post"),
+                       false, s});
+      }
+  out.push_back({"plain-texture constant post", true,
+                 {.base_step = step, .h_min = step, .h_max = step, .ert_threshold = kNoEarlyTermination}});
+  return out;
+}
+
+double median(std::vector<double> v) {
+  std::sort(v.begin(), v.end());
+  return v.empty() ? 0.0 : v[v.size() / 2];
+}
+
+double minimum(const std::vector<double>& v) { return v.empty() ? 0.0 : *std::min_element(v.begin(), v.end()); }
+
+Expected<std::vector<Measured>> runPhantom(const Context& ctx, const BenchRenderOptions& o, const std::string& phantom,
+                                           std::uint32_t width, std::uint32_t height) {
+  const std::string spec = phantom + ":" + std::to_string(o.volume);
+  const std::filesystem::path store_path = std::filesystem::path(o.dir) / ("volroam-bench-render-" + phantom + "-" +
+                                                                          std::to_string(o.volume) + ".vrs");
+  if (!std::filesystem::exists(store_path) || !BrickStore::open(store_path)) {
+    VR_TRY(auto source, openVolume(spec));
+    VR_TRY_STATUS(buildBrickStore(*source, store_path));
+  }
+  VR_TRY(auto store, BrickStore::open(store_path));
+  VR_TRY(auto tf, TransferFunction::load(scenesDir() + "/tf/" + phantom + ".json"));
+  VR_TRY(auto renderer, Renderer::create(ctx, *store, tf,
+                                         {.width = width, .height = height,
+                                          .atlas = {.max_bricks = o.budget, .max_uploads = o.budget},
+                                          .plain_volume = true, .preintegration = true,
+                                          .preint_h0 = std::min(0.125f, o.step)}));
+  const glm::dquat tilt = glm::angleAxis(0.15, glm::normalize(glm::dvec3(1.0, 1.0, 0.0)));
+  const Pose pose{tilt * glm::dvec3(0.0, 0.0, 1.0), tilt};
+  CutSession session(*store, tf, {.max_bricks = o.budget, .max_uploads = o.budget});
+  for (int f = 0; f < 60; ++f) {
+    const CutDelta d = session.step(pose);
+    if (f > 0 && d.entered.empty() && d.left.empty()) break;
+  }
+  const std::vector<std::uint32_t> cut = session.cut();
+  int levels_lo = 99, levels_hi = -1;
+  for (std::uint32_t id : cut) {
+    levels_lo = std::min<int>(levels_lo, store->layout().node(id).level);
+    levels_hi = std::max<int>(levels_hi, store->layout().node(id).level);
+  }
+  std::printf("\n%s: %u^3, %zu nodes, cut of %zu bricks (levels %d..%d of 0..%d), %ux%u per eye, step %.3g voxels\n",
+              spec.c_str(), o.volume, store->layout().nodeCount(), cut.size(), levels_lo, levels_hi,
+              store->layout().finest(), width, height, static_cast<double>(o.step));
+  const StereoView view = stereoView(pose, double(width) / height);
+  VR_TRY(auto reference, renderer->render({.cut = {}, .view = view, .settings = referenceSettings(), .plain = true, .readback = true}));
+
+  // Round robin: every round times each configuration once (two frames in flight, the second
+  // one's GPU time kept), so load from other processes on the shared cores spreads over all of
+  // them instead of hitting a few; the best round is reported, with the median beside it.
+  const std::vector<Config> list = configs(o.step);
+  std::vector<std::vector<double>> frame_ms(list.size()), raycast_ms(list.size());
+  std::vector<std::uint64_t> samples(list.size(), 0);
+  for (std::uint32_t round = 0; round <= o.repeats; ++round)
+    for (std::size_t i = 0; i < list.size(); ++i) {
+      const FrameRequest request{.cut = cut, .view = view, .settings = list[i].settings, .plain = list[i].plain};
+      VR_TRY(std::uint64_t first, renderer->submit(request));
+      VR_TRY(std::uint64_t second, renderer->submit(request));
+      (void)renderer->wait(first);
+      const FrameStats st = renderer->wait(second).stats;
+      if (round == 0) continue;  // warm-up: pipelines compiled, caches filled
+      frame_ms[i].push_back(st.frame_ms);
+      raycast_ms[i].push_back(st.raycast_ms);
+      samples[i] = st.samples;
+    }
+  std::vector<Measured> rows;
+  for (std::size_t i = 0; i < list.size(); ++i) {
+    FrameRequest shot{.cut = cut, .view = view, .settings = list[i].settings, .plain = list[i].plain, .readback = true};
+    VR_TRY(auto image, renderer->render(shot));
+    Measured m;
+    m.phantom = phantom;
+    m.name = list[i].name;
+    m.plain = list[i].plain;
+    m.frame_ms = minimum(frame_ms[i]);
+    m.raycast_ms = minimum(raycast_ms[i]);
+    m.median_frame_ms = median(frame_ms[i]);
+    m.fps = 1000.0 / m.frame_ms;
+    m.samples = samples[i];
+    m.samples_per_s = static_cast<double>(samples[i]) / (m.raycast_ms * 1e-3);
+    m.de = compareImages(*image.image, *reference.image);
+    m.de.per_pixel.clear();
+    rows.push_back(m);
+  }
+  return rows;
+}
+
+void printTable(const std::vector<Measured>& rows) {
+  std::printf("\n%-8s %-30s %9s %9s %9s %7s %11s %9s %8s %8s %8s\n", "phantom", "configuration", "frame ms",
+              "median ms", "cast ms", "fps", "samples", "Msamp/s", "dE mean", "dE p95", "dE max");
+  for (const Measured& m : rows)
+    std::printf("%-8s %-30s %9.2f %9.2f %9.2f %7.2f %11llu %9.1f %8.3f %8.3f %8.2f\n", m.phantom.c_str(), m.name.c_str(),
+                m.frame_ms, m.median_frame_ms, m.raycast_ms, m.fps, static_cast<unsigned long long>(m.samples), m.samples_per_s * 1e-6,
+                m.de.mean, m.de.p95, m.de.max);
+}
+
+const Measured* find(const std::vector<Measured>& rows, const std::string& phantom, const std::string& name) {
+  for (const Measured& m : rows)
+    if (m.phantom == phantom && m.name == name) return &m;
+  return nullptr;
+}
+
+nlohmann::json ratios(const std::vector<Measured>& rows, const std::vector<std::string>& phantoms) {
+  nlohmann::json j = nlohmann::json::array();
+  for (const std::string& p : phantoms) {
+    const Measured* constant = find(rows, p, "constant post");
+    const Measured* plain = find(rows, p, "plain-texture constant post");
+    if (!constant || !plain) continue;
+    nlohmann::json r{{"phantom", p}};
+    const auto speedup = [&](const char* name) {
+      const Measured* m = find(rows, p, name);
+      return m ? constant->frame_ms / m->frame_ms : 0.0;
+    };
+    const auto fewer = [&](const char* name) {  // deterministic: volume samples taken
+      const Measured* m = find(rows, p, name);
+      return m && m->samples ? static_cast<double>(constant->samples) / static_cast<double>(m->samples) : 0.0;
+    };
+    r["ert_sample_reduction"] = fewer("constant+ert post");
+    r["adaptive_lod_sample_reduction"] = fewer("adaptive-lod post");
+    r["adaptive_opacity_sample_reduction"] = fewer("adaptive-opacity post");
+    r["adaptive_lod_ert_sample_reduction"] = fewer("adaptive-lod+ert post");
+    r["ert_speedup"] = speedup("constant+ert post");
+    r["adaptive_lod_speedup"] = speedup("adaptive-lod post");
+    r["adaptive_opacity_speedup"] = speedup("adaptive-opacity post");
+    r["adaptive_lod_ert_speedup"] = speedup("adaptive-lod+ert post");
+    r["bricked_over_plain_samples_per_s"] = constant->samples_per_s / plain->samples_per_s;
+    std::printf("%s: frame time over constant: ERT %.2fx, adaptive-LOD %.2fx, adaptive-opacity %.2fx, LOD+ERT %.2fx; "
+                "samples over constant: ERT %.2fx, LOD %.2fx, opacity %.2fx, LOD+ERT %.2fx; "
+                "bricked samples/s = %.2f of the plain ray march\n",
+                p.c_str(), r["ert_speedup"].get<double>(), r["adaptive_lod_speedup"].get<double>(),
+                r["adaptive_opacity_speedup"].get<double>(), r["adaptive_lod_ert_speedup"].get<double>(),
+                r["ert_sample_reduction"].get<double>(), r["adaptive_lod_sample_reduction"].get<double>(),
+                r["adaptive_opacity_sample_reduction"].get<double>(), r["adaptive_lod_ert_sample_reduction"].get<double>(),
+                r["bricked_over_plain_samples_per_s"].get<double>());
+    j.push_back(r);
+  }
+  return j;
+}
+
+void chart(const std::vector<Measured>& rows, const std::vector<std::string>& phantoms, const std::string& png) {
+  std::ostringstream s;
+  s << "set terminal png size 900,560 font ',10' noenhanced\nset output '" << png << "'\n"
+    << "set xlabel 'GPU frame time (ms, lavapipe, 2 cores)'\nset ylabel 'mean dE vs reference (CIELUV)'\n"
+    << "set grid\nset key top right\nset title 'Ray casting: frame time vs error, one point per configuration'\n";
+  for (std::size_t p = 0; p < phantoms.size(); ++p) {
+    s << "$d" << p << " << EOD\n";
+    for (const Measured& m : rows)
+      if (m.phantom == phantoms[p]) {
+        std::string label = m.name;
+        std::replace(label.begin(), label.end(), ' ', '_');
+        s << m.frame_ms << " " << m.de.mean << " " << label << "\n";
+      }
+    s << "EOD\n";
+  }
+  s << "plot ";
+  for (std::size_t p = 0; p < phantoms.size(); ++p)
+    s << (p ? ", " : "") << "$d" << p << " using 1:2 with points pt " << (p + 5) << " ps 1.4 title '" << phantoms[p]
+      << "', $d" << p << " using 1:2:3 with labels font ',7' offset 0.8,0.4 left notitle";
+  s << "\n";
+  if (runGnuplot(s.str())) std::printf("\nchart: %s\n", png.c_str());
+}
+
+int runBench(const BenchRenderOptions& o) {
+  std::uint32_t width = 0, height = 0;
+  if (std::sscanf(o.size.c_str(), "%ux%u", &width, &height) != 2 || width < 8 || height < 8 || width > 4096 || height > 4096)
+    return fail("--size: '" + o.size + "' is not WxH with 8 <= W, H <= 4096");
+  auto ctx = Context::create({});
+  if (!ctx) return fail(ctx.error().message);
+  std::printf("bench render: %s\nmachine: %s\ndevice: %s\n", commandLine().c_str(), machineDescription().c_str(),
+              (*ctx)->deviceDescription().c_str());
+  std::vector<Measured> rows;
+  for (const std::string& phantom : o.phantoms) {
+    if (phantom != "angio" && phantom != "head") return fail("--phantoms: '" + phantom + "' is not angio or head");
+    auto r = runPhantom(**ctx, o, phantom, width, height);
+    if (!r) return fail(r.error().message);
+    rows.insert(rows.end(), r->begin(), r->end());
+  }
+  printTable(rows);
+  std::printf("\n");
+  const nlohmann::json ratio = ratios(rows, o.phantoms);
+  const std::string png = o.chart.empty()
+                              ? (std::filesystem::path(scenesDir()).parent_path() / "docs/charts/render.png").string()
+                              : o.chart;
+  chart(rows, o.phantoms, png);
+  if (!o.json.empty()) {
+    nlohmann::json j{{"command", commandLine()}, {"machine", machineDescription()},
+                     {"device", (*ctx)->deviceDescription()}, {"size_per_eye", o.size},
+                     {"volume", o.volume}, {"budget_bricks", o.budget}, {"step_voxels", o.step},
+                     {"repeats", o.repeats}, {"ratios", ratio}, {"rows", nlohmann::json::array()}};
+    for (const Measured& m : rows)
+      j["rows"].push_back({{"phantom", m.phantom}, {"configuration", m.name}, {"plain", m.plain},
+                           {"frame_ms", m.frame_ms}, {"median_frame_ms", m.median_frame_ms}, {"raycast_ms", m.raycast_ms}, {"fps", m.fps},
+                           {"samples", m.samples}, {"samples_per_s", m.samples_per_s},
+                           {"de_mean", m.de.mean}, {"de_p95", m.de.p95}, {"de_max", m.de.max}});
+    const Status s = writeJsonAtomically(o.json, j);
+    if (!s) return fail(s.error().message);
+  }
+  return 0;
+}
+
+const BenchRegistrar reg("render", [](CLI::App& bench, int& exit_code) {
+  auto o = std::make_shared<BenchRenderOptions>();
+  CLI::App* cmd = bench.add_subcommand("render", "Ray casting: fps and dE per sampling / ERT / classification, and the plain-texture baseline (Table 4)");
+  cmd->add_option("--json", o->json, "Write the results as JSON");
+  cmd->add_option("--size", o->size, "Pixels per eye, WxH")->capture_default_str();
+  cmd->add_option("--phantoms", o->phantoms, "Phantoms (angio, head)")->delimiter(',')->capture_default_str();
+  cmd->add_option("--volume", o->volume, "Cube edge of the phantoms in voxels")->capture_default_str()->check(CLI::Range(16u, 1024u));
+  cmd->add_option("--budget", o->budget, "N: bricks of the cut")->capture_default_str()->check(CLI::Range(1u, 1u << 16));
+  cmd->add_option("--repeats", o->repeats, "Timed frames per configuration (median reported)")->capture_default_str()->check(CLI::Range(1u, 1000u));
+  cmd->add_option("--step", o->step, "Base step in finest voxels")->capture_default_str()->check(CLI::Range(0.05f, 8.0f));
+  cmd->add_option("--dir", o->dir, "Folder for the phantoms' stores")->capture_default_str();
+  cmd->add_option("--chart", o->chart, "PNG chart path (default docs/charts/render.png in the source tree)");
+  cmd->callback([o, &exit_code] {
+    try {
+      exit_code = runBench(*o);
+    } catch (const VulkanError& e) {
+      exit_code = fail(std::string("Vulkan: ") + e.what());
+    }
+  });
+});
+
+}  // namespace
+}  // namespace volroam::app
