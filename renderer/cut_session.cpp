@@ -3,7 +3,7 @@
 namespace volroam {
 
 CutSession::CutSession(const BrickStore& store, const TransferFunction& tf, CutBudgets budgets)
-    : store_(store), budgets_(budgets) {
+    : store_(store), budgets_(budgets), max_uploads_(budgets.max_uploads) {
   tree_ = std::make_unique<CutTree>(
       CutTree::fromLayout(store.layout(), store.distortions(tf), store.transparency(tf)));
   updater_ = std::make_unique<CutUpdater>(*tree_);

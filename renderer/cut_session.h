@@ -3,6 +3,7 @@
 // Each step() is one frame's update under N and M; the renderer then uploads that frame's bricks.
 #pragma once
 
+#include <algorithm>
 #include <memory>
 #include <vector>
 
@@ -19,6 +20,8 @@ class CutSession {
 
   // One frame of split-and-collapse with the PI in front of `head`.
   CutDelta step(const Pose& head);
+  // This frame's upload allowance (the governor's), at most the M given at construction.
+  void setUploadAllowance(std::uint32_t uploads) { budgets_.max_uploads = std::min(uploads, max_uploads_); }
   const std::vector<std::uint32_t>& cut() const { return updater_->cut(); }
   const CutUpdater& updater() const { return *updater_; }
   const CutTree& tree() const { return *tree_; }
@@ -27,6 +30,7 @@ class CutSession {
  private:
   const BrickStore& store_;
   CutBudgets budgets_;
+  std::uint32_t max_uploads_ = 0;
   std::unique_ptr<CutTree> tree_;  // the updater keeps a reference: stable address
   std::unique_ptr<CutUpdater> updater_;
 };
