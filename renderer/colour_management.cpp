@@ -56,7 +56,8 @@ float LutShaper::fromUnit(float u) const {
 }
 
 glm::vec3 applyDisplayLut(const DisplayLut& lut, glm::vec3 scene_linear) {
-  VR_CHECK(lut.size >= 2 && lut.rgba.size() == 4u * lut.size * lut.size * lut.size, "display LUT is not size^3 RGBA");
+  VR_CHECK(lut.size >= 2 && lut.rgba.size() == 4u * lut.size * lut.size * lut.size,
+           "display LUT is not size^3 RGBA");
   const int n = lut.size;
   int i0[3], i1[3];
   float f[3];
@@ -73,7 +74,8 @@ glm::vec3 applyDisplayLut(const DisplayLut& lut, glm::vec3 scene_linear) {
   glm::vec3 out(0.0f);
   for (int corner = 0; corner < 8; ++corner) {
     const int r = corner & 1 ? i1[0] : i0[0], g = corner & 2 ? i1[1] : i0[1], b = corner & 4 ? i1[2] : i0[2];
-    const float w = (corner & 1 ? f[0] : 1.0f - f[0]) * (corner & 2 ? f[1] : 1.0f - f[1]) * (corner & 4 ? f[2] : 1.0f - f[2]);
+    const float w = (corner & 1 ? f[0] : 1.0f - f[0]) * (corner & 2 ? f[1] : 1.0f - f[1]) *
+                    (corner & 4 ? f[2] : 1.0f - f[2]);
     out += w * at(r, g, b);
   }
   return out;
@@ -90,11 +92,15 @@ std::filesystem::path ColourManagement::resolveConfigPath(const std::filesystem:
 
 Expected<ColourManagement> ColourManagement::load(const std::filesystem::path& project_config) {
   const std::filesystem::path path = resolveConfigPath(project_config);
-  const auto fail = [&](const std::string& what) { return makeError(path.string() + ": OpenColorIO config: " + what); };
+  const auto fail = [&](const std::string& what) {
+    return makeError(path.string() + ": OpenColorIO config: " + what);
+  };
   const bool from_env = path != project_config;
   std::error_code ec;
-  if (!std::filesystem::exists(path, ec)) return fail(from_env ? "no such file (named by $OCIO)" : "no such file");
-  if (!std::filesystem::is_regular_file(path, ec)) return fail(from_env ? "not a file (named by $OCIO)" : "not a file");
+  if (!std::filesystem::exists(path, ec))
+    return fail(from_env ? "no such file (named by $OCIO)" : "no such file");
+  if (!std::filesystem::is_regular_file(path, ec))
+    return fail(from_env ? "not a file (named by $OCIO)" : "not a file");
   try {
     auto impl = std::make_shared<Impl>();
     impl->path = path;
@@ -108,11 +114,14 @@ Expected<ColourManagement> ColourManagement::load(const std::filesystem::path& p
   }
 }
 
-const std::filesystem::path& ColourManagement::configPath() const { return impl_->path; }
+const std::filesystem::path& ColourManagement::configPath() const {
+  return impl_->path;
+}
 
 std::vector<std::string> ColourManagement::colourSpaces() const {
   std::vector<std::string> out;
-  for (int i = 0; i < impl_->config->getNumColorSpaces(); ++i) out.emplace_back(impl_->config->getColorSpaceNameByIndex(i));
+  for (int i = 0; i < impl_->config->getNumColorSpaces(); ++i)
+    out.emplace_back(impl_->config->getColorSpaceNameByIndex(i));
   return out;
 }
 
@@ -125,11 +134,14 @@ std::vector<std::string> ColourManagement::displays() const {
 std::vector<std::string> ColourManagement::views(std::string_view display) const {
   const std::string d(display);
   std::vector<std::string> out;
-  for (int i = 0; i < impl_->config->getNumViews(d.c_str()); ++i) out.emplace_back(impl_->config->getView(d.c_str(), i));
+  for (int i = 0; i < impl_->config->getNumViews(d.c_str()); ++i)
+    out.emplace_back(impl_->config->getView(d.c_str(), i));
   return out;
 }
 
-std::string ColourManagement::defaultDisplay() const { return impl_->config->getDefaultDisplay(); }
+std::string ColourManagement::defaultDisplay() const {
+  return impl_->config->getDefaultDisplay();
+}
 
 std::string ColourManagement::defaultView(std::string_view display) const {
   return impl_->config->getDefaultView(std::string(display).c_str());
@@ -152,10 +164,12 @@ Expected<std::vector<glm::dvec3>> ColourManagement::convert(std::string_view fro
   try {
     applyInPlace(exactCpu(impl_->config->getProcessor(src.c_str(), dst.c_str())), rgb);
   } catch (const OCIO::Exception& e) {
-    return makeError(impl_->path.string() + ": OpenColorIO: " + src + " -> " + dst + ": " + oneLine(e.what()));
+    return makeError(impl_->path.string() + ": OpenColorIO: " + src + " -> " + dst + ": " +
+                     oneLine(e.what()));
   }
   std::vector<glm::dvec3> out(colours.size());
-  for (std::size_t i = 0; i < out.size(); ++i) out[i] = glm::dvec3(rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2]);
+  for (std::size_t i = 0; i < out.size(); ++i)
+    out[i] = glm::dvec3(rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2]);
   return out;
 }
 
@@ -179,37 +193,44 @@ Expected<TransferFunction> ColourManagement::toSceneLinear(const TransferFunctio
       if (v > -1e-6 && v < 1.0 + 1e-6) v = std::clamp(v, 0.0, 1.0);  // float rounding at the ends
       points[i].rgba[c] = v;
     }
-  auto out = TransferFunction::create(std::move(points), ColourSpace::LinearRec709, tf.opacityReferenceVoxels());
-  if (!out) return makeError(impl_->path.string() + ": TF colours converted from '" + space + "' to '" + sceneLinear() + "': " + out.error().message);
+  auto out =
+      TransferFunction::create(std::move(points), ColourSpace::LinearRec709, tf.opacityReferenceVoxels());
+  if (!out)
+    return makeError(impl_->path.string() + ": TF colours converted from '" + space + "' to '" +
+                     sceneLinear() + "': " + out.error().message);
   return out;
 }
 
-Expected<std::vector<glm::vec3>> ColourManagement::applyDisplay(std::string_view display, std::string_view view,
-                                                                std::span<const glm::vec3> scene_linear) const {
+Expected<std::vector<glm::vec3>> ColourManagement::applyDisplay(
+    std::string_view display, std::string_view view, std::span<const glm::vec3> scene_linear) const {
   const std::string d(display), v(view);
   const auto names = views(d);
   if (std::find(names.begin(), names.end(), v) == names.end())
-    return makeError(impl_->path.string() + ": OpenColorIO config has no view '" + v + "' on display '" + d + "'");
+    return makeError(impl_->path.string() + ": OpenColorIO config has no view '" + v + "' on display '" + d +
+                     "'");
   std::vector<float> rgb;
   rgb.reserve(scene_linear.size() * 3);
   for (const auto& c : scene_linear) rgb.insert(rgb.end(), {c.r, c.g, c.b});
   try {
-    const auto processor = impl_->config->getProcessor(sceneLinear().c_str(), d.c_str(), v.c_str(), OCIO::TRANSFORM_DIR_FORWARD);
+    const auto processor =
+        impl_->config->getProcessor(sceneLinear().c_str(), d.c_str(), v.c_str(), OCIO::TRANSFORM_DIR_FORWARD);
     applyInPlace(exactCpu(processor), rgb);
   } catch (const OCIO::Exception& e) {
-    return makeError(impl_->path.string() + ": OpenColorIO: display '" + d + "' view '" + v + "': " + oneLine(e.what()));
+    return makeError(impl_->path.string() + ": OpenColorIO: display '" + d + "' view '" + v +
+                     "': " + oneLine(e.what()));
   }
   std::vector<glm::vec3> out(scene_linear.size());
   for (std::size_t i = 0; i < out.size(); ++i) out[i] = glm::vec3(rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2]);
   return out;
 }
 
-Expected<DisplayLut> ColourManagement::bakeDisplayLut(std::string_view display, std::string_view view, int size,
-                                                      LutShaper shaper) const {
+Expected<DisplayLut> ColourManagement::bakeDisplayLut(std::string_view display, std::string_view view,
+                                                      int size, LutShaper shaper) const {
   VR_CHECK(size >= 2 && size <= 129, "display LUT size must be in [2, 129]");
   VR_CHECK(shaper.knee > 0.0f && shaper.max_linear > shaper.knee, "LUT shaper needs 0 < knee < max_linear");
   std::vector<float> axis(size);
-  for (int i = 0; i < size; ++i) axis[i] = shaper.fromUnit(static_cast<float>(i) / static_cast<float>(size - 1));
+  for (int i = 0; i < size; ++i)
+    axis[i] = shaper.fromUnit(static_cast<float>(i) / static_cast<float>(size - 1));
   std::vector<glm::vec3> grid;
   grid.reserve(static_cast<std::size_t>(size) * size * size);
   for (int b = 0; b < size; ++b)

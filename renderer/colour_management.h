@@ -74,8 +74,8 @@ class ColourManagement {
   Expected<std::vector<glm::vec3>> applyDisplay(std::string_view display, std::string_view view,
                                                 std::span<const glm::vec3> scene_linear) const;
   // Bakes scene_linear -> (display, view) into a size^3 LUT over the shaper's range.
-  Expected<DisplayLut> bakeDisplayLut(std::string_view display, std::string_view view,
-                                      int size = 33, LutShaper shaper = {}) const;
+  Expected<DisplayLut> bakeDisplayLut(std::string_view display, std::string_view view, int size = 33,
+                                      LutShaper shaper = {}) const;
 
  private:
   struct Impl;

@@ -28,7 +28,7 @@
 namespace volroam {
 namespace {
 
-constexpr std::uint32_t kGlbMagic = 0x46546C67;  // "glTF"
+constexpr std::uint32_t kGlbMagic = 0x46546C67;   // "glTF"
 constexpr std::uint32_t kChunkJson = 0x4E4F534A;  // "JSON"
 constexpr std::uint32_t kChunkBin = 0x004E4942;   // "BIN\0"
 
@@ -66,8 +66,10 @@ std::uint32_t readU32(const std::string& bytes, std::size_t at) {
 // The JSON chunk of a .glb, after checking that the header and chunk lengths fit the file.
 Expected<std::string> glbJson(const std::string& bytes, const std::string& file) {
   const auto fail = [&](const std::string& what) { return makeError(file + ": " + what); };
-  if (bytes.size() < 20) return fail("truncated .glb (" + std::to_string(bytes.size()) + " bytes, the header needs 20)");
-  if (readU32(bytes, 4) != 2) return fail(".glb version " + std::to_string(readU32(bytes, 4)) + " (only glTF 2 is supported)");
+  if (bytes.size() < 20)
+    return fail("truncated .glb (" + std::to_string(bytes.size()) + " bytes, the header needs 20)");
+  if (readU32(bytes, 4) != 2)
+    return fail(".glb version " + std::to_string(readU32(bytes, 4)) + " (only glTF 2 is supported)");
   const std::uint64_t total = readU32(bytes, 8);
   if (total > bytes.size())
     return fail("truncated .glb (header says " + std::to_string(total) + " bytes, file has " +
@@ -78,7 +80,8 @@ Expected<std::string> glbJson(const std::string& bytes, const std::string& file)
   const std::uint64_t bin_at = 20 + ((json_length + 3) & ~std::uint64_t{3});
   if (bin_at + 8 <= total) {
     if (readU32(bytes, bin_at + 4) != kChunkBin) return fail(".glb: the second chunk is not BIN");
-    if (bin_at + 8 + readU32(bytes, bin_at) > total) return fail("truncated .glb (the BIN chunk runs past the end)");
+    if (bin_at + 8 + readU32(bytes, bin_at) > total)
+      return fail("truncated .glb (the BIN chunk runs past the end)");
   }
   return bytes.substr(20, json_length);
 }
@@ -141,7 +144,8 @@ class Converter {
       const std::size_t size = m_.buffers[v.buffer].data.size();
       if (v.byteOffset > size || v.byteLength > size - v.byteOffset)
         return fail(at + " (bytes " + std::to_string(v.byteOffset) + " + " + std::to_string(v.byteLength) +
-                    ") runs past the end of buffer " + std::to_string(v.buffer) + " (" + std::to_string(size) + " bytes)");
+                    ") runs past the end of buffer " + std::to_string(v.buffer) + " (" +
+                    std::to_string(size) + " bytes)");
     }
     return Ok{};
   }
@@ -160,7 +164,8 @@ class Converter {
     const std::size_t element = static_cast<std::size_t>(component) * components;
     const std::size_t stride = view.byteStride != 0 ? view.byteStride : element;
     if (stride < element)
-      return fail(at + ": byteStride " + std::to_string(stride) + " is smaller than its element (" + std::to_string(element) + " bytes)");
+      return fail(at + ": byteStride " + std::to_string(stride) + " is smaller than its element (" +
+                  std::to_string(element) + " bytes)");
     // Last byte read: byteOffset + stride * (count - 1) + element, within the view (which is
     // within its buffer). Division keeps a huge count from overflowing the product.
     if (a.byteOffset > view.byteLength || element > view.byteLength - a.byteOffset ||
@@ -177,10 +182,13 @@ class Converter {
     parent_.assign(n, -1);
     for (int i = 0; i < n; ++i) {
       for (int c : m_.nodes[i].children) {
-        if (c < 0 || c >= n) return fail("node " + std::to_string(i) + " has child " + std::to_string(c) + ", which does not exist");
+        if (c < 0 || c >= n)
+          return fail("node " + std::to_string(i) + " has child " + std::to_string(c) +
+                      ", which does not exist");
         if (c == i) return fail("node " + std::to_string(i) + " is its own child (node cycle)");
         if (parent_[c] >= 0)
-          return fail("node " + std::to_string(c) + " has two parents (nodes " + std::to_string(parent_[c]) + " and " + std::to_string(i) + ")");
+          return fail("node " + std::to_string(c) + " has two parents (nodes " + std::to_string(parent_[c]) +
+                      " and " + std::to_string(i) + ")");
         parent_[c] = i;
       }
     }
@@ -192,8 +200,10 @@ class Converter {
     }
     for (int i = 0; i < n; ++i) {
       const auto& node = m_.nodes[i];
-      if (node.matrix.size() != 0 && node.matrix.size() != 16) return fail("node " + std::to_string(i) + ": matrix needs 16 numbers");
-      for (double v : node.matrix) if (!std::isfinite(v)) return fail("node " + std::to_string(i) + ": matrix is not finite");
+      if (node.matrix.size() != 0 && node.matrix.size() != 16)
+        return fail("node " + std::to_string(i) + ": matrix needs 16 numbers");
+      for (double v : node.matrix)
+        if (!std::isfinite(v)) return fail("node " + std::to_string(i) + ": matrix is not finite");
       if (node.rotation.size() == 4 && !(glm::length(glm::dvec4(glm::make_vec4(node.rotation.data()))) > 0.0))
         return fail("node " + std::to_string(i) + ": rotation is not a unit quaternion");
     }
@@ -204,24 +214,30 @@ class Converter {
     const auto valid = [](int i, std::size_t size) { return i >= 0 && i < static_cast<int>(size); };
     for (std::size_t i = 0; i < m_.nodes.size(); ++i)
       if (m_.nodes[i].mesh >= 0 && !valid(m_.nodes[i].mesh, m_.meshes.size()))
-        return fail("node " + std::to_string(i) + " names mesh " + std::to_string(m_.nodes[i].mesh) + ", which does not exist");
+        return fail("node " + std::to_string(i) + " names mesh " + std::to_string(m_.nodes[i].mesh) +
+                    ", which does not exist");
     for (std::size_t i = 0; i < m_.textures.size(); ++i)
       if (!valid(m_.textures[i].source, m_.images.size()))
         return fail("texture " + std::to_string(i) + " has no valid image source");
     for (std::size_t i = 0; i < m_.materials.size(); ++i) {
       const auto& pbr = m_.materials[i].pbrMetallicRoughness;
       if (pbr.baseColorTexture.index >= 0 && !valid(pbr.baseColorTexture.index, m_.textures.size()))
-        return fail("material " + std::to_string(i) + " names texture " + std::to_string(pbr.baseColorTexture.index) + ", which does not exist");
-      if (pbr.baseColorFactor.size() != 4) return fail("material " + std::to_string(i) + ": baseColorFactor needs 4 numbers");
+        return fail("material " + std::to_string(i) + " names texture " +
+                    std::to_string(pbr.baseColorTexture.index) + ", which does not exist");
+      if (pbr.baseColorFactor.size() != 4)
+        return fail("material " + std::to_string(i) + ": baseColorFactor needs 4 numbers");
     }
     for (std::size_t i = 0; i < m_.meshes.size(); ++i)
       for (std::size_t k = 0; k < m_.meshes[i].primitives.size(); ++k) {
         const auto& p = m_.meshes[i].primitives[k];
         const std::string at = "mesh " + std::to_string(i) + " primitive " + std::to_string(k);
-        if (p.material >= 0 && !valid(p.material, m_.materials.size())) return fail(at + " names a material that does not exist");
-        if (p.indices >= 0 && !valid(p.indices, m_.accessors.size())) return fail(at + " names an indices accessor that does not exist");
+        if (p.material >= 0 && !valid(p.material, m_.materials.size()))
+          return fail(at + " names a material that does not exist");
+        if (p.indices >= 0 && !valid(p.indices, m_.accessors.size()))
+          return fail(at + " names an indices accessor that does not exist");
         for (const auto& [name, acc] : p.attributes)
-          if (!valid(acc, m_.accessors.size())) return fail(at + ": attribute " + name + " names an accessor that does not exist");
+          if (!valid(acc, m_.accessors.size()))
+            return fail(at + ": attribute " + name + " names an accessor that does not exist");
       }
     return Ok{};
   }
@@ -235,24 +251,30 @@ class Converter {
     for (const auto& mesh : m_.meshes)
       for (const auto& p : mesh.primitives) morphs += !p.targets.empty();
     if (!m_.skins.empty() || skinned)
-      warn(std::to_string(m_.skins.size()) + " skin(s) ignored (skinning is not supported; meshes drawn in bind pose)");
+      warn(std::to_string(m_.skins.size()) +
+           " skin(s) ignored (skinning is not supported; meshes drawn in bind pose)");
     if (!m_.animations.empty())
-      warn(std::to_string(m_.animations.size()) + " animation(s) ignored (animation is not supported; drawn at rest)");
+      warn(std::to_string(m_.animations.size()) +
+           " animation(s) ignored (animation is not supported; drawn at rest)");
     if (morphs) warn(std::to_string(morphs) + " primitive(s) with morph targets: targets ignored");
-    if (!m_.cameras.empty() || with_camera) warn(std::to_string(m_.cameras.size()) + " camera(s) ignored (the head path sets the view)");
+    if (!m_.cameras.empty() || with_camera)
+      warn(std::to_string(m_.cameras.size()) + " camera(s) ignored (the head path sets the view)");
     for (const auto& e : m_.extensionsUsed) warn("optional extension " + e + " ignored");
   }
 
   Status convertTextures() {
     for (std::size_t i = 0; i < m_.textures.size(); ++i) {
       const auto& img = m_.images[m_.textures[i].source];
-      const std::string at = "texture " + std::to_string(i) + " (image " + std::to_string(m_.textures[i].source) + ")";
+      const std::string at =
+          "texture " + std::to_string(i) + " (image " + std::to_string(m_.textures[i].source) + ")";
       if (img.width <= 0 || img.height <= 0 || img.image.empty()) return fail(at + " was not decoded");
-      if (img.component < 1 || img.component > 4 || (img.bits != 8 && img.bits != 16)) return fail(at + ": unsupported pixel format");
+      if (img.component < 1 || img.component > 4 || (img.bits != 8 && img.bits != 16))
+        return fail(at + ": unsupported pixel format");
       const std::size_t pixels = static_cast<std::size_t>(img.width) * img.height;
       const std::size_t bytes = static_cast<std::size_t>(img.bits / 8);
       if (img.image.size() < pixels * img.component * bytes) return fail(at + ": decoded data is short");
-      MeshTexture t{static_cast<std::uint32_t>(img.width), static_cast<std::uint32_t>(img.height), std::vector<std::uint8_t>(pixels * 4)};
+      MeshTexture t{static_cast<std::uint32_t>(img.width), static_cast<std::uint32_t>(img.height),
+                    std::vector<std::uint8_t>(pixels * 4)};
       for (std::size_t p = 0; p < pixels; ++p) {
         std::uint8_t c[4] = {0, 0, 0, 255};
         for (int k = 0; k < img.component; ++k)  // 16-bit: the high byte (little-endian from stb)
@@ -271,14 +293,19 @@ class Converter {
   Expected<std::vector<int>> sceneRoots() const {
     if (m_.scenes.empty()) {  // no scene: draw every root node
       std::vector<int> roots;
-      for (std::size_t i = 0; i < parent_.size(); ++i) if (parent_[i] < 0) roots.push_back(static_cast<int>(i));
+      for (std::size_t i = 0; i < parent_.size(); ++i)
+        if (parent_[i] < 0) roots.push_back(static_cast<int>(i));
       return roots;
     }
     const int s = m_.defaultScene >= 0 ? m_.defaultScene : 0;
-    if (s >= static_cast<int>(m_.scenes.size())) return fail("scene " + std::to_string(s) + " does not exist");
+    if (s >= static_cast<int>(m_.scenes.size()))
+      return fail("scene " + std::to_string(s) + " does not exist");
     for (int r : m_.scenes[s].nodes) {
-      if (r < 0 || r >= static_cast<int>(m_.nodes.size())) return fail("scene " + std::to_string(s) + " names node " + std::to_string(r) + ", which does not exist");
-      if (parent_[r] >= 0) return fail("scene " + std::to_string(s) + " root node " + std::to_string(r) + " has a parent");
+      if (r < 0 || r >= static_cast<int>(m_.nodes.size()))
+        return fail("scene " + std::to_string(s) + " names node " + std::to_string(r) +
+                    ", which does not exist");
+      if (parent_[r] >= 0)
+        return fail("scene " + std::to_string(s) + " root node " + std::to_string(r) + " has a parent");
     }
     return m_.scenes[s].nodes;
   }
@@ -289,7 +316,8 @@ class Converter {
     if (node.mesh >= 0) {
       const auto& mesh = m_.meshes[node.mesh];
       for (std::size_t k = 0; k < mesh.primitives.size(); ++k) {
-        const std::string name = "mesh '" + mesh.name + "' primitive " + std::to_string(k) + " (node '" + node.name + "')";
+        const std::string name =
+            "mesh '" + mesh.name + "' primitive " + std::to_string(k) + " (node '" + node.name + "')";
         VR_TRY_STATUS(convertPrimitive(mesh.primitives[k], name, glm::mat4(world_from_node)));
       }
     }
@@ -306,7 +334,8 @@ class Converter {
                          (a.normalized && (a.componentType == TINYGLTF_COMPONENT_TYPE_UNSIGNED_BYTE ||
                                            a.componentType == TINYGLTF_COMPONENT_TYPE_UNSIGNED_SHORT));
     if (a.type != want_type || !ok_type)
-      return fail(what + " (accessor " + std::to_string(index) + ") must be VEC" + std::to_string(N) + " of float");
+      return fail(what + " (accessor " + std::to_string(index) + ") must be VEC" + std::to_string(N) +
+                  " of float");
     const auto& view = m_.bufferViews[a.bufferView];
     const int csize = tinygltf::GetComponentSizeInBytes(static_cast<std::uint32_t>(a.componentType));
     const std::size_t stride = view.byteStride != 0 ? view.byteStride : static_cast<std::size_t>(csize) * N;
@@ -316,10 +345,16 @@ class Converter {
       for (int c = 0; c < N; ++c) {
         const unsigned char* p = base + i * stride + static_cast<std::size_t>(c) * csize;
         float v;
-        if (csize == 4) std::memcpy(&v, p, 4);
-        else if (csize == 2) { std::uint16_t u; std::memcpy(&u, p, 2); v = static_cast<float>(u) / 65535.0f; }
-        else v = static_cast<float>(*p) / 255.0f;
-        if (!std::isfinite(v)) return fail(what + " (accessor " + std::to_string(index) + ") holds a non-finite value");
+        if (csize == 4)
+          std::memcpy(&v, p, 4);
+        else if (csize == 2) {
+          std::uint16_t u;
+          std::memcpy(&u, p, 2);
+          v = static_cast<float>(u) / 65535.0f;
+        } else
+          v = static_cast<float>(*p) / 255.0f;
+        if (!std::isfinite(v))
+          return fail(what + " (accessor " + std::to_string(index) + ") holds a non-finite value");
         out[i][c] = v;
       }
     return out;
@@ -330,7 +365,8 @@ class Converter {
     const std::string at = "indices (accessor " + std::to_string(index) + ")";
     if (a.type != TINYGLTF_TYPE_SCALAR) return fail(at + " must be SCALAR");
     const int csize = tinygltf::GetComponentSizeInBytes(static_cast<std::uint32_t>(a.componentType));
-    if (a.componentType != TINYGLTF_COMPONENT_TYPE_UNSIGNED_BYTE && a.componentType != TINYGLTF_COMPONENT_TYPE_UNSIGNED_SHORT &&
+    if (a.componentType != TINYGLTF_COMPONENT_TYPE_UNSIGNED_BYTE &&
+        a.componentType != TINYGLTF_COMPONENT_TYPE_UNSIGNED_SHORT &&
         a.componentType != TINYGLTF_COMPONENT_TYPE_UNSIGNED_INT)
       return fail(at + " must be unsigned byte, short or int");
     const auto& view = m_.bufferViews[a.bufferView];
@@ -339,9 +375,14 @@ class Converter {
     std::vector<std::uint32_t> out(a.count);
     for (std::size_t i = 0; i < a.count; ++i) {
       std::uint32_t v = 0;
-      if (csize == 4) std::memcpy(&v, base + i * stride, 4);
-      else if (csize == 2) { std::uint16_t u; std::memcpy(&u, base + i * stride, 2); v = u; }
-      else v = base[i * stride];
+      if (csize == 4)
+        std::memcpy(&v, base + i * stride, 4);
+      else if (csize == 2) {
+        std::uint16_t u;
+        std::memcpy(&u, base + i * stride, 2);
+        v = u;
+      } else
+        v = base[i * stride];
       if (v >= vertex_count)
         return fail(at + ": index " + std::to_string(v) + " at position " + std::to_string(i) +
                     " is out of range (" + std::to_string(vertex_count) + " vertices)");
@@ -350,12 +391,16 @@ class Converter {
     return out;
   }
 
-  Status convertPrimitive(const tinygltf::Primitive& p, const std::string& name, const glm::mat4& world_from_mesh) {
+  Status convertPrimitive(const tinygltf::Primitive& p, const std::string& name,
+                          const glm::mat4& world_from_mesh) {
     if (p.mode != TINYGLTF_MODE_TRIANGLES && p.mode != -1) {
       warn(name + ": mode " + std::to_string(p.mode) + " is not a triangle list, skipped");
       return Ok{};
     }
-    const auto attr = [&](const std::string& key) { auto it = p.attributes.find(key); return it == p.attributes.end() ? -1 : it->second; };
+    const auto attr = [&](const std::string& key) {
+      auto it = p.attributes.find(key);
+      return it == p.attributes.end() ? -1 : it->second;
+    };
     const int position = attr("POSITION");
     if (position < 0) return fail(name + " has no POSITION attribute");
     MeshPrimitive out;
@@ -372,13 +417,18 @@ class Converter {
       out.base_colour_factor = glm::vec4(glm::dvec4(f[0], f[1], f[2], f[3]));
       out.double_sided = mat.doubleSided;
       out.alpha_cutoff = static_cast<float>(mat.alphaCutoff);
-      if (mat.alphaMode == "MASK") out.alpha_mode = MeshPrimitive::AlphaMode::Mask;
-      else if (mat.alphaMode == "BLEND") out.alpha_mode = MeshPrimitive::AlphaMode::Blend;
-      else if (mat.alphaMode != "OPAQUE") return fail(name + ": unknown alphaMode '" + mat.alphaMode + "'");
+      if (mat.alphaMode == "MASK")
+        out.alpha_mode = MeshPrimitive::AlphaMode::Mask;
+      else if (mat.alphaMode == "BLEND")
+        out.alpha_mode = MeshPrimitive::AlphaMode::Blend;
+      else if (mat.alphaMode != "OPAQUE")
+        return fail(name + ": unknown alphaMode '" + mat.alphaMode + "'");
       const auto& tex = mat.pbrMetallicRoughness.baseColorTexture;
       if (tex.index >= 0) {
         const int uv = attr("TEXCOORD_" + std::to_string(tex.texCoord));
-        if (uv < 0) return fail(name + ": its material's base colour texture needs TEXCOORD_" + std::to_string(tex.texCoord));
+        if (uv < 0)
+          return fail(name + ": its material's base colour texture needs TEXCOORD_" +
+                      std::to_string(tex.texCoord));
         VR_TRY(out.uvs, readFloats<2>(uv, name + " TEXCOORD_" + std::to_string(tex.texCoord)));
         out.base_colour_texture = tex.index;
       }
@@ -392,7 +442,8 @@ class Converter {
       for (std::size_t i = 0; i < n; ++i) out.indices[i] = static_cast<std::uint32_t>(i);
     }
     if (out.indices.size() % 3 != 0)
-      return fail(name + ": " + std::to_string(out.indices.size()) + " indices is not a whole number of triangles");
+      return fail(name + ": " + std::to_string(out.indices.size()) +
+                  " indices is not a whole number of triangles");
     if (out.normals.empty()) flatNormals(out);
     out_.primitives.push_back(std::move(out));
     return Ok{};
@@ -403,7 +454,8 @@ class Converter {
     MeshPrimitive flat;
     const bool uv = !p.uvs.empty();
     for (std::size_t t = 0; t + 2 < p.indices.size(); t += 3) {
-      const glm::vec3 a = p.positions[p.indices[t]], b = p.positions[p.indices[t + 1]], c = p.positions[p.indices[t + 2]];
+      const glm::vec3 a = p.positions[p.indices[t]], b = p.positions[p.indices[t + 1]],
+                      c = p.positions[p.indices[t + 2]];
       const glm::vec3 cross = glm::cross(b - a, c - a);
       const float len = glm::length(cross);
       const glm::vec3 normal = len > 0.0f ? cross / len : glm::vec3(0.0f, 0.0f, 1.0f);  // degenerate: any
@@ -444,11 +496,13 @@ Expected<ContextModel> loadGltf(const std::filesystem::path& path) {
   tinygltf::Model model;
   std::string err, warn;
   const std::string base_dir = path.parent_path().empty() ? "." : path.parent_path().string();
-  if (bytes.size() > std::numeric_limits<unsigned int>::max()) return makeError(file + ": file larger than 4 GiB");
-  const bool ok =
-      binary ? loader.LoadBinaryFromMemory(&model, &err, &warn, reinterpret_cast<const unsigned char*>(bytes.data()),
-                                           static_cast<unsigned int>(bytes.size()), base_dir)
-             : loader.LoadASCIIFromString(&model, &err, &warn, bytes.data(), static_cast<unsigned int>(bytes.size()), base_dir);
+  if (bytes.size() > std::numeric_limits<unsigned int>::max())
+    return makeError(file + ": file larger than 4 GiB");
+  const bool ok = binary ? loader.LoadBinaryFromMemory(&model, &err, &warn,
+                                                       reinterpret_cast<const unsigned char*>(bytes.data()),
+                                                       static_cast<unsigned int>(bytes.size()), base_dir)
+                         : loader.LoadASCIIFromString(&model, &err, &warn, bytes.data(),
+                                                      static_cast<unsigned int>(bytes.size()), base_dir);
   if (!ok) {
     const std::string why = oneLine(err.empty() ? warn : err);
     return makeError(file + ": " + (why.empty() ? "tinygltf could not load the file" : why));

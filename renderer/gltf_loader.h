@@ -24,17 +24,17 @@ struct MeshTexture {
 
 // One triangle list, already placed in the world: the renderer draws it with world_from_mesh.
 struct MeshPrimitive {
-  std::string name;                 // "mesh 'table' primitive 0 (node 'legs')", for debug names
+  std::string name;  // "mesh 'table' primitive 0 (node 'legs')", for debug names
   std::vector<glm::vec3> positions;
-  std::vector<glm::vec3> normals;   // per vertex; computed flat (glTF rule) when the file has none
-  std::vector<glm::vec2> uvs;       // the base colour texture's set; empty without a texture
+  std::vector<glm::vec3> normals;      // per vertex; computed flat (glTF rule) when the file has none
+  std::vector<glm::vec2> uvs;          // the base colour texture's set; empty without a texture
   std::vector<std::uint32_t> indices;  // triangles, every value < positions.size()
   glm::vec4 base_colour_factor{1.0f};  // linear, multiplies the texture
   int base_colour_texture = -1;        // index into ContextModel::textures, -1 for none
   enum class AlphaMode { Opaque, Mask, Blend } alpha_mode = AlphaMode::Opaque;
-  float alpha_cutoff = 0.5f;           // for Mask
-  bool double_sided = false;           // false: cull back faces
-  glm::mat4 world_from_mesh{1.0f};     // the node hierarchy's product, root first
+  float alpha_cutoff = 0.5f;        // for Mask
+  bool double_sided = false;        // false: cull back faces
+  glm::mat4 world_from_mesh{1.0f};  // the node hierarchy's product, root first
 };
 
 struct ContextModel {

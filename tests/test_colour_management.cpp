@@ -7,8 +7,8 @@
 #include <random>
 #include <string>
 
-#include <glm/common.hpp>
 #include <gtest/gtest.h>
+#include <glm/common.hpp>
 
 #include "renderer/colour_management.h"
 #include "tests/test_support.h"
@@ -17,7 +17,8 @@
 namespace volroam {
 namespace {
 
-const std::filesystem::path kProjectConfig = std::filesystem::path(VOLROAM_SOURCE_DIR) / "scenes/ocio/config.ocio";
+const std::filesystem::path kProjectConfig =
+    std::filesystem::path(VOLROAM_SOURCE_DIR) / "scenes/ocio/config.ocio";
 const char* kToneMapped = "ACES 1.0 SDR-video";
 
 // Sets or clears $OCIO for one test and puts the old value back.
@@ -25,12 +26,16 @@ class OcioEnv {
  public:
   explicit OcioEnv(const char* value) {
     if (const char* old = std::getenv("OCIO")) old_ = old;
-    if (value) setenv("OCIO", value, 1);
-    else unsetenv("OCIO");
+    if (value)
+      setenv("OCIO", value, 1);
+    else
+      unsetenv("OCIO");
   }
   ~OcioEnv() {
-    if (old_) setenv("OCIO", old_->c_str(), 1);
-    else unsetenv("OCIO");
+    if (old_)
+      setenv("OCIO", old_->c_str(), 1);
+    else
+      unsetenv("OCIO");
   }
   OcioEnv(const OcioEnv&) = delete;
   OcioEnv& operator=(const OcioEnv&) = delete;
@@ -41,7 +46,7 @@ class OcioEnv {
 
 // Loads the project config into `name` (a const ColourManagement&) or fails the test.
 #define LOAD_PROJECT_CONFIG(name)                                   \
-  auto name##_loaded = ColourManagement::load(kProjectConfig);     \
+  auto name##_loaded = ColourManagement::load(kProjectConfig);      \
   ASSERT_TRUE(name##_loaded.ok()) << name##_loaded.error().message; \
   const ColourManagement& name = *name##_loaded
 
@@ -62,7 +67,8 @@ TEST(ColourManagement, ProjectConfigLoads) {
 TEST(ColourManagement, SrgbKnownValues) {
   OcioEnv env(nullptr);
   LOAD_PROJECT_CONFIG(cm);
-  auto enc = cm.convert("linear", "srgb", std::vector<glm::dvec3>{{0.18, 1.0, 0.0}, {0.0031308, 0.5, 0.214041}});
+  auto enc =
+      cm.convert("linear", "srgb", std::vector<glm::dvec3>{{0.18, 1.0, 0.0}, {0.0031308, 0.5, 0.214041}});
   ASSERT_TRUE(enc.ok()) << enc.error().message;
   EXPECT_NEAR((*enc)[0].r, 0.461356, 1e-5);
   EXPECT_NEAR((*enc)[0].g, 1.0, 1e-6);
@@ -85,7 +91,8 @@ TEST(ColourManagement, SrgbKnownValues) {
 TEST(ColourManagement, TransferFunctionColoursToSceneLinear) {
   OcioEnv env(nullptr);
   LOAD_PROJECT_CONFIG(cm);
-  auto tf = TransferFunction::create({{0.0, {0.5, 1.0, 0.0, 0.0}}, {1.0, {0.2, 0.7, 0.9, 0.4}}}, ColourSpace::Srgb, 2.0);
+  auto tf = TransferFunction::create({{0.0, {0.5, 1.0, 0.0, 0.0}}, {1.0, {0.2, 0.7, 0.9, 0.4}}},
+                                     ColourSpace::Srgb, 2.0);
   ASSERT_TRUE(tf.ok());
   auto lin = cm.toSceneLinear(*tf);
   ASSERT_TRUE(lin.ok()) << lin.error().message;
@@ -126,8 +133,10 @@ LutError lutError(const ColourManagement& cm, const char* view, int size) {
   std::uniform_real_distribution<float> unit(0.0f, 1.0f), stops(-10.0f, 4.0f);
   std::vector<glm::vec3> colours, greys;
   for (int i = 0; i < 2000; ++i) {
-    if (i % 2) colours.emplace_back(unit(rng), unit(rng), unit(rng));
-    else colours.emplace_back(std::exp2(stops(rng)), std::exp2(stops(rng)), std::exp2(stops(rng)));
+    if (i % 2)
+      colours.emplace_back(unit(rng), unit(rng), unit(rng));
+    else
+      colours.emplace_back(std::exp2(stops(rng)), std::exp2(stops(rng)), std::exp2(stops(rng)));
     greys.emplace_back(std::exp2(stops(rng)));
   }
   auto direct = cm.applyDisplay("sRGB", view, colours);
@@ -146,7 +155,8 @@ LutError lutError(const ColourManagement& cm, const char* view, int size) {
     e.grey_max = std::max(e.grey_max, diff(greys[i], (*direct_grey)[i]));
   }
   // At a grid point the LUT is OCIO's value itself.
-  const glm::vec3 grid(lut->shaper.fromUnit(5.0f / (size - 1)), lut->shaper.fromUnit(17.0f / (size - 1)), lut->shaper.fromUnit(1.0f));
+  const glm::vec3 grid(lut->shaper.fromUnit(5.0f / (size - 1)), lut->shaper.fromUnit(17.0f / (size - 1)),
+                       lut->shaper.fromUnit(1.0f));
   auto at_grid = cm.applyDisplay("sRGB", view, std::vector<glm::vec3>{grid});
   EXPECT_LT(diff(grid, (*at_grid)[0]), 1e-5f);
   return e;
@@ -181,7 +191,8 @@ TEST(DisplayLut, TexelLayoutIsRedFastest) {
   auto lut = cm.bakeDisplayLut("sRGB", "Standard", 5);
   ASSERT_TRUE(lut.ok()) << lut.error().message;
   const auto texel = [&](int r, int g, int b) { return &lut->rgba[4 * ((b * 5 + g) * 5 + r)]; };
-  const float top = cm.applyDisplay("sRGB", "Standard", std::vector<glm::vec3>{glm::vec3(16.0f)}).value()[0].r;
+  const float top =
+      cm.applyDisplay("sRGB", "Standard", std::vector<glm::vec3>{glm::vec3(16.0f)}).value()[0].r;
   for (int axis = 0; axis < 3; ++axis) {
     const float* t = texel(axis == 0 ? 4 : 0, axis == 1 ? 4 : 0, axis == 2 ? 4 : 0);
     for (int c = 0; c < 3; ++c) EXPECT_NEAR(t[c], c == axis ? top : 0.0f, 1e-5f) << axis << " " << c;
@@ -194,7 +205,8 @@ TEST(DisplayLut, UnknownViewIsOneLine) {
   LOAD_PROJECT_CONFIG(cm);
   auto lut = cm.bakeDisplayLut("sRGB", "Nope");
   ASSERT_FALSE(lut.ok());
-  EXPECT_EQ(lut.error().message, kProjectConfig.string() + ": OpenColorIO config has no view 'Nope' on display 'sRGB'");
+  EXPECT_EQ(lut.error().message,
+            kProjectConfig.string() + ": OpenColorIO config has no view 'Nope' on display 'sRGB'");
 }
 
 TEST(ColourManagementErrors, MissingOrBrokenConfigIsOneLine) {
@@ -242,7 +254,8 @@ colorspaces:
     EXPECT_EQ(cm->configPath(), other);
     EXPECT_EQ(cm->displays(), std::vector<std::string>{"Test"});
     // That config has no "srgb": a TF declaring it cannot be converted, and says so.
-    auto tf = TransferFunction::create({{0.0, {0.5, 0.5, 0.5, 0.0}}, {1.0, {1.0, 1.0, 1.0, 1.0}}}, ColourSpace::Srgb);
+    auto tf = TransferFunction::create({{0.0, {0.5, 0.5, 0.5, 0.0}}, {1.0, {1.0, 1.0, 1.0, 1.0}}},
+                                       ColourSpace::Srgb);
     ASSERT_TRUE(tf.ok());
     auto lin = cm->toSceneLinear(*tf);
     ASSERT_FALSE(lin.ok());
@@ -252,7 +265,8 @@ colorspaces:
     OcioEnv env((dir / "gone.ocio").c_str());
     auto cm = ColourManagement::load(kProjectConfig);
     ASSERT_FALSE(cm.ok());
-    EXPECT_EQ(cm.error().message, (dir / "gone.ocio").string() + ": OpenColorIO config: no such file (named by $OCIO)");
+    EXPECT_EQ(cm.error().message,
+              (dir / "gone.ocio").string() + ": OpenColorIO config: no such file (named by $OCIO)");
   }
   OcioEnv env("");  // empty means unset
   EXPECT_EQ(ColourManagement::resolveConfigPath(kProjectConfig), kProjectConfig);

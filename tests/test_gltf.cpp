@@ -5,8 +5,8 @@
 #include <string>
 #include <vector>
 
-#include <glm/gtc/matrix_transform.hpp>
 #include <gtest/gtest.h>
+#include <glm/gtc/matrix_transform.hpp>
 #include <nlohmann/json.hpp>
 
 #include "renderer/gltf_loader.h"
@@ -22,7 +22,8 @@ std::string base64(const std::string& bytes) {
   std::string out;
   std::size_t i = 0;
   for (; i + 2 < bytes.size(); i += 3) {
-    const unsigned v = (unsigned char)bytes[i] << 16 | (unsigned char)bytes[i + 1] << 8 | (unsigned char)bytes[i + 2];
+    const unsigned v =
+        (unsigned char)bytes[i] << 16 | (unsigned char)bytes[i + 1] << 8 | (unsigned char)bytes[i + 2];
     for (int k = 3; k >= 0; --k) out += abc[(v >> (6 * k)) & 63];
   }
   if (i + 1 == bytes.size()) {
@@ -47,16 +48,20 @@ struct GltfWriter {
     while (bin.size() % 4) bin += '\0';
     const std::size_t at = bin.size();
     bin.append(reinterpret_cast<const char*>(values.data()), values.size() * sizeof(T));
-    j["bufferViews"].push_back({{"buffer", 0}, {"byteOffset", at}, {"byteLength", values.size() * sizeof(T)}});
+    j["bufferViews"].push_back(
+        {{"buffer", 0}, {"byteOffset", at}, {"byteLength", values.size() * sizeof(T)}});
     return static_cast<int>(j["bufferViews"].size()) - 1;
   }
   int accessor(int view_index, int component, std::size_t count, const std::string& type) {
-    j["accessors"].push_back({{"bufferView", view_index}, {"componentType", component}, {"count", count}, {"type", type}});
+    j["accessors"].push_back(
+        {{"bufferView", view_index}, {"componentType", component}, {"count", count}, {"type", type}});
     return static_cast<int>(j["accessors"].size()) - 1;
   }
   int vec3(const std::vector<float>& xyz) { return accessor(view(xyz), kFloat, xyz.size() / 3, "VEC3"); }
   int vec2(const std::vector<float>& uv) { return accessor(view(uv), kFloat, uv.size() / 2, "VEC2"); }
-  int indices16(const std::vector<std::uint16_t>& i) { return accessor(view(i), kUshort, i.size(), "SCALAR"); }
+  int indices16(const std::vector<std::uint16_t>& i) {
+    return accessor(view(i), kUshort, i.size(), "SCALAR");
+  }
 
   json withBuffer(bool data_uri) const {
     json out = j;
@@ -97,19 +102,26 @@ GltfWriter twoPrimitiveScene() {
   const int pos_b = w.vec3({0, 0, 1, 1, 0, 1, 0, 1, 1});
   const int nrm_b = w.vec3({0, 0, -1, 0, 0, -1, 0, 0, -1});
   w.j["materials"] = {{{"pbrMetallicRoughness", {{"baseColorFactor", {0.5, 0.25, 1.0, 0.75}}}},
-                       {"alphaMode", "MASK"}, {"alphaCutoff", 0.25}, {"doubleSided", true}}};
-  w.j["meshes"] = {{{"name", "m"}, {"primitives", {{{"attributes", {{"POSITION", pos_a}}}, {"indices", idx_a}, {"material", 0}},
-                                                   {{"attributes", {{"POSITION", pos_b}, {"NORMAL", nrm_b}}}}}}}};
+                       {"alphaMode", "MASK"},
+                       {"alphaCutoff", 0.25},
+                       {"doubleSided", true}}};
+  w.j["meshes"] = {{{"name", "m"},
+                    {"primitives",
+                     {{{"attributes", {{"POSITION", pos_a}}}, {"indices", idx_a}, {"material", 0}},
+                      {{"attributes", {{"POSITION", pos_b}, {"NORMAL", nrm_b}}}}}}}};
   const double s = std::sqrt(0.5);
-  w.j["nodes"] = {{{"name", "root"}, {"translation", {1, 0, 0}}, {"children", {1}}},
-                  {{"name", "child"}, {"rotation", {0, 0, s, s}}, {"scale", {2, 2, 2}}, {"mesh", 0}},
-                  {{"name", "copy"}, {"matrix", {1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 5, 1}}, {"mesh", 0}}};
+  w.j["nodes"] = {
+      {{"name", "root"}, {"translation", {1, 0, 0}}, {"children", {1}}},
+      {{"name", "child"}, {"rotation", {0, 0, s, s}}, {"scale", {2, 2, 2}}, {"mesh", 0}},
+      {{"name", "copy"}, {"matrix", {1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 5, 1}}, {"mesh", 0}}};
   w.j["scenes"] = {{{"nodes", {0, 2}}}};
   w.j["scene"] = 0;
   return w;
 }
 
-glm::vec3 apply(const glm::mat4& m, glm::vec3 p) { return glm::vec3(m * glm::vec4(p, 1.0f)); }
+glm::vec3 apply(const glm::mat4& m, glm::vec3 p) {
+  return glm::vec3(m * glm::vec4(p, 1.0f));
+}
 
 void expectNear(glm::vec3 a, glm::vec3 b) {
   EXPECT_NEAR(a.x, b.x, 1e-5f);
@@ -163,7 +175,8 @@ TEST(Gltf, SameSceneAsGlb) {
 
 // A 2x2 RGBA PNG: red, green / blue, white at alpha 128.
 const char* kPng2x2 =
-    "iVBORw0KGgoAAAANSUhEUgAAAAIAAAACCAYAAABytg0kAAAAE0lEQVR4nGP4z8DwHwyBNAg0AABJSQl4KKDbdwAAAABJRU5ErkJggg==";
+    "iVBORw0KGgoAAAANSUhEUgAAAAIAAAACCAYAAABytg0kAAAAE0lEQVR4nGP4z8DwHwyBNAg0AABJSQl4KKDbdwAAAABJRU5ErkJggg="
+    "=";
 
 std::string fromBase64(const std::string& text) {
   std::string out;
@@ -194,7 +207,8 @@ void checkTexturedQuad(const ContextModel& m) {
   const MeshTexture& t = m.textures[0];
   EXPECT_EQ(t.width, 2u);
   EXPECT_EQ(t.height, 2u);
-  EXPECT_EQ(t.rgba8, (std::vector<std::uint8_t>{255, 0, 0, 255, 0, 255, 0, 255, 0, 0, 255, 255, 255, 255, 255, 128}));
+  EXPECT_EQ(t.rgba8,
+            (std::vector<std::uint8_t>{255, 0, 0, 255, 0, 255, 0, 255, 0, 0, 255, 255, 255, 255, 255, 128}));
 }
 
 TEST(Gltf, TexturedQuadDecodesItsTexture) {
@@ -207,7 +221,10 @@ TEST(Gltf, TexturedQuadDecodesItsTexture) {
   w.j["images"] = {{{"uri", std::string("data:image/png;base64,") + kPng2x2}}};
   w.j["textures"] = {{{"source", 0}}};
   w.j["materials"] = {{{"pbrMetallicRoughness", {{"baseColorTexture", {{"index", 0}}}}}}};
-  w.j["meshes"] = {{{"primitives", {{{"attributes", {{"POSITION", pos}, {"NORMAL", nrm}, {"TEXCOORD_0", uv}}}, {"indices", idx}, {"material", 0}}}}}};
+  w.j["meshes"] = {{{"primitives",
+                     {{{"attributes", {{"POSITION", pos}, {"NORMAL", nrm}, {"TEXCOORD_0", uv}}},
+                       {"indices", idx},
+                       {"material", 0}}}}}};
   w.j["nodes"] = {{{"mesh", 0}}};
   w.writeGltf(dir / "quad.gltf");
   auto m = loadGltf(dir / "quad.gltf");
@@ -215,7 +232,8 @@ TEST(Gltf, TexturedQuadDecodesItsTexture) {
   checkTexturedQuad(*m);
   // As a .glb, the PNG lives in the BIN chunk (an image with a bufferView and mimeType).
   const std::string png = fromBase64(kPng2x2);
-  w.j["images"] = {{{"bufferView", w.view(std::vector<char>(png.begin(), png.end()))}, {"mimeType", "image/png"}}};
+  w.j["images"] = {
+      {{"bufferView", w.view(std::vector<char>(png.begin(), png.end()))}, {"mimeType", "image/png"}}};
   test::writeFile(dir / "quad.glb", w.glb());
   auto g = loadGltf(dir / "quad.glb");
   ASSERT_TRUE(g.ok()) << g.error().message;
@@ -267,8 +285,10 @@ TEST(GltfValidation, AccessorPastTheEndOfItsBufferView) {
   GltfWriter w = singleTriangle();
   w.j["accessors"][0]["count"] = 4;  // 4 VEC3 floats = 48 bytes from a 36-byte view
   const std::string msg = failure(w, dir);
-  EXPECT_NE(msg.find("accessor 0 (offset 0, count 4, stride 12) runs past the end of bufferView 0 (36 bytes)"),
-            std::string::npos) << msg;
+  EXPECT_NE(
+      msg.find("accessor 0 (offset 0, count 4, stride 12) runs past the end of bufferView 0 (36 bytes)"),
+      std::string::npos)
+      << msg;
   w.j["accessors"][0]["count"] = 3;
   w.j["accessors"][0]["byteOffset"] = 4;
   EXPECT_NE(failure(w, dir).find("runs past the end of bufferView 0"), std::string::npos);
@@ -299,17 +319,21 @@ TEST(GltfValidation, NodeCycleAndTwoParents) {
 
 TEST(GltfValidation, RequiredCompressionExtensionsAreNamed) {
   test::ScratchDir dir("gltf_ext");
-  for (const std::string ext : {"KHR_draco_mesh_compression", "EXT_meshopt_compression", "KHR_future_thing"}) {
+  for (const std::string ext :
+       {"KHR_draco_mesh_compression", "EXT_meshopt_compression", "KHR_future_thing"}) {
     GltfWriter w = singleTriangle();
     w.j["extensionsUsed"] = {ext};
     w.j["extensionsRequired"] = {ext};
     // As a compressed file would: the POSITION accessor has no bufferView of its own.
     w.j["accessors"][0].erase("bufferView");
-    w.j["meshes"][0]["primitives"][0]["extensions"] = {{ext, {{"bufferView", 0}, {"attributes", {{"POSITION", 0}}}}}};
+    w.j["meshes"][0]["primitives"][0]["extensions"] = {
+        {ext, {{"bufferView", 0}, {"attributes", {{"POSITION", 0}}}}}};
     w.writeGltf(dir / "ext.gltf");
-    EXPECT_EQ(failure(dir / "ext.gltf"), (dir / "ext.gltf").string() + ": unsupported required extension " + ext);
+    EXPECT_EQ(failure(dir / "ext.gltf"),
+              (dir / "ext.gltf").string() + ": unsupported required extension " + ext);
     test::writeFile(dir / "ext.glb", w.glb());
-    EXPECT_EQ(failure(dir / "ext.glb"), (dir / "ext.glb").string() + ": unsupported required extension " + ext);
+    EXPECT_EQ(failure(dir / "ext.glb"),
+              (dir / "ext.glb").string() + ": unsupported required extension " + ext);
   }
 }
 
@@ -336,7 +360,9 @@ TEST(GltfValidation, TruncatedGlb) {
   test::writeFile(dir / "cut.glb", glb.substr(0, glb.size() - 10));
   std::string msg = failure(dir / "cut.glb");
   EXPECT_NE(msg.find("truncated .glb (header says " + std::to_string(glb.size()) + " bytes, file has " +
-                     std::to_string(glb.size() - 10) + ")"), std::string::npos) << msg;
+                     std::to_string(glb.size() - 10) + ")"),
+            std::string::npos)
+      << msg;
   test::writeFile(dir / "cut.glb", glb.substr(0, 12));
   msg = failure(dir / "cut.glb");
   EXPECT_NE(msg.find("truncated .glb (12 bytes, the header needs 20)"), std::string::npos) << msg;
@@ -353,7 +379,8 @@ TEST(GltfValidation, OtherBadFilesAreOneLine) {
   EXPECT_NE(msg.find("asset"), std::string::npos) << msg;
   // tinygltf quotes a bad data URI whole; the line is cut.
   w = singleTriangle();
-  w.j["buffers"] = {{{"byteLength", 100000}, {"uri", "data:application/octet-stream;base64," + std::string(20000, '!')}}};
+  w.j["buffers"] = {
+      {{"byteLength", 100000}, {"uri", "data:application/octet-stream;base64," + std::string(20000, '!')}}};
   test::writeFile(dir / "uri.gltf", w.j.dump());
   const std::string uri = failure(dir / "uri.gltf");
   EXPECT_LT(uri.size(), 400u) << uri;
