@@ -13,6 +13,7 @@
 #include <set>
 #include <sstream>
 #include <string_view>
+#include <utility>
 
 #include <glm/geometric.hpp>
 #include <glm/gtc/matrix_transform.hpp>
@@ -192,11 +193,19 @@ class Converter {
         parent_[c] = i;
       }
     }
-    // With one parent each, a cycle is a loop of parent links: follow them at most n steps.
+    // With one parent each, a cycle is a loop of parent links. Walk up from each node; a node on
+    // the current walk seen again is a cycle, a node already known to reach a root ends the walk.
+    enum : std::uint8_t { kUnknown, kOnWalk, kReachesRoot };
+    std::vector<std::uint8_t> state(n, kUnknown);
+    std::vector<int> path;
     for (int i = 0; i < n; ++i) {
-      int p = parent_[i];
-      for (int steps = 0; p >= 0; ++steps, p = parent_[p])
-        if (p == i || steps > n) return fail("node cycle through node " + std::to_string(i));
+      path.clear();
+      for (int p = i; p >= 0 && state[p] != kReachesRoot; p = parent_[p]) {
+        if (state[p] == kOnWalk) return fail("node cycle through node " + std::to_string(p));
+        state[p] = kOnWalk;
+        path.push_back(p);
+      }
+      for (int w : path) state[w] = kReachesRoot;
     }
     for (int i = 0; i < n; ++i) {
       const auto& node = m_.nodes[i];
@@ -310,18 +319,25 @@ class Converter {
     return m_.scenes[s].nodes;
   }
 
-  Status walk(int node_index, const glm::dmat4& world_from_parent) {
-    const auto& node = m_.nodes[node_index];
-    const glm::dmat4 world_from_node = world_from_parent * localTransform(node);
-    if (node.mesh >= 0) {
-      const auto& mesh = m_.meshes[node.mesh];
-      for (std::size_t k = 0; k < mesh.primitives.size(); ++k) {
-        const std::string name =
-            "mesh '" + mesh.name + "' primitive " + std::to_string(k) + " (node '" + node.name + "')";
-        VR_TRY_STATUS(convertPrimitive(mesh.primitives[k], name, glm::mat4(world_from_node)));
+  // Depth-first, children in file order; an explicit stack, since a file may nest nodes deeply.
+  Status walk(int root, const glm::dmat4& world_from_root_parent) {
+    std::vector<std::pair<int, glm::dmat4>> stack{{root, world_from_root_parent}};
+    while (!stack.empty()) {
+      const auto [index, world_from_parent] = stack.back();
+      stack.pop_back();
+      const auto& node = m_.nodes[index];
+      const glm::dmat4 world_from_node = world_from_parent * localTransform(node);
+      if (node.mesh >= 0) {
+        const auto& mesh = m_.meshes[node.mesh];
+        for (std::size_t k = 0; k < mesh.primitives.size(); ++k) {
+          const std::string name =
+              "mesh '" + mesh.name + "' primitive " + std::to_string(k) + " (node '" + node.name + "')";
+          VR_TRY_STATUS(convertPrimitive(mesh.primitives[k], name, glm::mat4(world_from_node)));
+        }
       }
+      for (auto c = node.children.rbegin(); c != node.children.rend(); ++c)
+        stack.emplace_back(*c, world_from_node);
     }
-    for (int c : node.children) VR_TRY_STATUS(walk(c, world_from_node));
     return Ok{};
   }
 

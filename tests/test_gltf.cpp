@@ -312,6 +312,9 @@ TEST(GltfValidation, NodeCycleAndTwoParents) {
   w.j["nodes"] = {{{"children", {1}}}, {{"children", {0}}, {"mesh", 0}}};
   msg = failure(w, dir);
   EXPECT_NE(msg.find("node cycle"), std::string::npos) << msg;
+  w.j["nodes"] = {{{"children", {1}}}, {{"children", {2}}}, {{"children", {0}}, {"mesh", 0}}};
+  msg = failure(w, dir);  // a 3-cycle: every node has exactly one parent
+  EXPECT_NE(msg.find("node cycle through node"), std::string::npos) << msg;
   w.j["nodes"] = {{{"children", {0}}, {"mesh", 0}}};
   msg = failure(w, dir);
   EXPECT_NE(msg.find("node 0 is its own child (node cycle)"), std::string::npos) << msg;
