@@ -34,9 +34,12 @@ class SceneParser {
     }
   }
 
-  static std::string join(const std::string& at, const std::string& key) { return at.empty() ? key : at + "." + key; }
+  static std::string join(const std::string& at, const std::string& key) {
+    return at.empty() ? key : at + "." + key;
+  }
 
-  Expected<const json*> object(const json& parent, const std::string& at, const char* key, bool required) const {
+  Expected<const json*> object(const json& parent, const std::string& at, const char* key,
+                               bool required) const {
     const std::string here = join(at, key);
     if (!parent.contains(key)) {
       if (required) return fail(here, "missing (required)");
@@ -48,7 +51,8 @@ class SceneParser {
   }
 
   Expected<std::filesystem::path> existingFile(const json& v, const std::string& at, const char* what) const {
-    if (!v.is_string() || v.get<std::string>().empty()) return fail(at, std::string("expected a path to ") + what);
+    if (!v.is_string() || v.get<std::string>().empty())
+      return fail(at, std::string("expected a path to ") + what);
     const std::filesystem::path p = resolve(v.get<std::string>());
     std::error_code ec;
     if (!std::filesystem::is_regular_file(p, ec)) return fail(at, "no such file " + p.string());
@@ -68,7 +72,8 @@ class SceneParser {
     return v.get<std::uint32_t>();
   }
 
-  Expected<double> number(const json& v, const std::string& at, double lo, double hi, const char* what) const {
+  Expected<double> number(const json& v, const std::string& at, double lo, double hi,
+                          const char* what) const {
     if (!v.is_number() || !std::isfinite(v.get<double>()) || v.get<double>() <= lo || v.get<double>() > hi)
       return fail(at, std::string("expected ") + what);
     return v.get<double>();
@@ -78,7 +83,8 @@ class SceneParser {
     if (!v.is_array() || v.size() != 3) return fail(at, "expected [x, y, z]");
     glm::dvec3 out;
     for (int i = 0; i < 3; ++i) {
-      if (!v[i].is_number() || !std::isfinite(v[i].get<double>())) return fail(at, "expected [x, y, z] of numbers");
+      if (!v[i].is_number() || !std::isfinite(v[i].get<double>()))
+        return fail(at, "expected [x, y, z] of numbers");
       out[i] = v[i].get<double>();
     }
     return out;
@@ -101,7 +107,8 @@ class SceneParser {
       for (std::size_t i = 0; ok && i < 4; ++i) ok = r[i].is_number() && std::isfinite(r[i].get<double>());
       if (!ok) return fail(here, "expected a unit quaternion [qx, qy, qz, qw]");
       q = glm::dquat(r[3].get<double>(), r[0].get<double>(), r[1].get<double>(), r[2].get<double>());
-      if (std::abs(glm::length(q) - 1.0) > 1e-3) return fail(here, "expected a unit quaternion [qx, qy, qz, qw]");
+      if (std::abs(glm::length(q) - 1.0) > 1e-3)
+        return fail(here, "expected a unit quaternion [qx, qy, qz, qw]");
       q = glm::normalize(q);
     }
     if (v.contains("scale")) {
@@ -112,7 +119,8 @@ class SceneParser {
         s = glm::dvec3(k);
       } else {
         VR_TRY(s, vec3(sc, here));
-        if (s.x <= 0.0 || s.y <= 0.0 || s.z <= 0.0) return fail(here, "expected a positive number or [sx, sy, sz]");
+        if (s.x <= 0.0 || s.y <= 0.0 || s.z <= 0.0)
+          return fail(here, "expected a positive number or [sx, sy, sz]");
       }
     }
     return glm::translate(glm::dmat4(1.0), t) * glm::mat4_cast(q) * glm::scale(glm::dmat4(1.0), s);
@@ -161,9 +169,11 @@ class SceneParser {
       VR_TRY(const std::filesystem::path p, existingFile(in, "volume.input", "a volume file"));
       out.input = p.string();
     }
-    if (!v->contains("cache")) return fail("volume.cache", "missing (required with \"input\": where the brick store is built)");
+    if (!v->contains("cache"))
+      return fail("volume.cache", "missing (required with \"input\": where the brick store is built)");
     const json& cache = (*v)["cache"];
-    if (!cache.is_string() || cache.get<std::string>().empty()) return fail("volume.cache", "expected a path");
+    if (!cache.is_string() || cache.get<std::string>().empty())
+      return fail("volume.cache", "expected a path");
     out.cache = resolve(cache.get<std::string>());
     return Ok{};
   }
@@ -185,7 +195,8 @@ class SceneParser {
   Status parseContext(const json& root, Scene& scene) {
     if (!root.contains("context")) return Ok{};
     const json& list = root["context"];
-    if (!list.is_array()) return fail("context", "expected a list of {\"gltf\": path, \"world_from_model\": transform}");
+    if (!list.is_array())
+      return fail("context", "expected a list of {\"gltf\": path, \"world_from_model\": transform}");
     for (std::size_t i = 0; i < list.size(); ++i) {
       const std::string at = "context[" + std::to_string(i) + "]";
       if (!list[i].is_object()) return fail(at, "expected {\"gltf\": path, \"world_from_model\": transform}");
@@ -208,7 +219,8 @@ class SceneParser {
       if (!b->contains(key)) return fail(join("budgets", key), "missing (required)");
     VR_TRY(scene.budgets.bricks, positiveInt((*b)["bricks"], "budgets.bricks"));
     VR_TRY(scene.budgets.uploads, positiveInt((*b)["uploads"], "budgets.uploads"));
-    VR_TRY(scene.budgets.frame_ms, number((*b)["frame_ms"], "budgets.frame_ms", 0.0, 1e6, "a positive number of milliseconds"));
+    VR_TRY(scene.budgets.frame_ms,
+           number((*b)["frame_ms"], "budgets.frame_ms", 0.0, 1e6, "a positive number of milliseconds"));
     return Ok{};
   }
 
@@ -221,30 +233,39 @@ class SceneParser {
       VR_TRY(out.step, number((*r)["step"], "render.step", 0.0, 64.0, "a step in finest voxels in (0, 64]"));
     }
     if (r->contains("ert_threshold")) {
-      VR_TRY(out.ert_threshold, number((*r)["ert_threshold"], "render.ert_threshold", 0.0, 2.0,
-                                       "an opacity in (0, 1], or above 1 (up to 2) for no early termination"));
+      VR_TRY(out.ert_threshold,
+             number((*r)["ert_threshold"], "render.ert_threshold", 0.0, 2.0,
+                    "an opacity in (0, 1], or above 1 (up to 2) for no early termination"));
     }
     if (r->contains("sampling")) {
       const json& s = (*r)["sampling"];
       const std::string v = s.is_string() ? s.get<std::string>() : "";
-      if (v == "constant") out.sampling = SceneSampling::Constant;
-      else if (v == "opacity") out.sampling = SceneSampling::Opacity;
-      else if (v == "lod") out.sampling = SceneSampling::Lod;
-      else return fail("render.sampling", "expected \"constant\", \"opacity\" or \"lod\"");
+      if (v == "constant")
+        out.sampling = SceneSampling::Constant;
+      else if (v == "opacity")
+        out.sampling = SceneSampling::Opacity;
+      else if (v == "lod")
+        out.sampling = SceneSampling::Lod;
+      else
+        return fail("render.sampling", "expected \"constant\", \"opacity\" or \"lod\"");
     }
     if (r->contains("classification")) {
       const json& c = (*r)["classification"];
       const std::string v = c.is_string() ? c.get<std::string>() : "";
-      if (v == "preintegrated") out.classification = SceneClassification::PreIntegrated;
-      else if (v == "post") out.classification = SceneClassification::PostClassified;
-      else return fail("render.classification", "expected \"preintegrated\" or \"post\"");
+      if (v == "preintegrated")
+        out.classification = SceneClassification::PreIntegrated;
+      else if (v == "post")
+        out.classification = SceneClassification::PostClassified;
+      else
+        return fail("render.classification", "expected \"preintegrated\" or \"post\"");
     }
     if (r->contains("size")) VR_TRY_STATUS(parseSize((*r)["size"], out));
     return Ok{};
   }
 
   Status parseSize(const json& v, SceneRender& out) const {
-    const Error bad = fail("render.size", "expected \"WxH\" pixels per eye, each in 1..16384 (e.g. \"640x640\")");
+    const Error bad =
+        fail("render.size", "expected \"WxH\" pixels per eye, each in 1..16384 (e.g. \"640x640\")");
     if (!v.is_string()) return bad;
     const std::string s = v.get<std::string>();
     const std::size_t x = s.find('x');
@@ -314,9 +335,12 @@ Expected<Scene> loadScene(const std::filesystem::path& file) {
 
 const char* sceneSamplingName(SceneSampling sampling) {
   switch (sampling) {
-    case SceneSampling::Constant: return "constant";
-    case SceneSampling::Opacity: return "opacity";
-    case SceneSampling::Lod: return "lod";
+    case SceneSampling::Constant:
+      return "constant";
+    case SceneSampling::Opacity:
+      return "opacity";
+    case SceneSampling::Lod:
+      return "lod";
   }
   return "?";
 }

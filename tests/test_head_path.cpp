@@ -29,11 +29,11 @@ HeadPathFrame sampleFrame(double t, bool eyes) {
   HeadPathFrame f;
   f.time = t;
   f.head.position = {0.1 * t, 1.6, 2.0 - 0.3 * t};
-  f.head.orientation = glm::normalize(glm::angleAxis(0.2 * t + 0.1, glm::normalize(glm::dvec3(0.3, 1.0, 0.1))));
+  f.head.orientation =
+      glm::normalize(glm::angleAxis(0.2 * t + 0.1, glm::normalize(glm::dvec3(0.3, 1.0, 0.1))));
   if (eyes)
-    f.eyes = std::array<EyeSample, 2>{
-        EyeSample{eyePoseFromHead(f.head, 0), Fov{-0.79, 0.71, 0.75, -0.8}},
-        EyeSample{eyePoseFromHead(f.head, 1), Fov{-0.71, 0.79, 0.75, -0.8}}};
+    f.eyes = std::array<EyeSample, 2>{EyeSample{eyePoseFromHead(f.head, 0), Fov{-0.79, 0.71, 0.75, -0.8}},
+                                      EyeSample{eyePoseFromHead(f.head, 1), Fov{-0.71, 0.79, 0.75, -0.8}}};
   return f;
 }
 
@@ -49,7 +49,8 @@ TEST(HeadPath, WriteThenReadEquals) {
   std::vector<HeadPathFrame> frames;
   for (int i = 0; i < 7; ++i) frames.push_back(sampleFrame(i / 30.0, i % 2 == 1));
   {
-    auto w = HeadPathWriter::create(dir / "r.path", {.flush_every_frames = 3, .comment = "scene x\ndevice y"});
+    auto w =
+        HeadPathWriter::create(dir / "r.path", {.flush_every_frames = 3, .comment = "scene x\ndevice y"});
     ASSERT_TRUE(w.ok()) << w.error().message;
     for (const auto& f : frames) ASSERT_TRUE(w->append(f).ok());
     EXPECT_EQ(w->framesWritten(), frames.size());
@@ -102,10 +103,11 @@ TEST(HeadPath, WriterCannotCreateNamesTheFile) {
 }
 
 TEST(HeadPath, CommentsBlankLinesAndCrLf) {
-  auto p = parseHeadPath("# recorded by hand\n\nvolroam-head-path 1  # header\r\n"
-                         "0 0 1.6 2 0 0 0 1   # first\r\n  # indented comment\n"
-                         "0.5 0 1.6 1.5 0 0 0 1\n0.5 0 1.6 1.4 0 0 0 1\n",
-                         "c.path");
+  auto p = parseHeadPath(
+      "# recorded by hand\n\nvolroam-head-path 1  # header\r\n"
+      "0 0 1.6 2 0 0 0 1   # first\r\n  # indented comment\n"
+      "0.5 0 1.6 1.5 0 0 0 1\n0.5 0 1.6 1.4 0 0 0 1\n",
+      "c.path");
   ASSERT_TRUE(p.ok()) << p.error().message;
   ASSERT_EQ(p->frames.size(), 3u);  // equal times are allowed
   EXPECT_EQ(p->frames[1].head.position.z, 1.5);
@@ -121,15 +123,14 @@ TEST(HeadPath, SmallQuaternionDeviationIsNormalised) {
 TEST(HeadPath, BadLinesNameFileAndLine) {
   EXPECT_EQ(parseError(withHeader("0 0 0 0 0 0 0 1\n0 0 0\n")).rfind("p.path:3: 3 fields, want 8", 0), 0u);
   EXPECT_EQ(parseError(withHeader("# c\n0 0 0 0 0 0 0 1 9\n")).rfind("p.path:3: 9 fields", 0), 0u);
-  EXPECT_EQ(parseError(withHeader("0 0 1.6 abc 0 0 0 1\n")),
-            "p.path:2: field 4 (pz): 'abc' is not a number");
+  EXPECT_EQ(parseError(withHeader("0 0 1.6 abc 0 0 0 1\n")), "p.path:2: field 4 (pz): 'abc' is not a number");
   EXPECT_EQ(parseError(withHeader("0 0 1.6 1e 0 0 0 1\n")), "p.path:2: field 4 (pz): '1e' is not a number");
   EXPECT_EQ(parseError(withHeader("0 nan 1.6 2 0 0 0 1\n")),
             "p.path:2: field 2 (px): 'nan' is not a finite number");
   EXPECT_EQ(parseError(withHeader("0 0 1.6 2 0 0 0 inf\n")),
             "p.path:2: field 8 (qw): 'inf' is not a finite number");
-  EXPECT_EQ(parseError(withHeader("\n0 0 1.6 2 0 0 0 0.5\n")).rfind(
-                "p.path:3: head quaternion (qx qy qz qw) has length 0.5, want 1 within 0.001", 0),
+  EXPECT_EQ(parseError(withHeader("\n0 0 1.6 2 0 0 0 0.5\n"))
+                .rfind("p.path:3: head quaternion (qx qy qz qw) has length 0.5, want 1 within 0.001", 0),
             0u);
   EXPECT_EQ(parseError(withHeader("0 0 1.6 2 0 0 0 0\n")).rfind("p.path:2: head quaternion", 0), 0u);
 }
@@ -139,8 +140,8 @@ TEST(HeadPath, BadEyeDataNamesFieldAndLine) {
   const std::string eye = " -0.03 1.6 2 0 0 0 1 -0.7 0.7 0.7 -0.7";
   const std::string good = head + " left" + eye + " right" + eye;
   ASSERT_TRUE(parseHeadPath(withHeader(good + "\n"), "p.path").ok());
-  EXPECT_EQ(parseError(withHeader(head + " lft" + eye + " right" + eye + "\n")).rfind(
-                "p.path:2: field 9 must be 'left' and field 21 'right' (found 'lft' and 'right')", 0),
+  EXPECT_EQ(parseError(withHeader(head + " lft" + eye + " right" + eye + "\n"))
+                .rfind("p.path:2: field 9 must be 'left' and field 21 'right' (found 'lft' and 'right')", 0),
             0u);
   EXPECT_EQ(parseError(withHeader(head + " left" + eye + " right -0.03 1.6 2 0 0 0 1 x 0.7 0.7 -0.7\n")),
             "p.path:2: field 29 (right.angleLeft): 'x' is not a number");
@@ -161,7 +162,8 @@ TEST(HeadPath, TimeGoingBackwards) {
 }
 
 TEST(HeadPath, HeaderAndEmptyFile) {
-  EXPECT_EQ(parseError("0 0 0 0 0 0 0 1\n"), "p.path:1: expected the header line 'volroam-head-path 1' before any data");
+  EXPECT_EQ(parseError("0 0 0 0 0 0 0 1\n"),
+            "p.path:1: expected the header line 'volroam-head-path 1' before any data");
   EXPECT_EQ(parseError("# only\nvolroam-head-path 2\n"),
             "p.path:2: unsupported head-path version '2' (this build reads version 1)");
   EXPECT_EQ(parseError("# nothing\n"), "p.path: empty head path (no header line 'volroam-head-path 1')");
@@ -222,7 +224,8 @@ TEST(Projection, FovEdgesMapToNdcPlusMinusOne) {
     EXPECT_NEAR(near_depth, depth == DepthRange::Standard ? 0.0 : 1.0, 1e-12);
     EXPECT_NEAR(far_depth, depth == DepthRange::Standard ? 1.0 : 0.0, 1e-9);
   }
-  const glm::dmat4 inf = clipFromEye(f, {.near_metres = 0.1, .far_metres = INFINITY, .depth = DepthRange::Reversed});
+  const glm::dmat4 inf =
+      clipFromEye(f, {.near_metres = 0.1, .far_metres = INFINITY, .depth = DepthRange::Reversed});
   EXPECT_NEAR(ndc(inf, {0, 0, -0.1}).z, 1.0, 1e-12);
   EXPECT_NEAR(ndc(inf, {0, 0, -1e9}).z, 0.0, 1e-9);
 }
@@ -272,7 +275,9 @@ TEST(DefaultPath, ApproachesLooksAroundAndPassesThrough) {
   auto path = loadHeadPath(std::filesystem::path(VOLROAM_SOURCE_DIR) / "scenes/paths/default.path");
   ASSERT_TRUE(path.ok()) << path.error().message;
   ASSERT_EQ(path->frames.size(), 240u);
-  const auto inside = [](const glm::dvec3& p) { return glm::all(glm::lessThan(glm::abs(p), glm::dvec3(0.5))); };
+  const auto inside = [](const glm::dvec3& p) {
+    return glm::all(glm::lessThan(glm::abs(p), glm::dvec3(0.5)));
+  };
   EXPECT_FALSE(inside(path->frames.front().head.position));
   EXPECT_FALSE(inside(path->frames.back().head.position));
   int frames_inside = 0;
@@ -284,11 +289,12 @@ TEST(DefaultPath, ApproachesLooksAroundAndPassesThrough) {
     if (i == 0) continue;
     const HeadPathFrame& g = path->frames[i - 1];
     max_step = std::max(max_step, glm::distance(f.head.position, g.head.position));
-    max_turn = std::max(max_turn, 2.0 * std::acos(std::min(1.0, std::abs(glm::dot(f.head.orientation, g.head.orientation)))));
+    max_turn = std::max(
+        max_turn, 2.0 * std::acos(std::min(1.0, std::abs(glm::dot(f.head.orientation, g.head.orientation)))));
   }
   EXPECT_GT(frames_inside, 20);
-  EXPECT_LT(max_step, 0.05);   // metres per frame: smooth, no jumps
-  EXPECT_LT(max_turn, 0.06);   // radians per frame
+  EXPECT_LT(max_step, 0.05);  // metres per frame: smooth, no jumps
+  EXPECT_LT(max_turn, 0.06);  // radians per frame
 }
 
 }  // namespace

@@ -23,7 +23,8 @@ class SceneTest : public ::testing::Test {
   SceneTest() : dir_("scene_test") {
     std::filesystem::create_directories(dir_ / "tf");
     std::filesystem::create_directories(dir_ / "assets");
-    writeFile(dir_ / "tf/a.json", R"({"points": [{"value": 0, "rgba": [0,0,0,0]}, {"value": 100, "rgba": [1,1,1,1]}]})");
+    writeFile(dir_ / "tf/a.json",
+              R"({"points": [{"value": 0, "rgba": [0,0,0,0]}, {"value": 100, "rgba": [1,1,1,1]}]})");
     writeFile(dir_ / "assets/table.gltf", "{}");  // the scene checks existence; the glTF loader validates
     writeFile(dir_ / "store.vrb", "x");
     writeFile(dir_ / "p.path", "volroam-head-path 1\n0 0 0 1 0 0 0 1\n");
@@ -103,7 +104,8 @@ TEST_F(SceneTest, DefaultsForOptionalParts) {
   json j = valid();
   for (const char* key : {"world_from_volume", "context", "render", "head_path"}) j.erase(key);
   j["volume"] = {{"store", "store.vrb"}};
-  j["tf"] = json::parse(R"({"colour_space": "linear", "points": [{"value": 0, "rgba": [0,0,0,0]}, {"value": 9, "rgba": [1,0,0,1]}]})");
+  j["tf"] = json::parse(
+      R"({"colour_space": "linear", "points": [{"value": 0, "rgba": [0,0,0,0]}, {"value": 9, "rgba": [1,0,0,1]}]})");
   auto s = load(j);
   ASSERT_TRUE(s.ok()) << s.error().message;
   EXPECT_EQ(s->volume.kind, SceneVolume::Kind::Store);
@@ -126,10 +128,10 @@ TEST_F(SceneTest, UnknownKeysWarnButLoad) {
   auto s = load(j);
   ASSERT_TRUE(s.ok()) << s.error().message;
   const std::string f = (dir_ / "s.json").string() + ": ";
-  EXPECT_EQ(s->warnings, (std::vector<std::string>{f + "colour: unknown key, ignored",
-                                                   f + "world_from_volume.scal: unknown key, ignored",
-                                                   f + "context[1].name: unknown key, ignored",
-                                                   f + "render.stepp: unknown key, ignored"}));
+  EXPECT_EQ(s->warnings,
+            (std::vector<std::string>{
+                f + "colour: unknown key, ignored", f + "world_from_volume.scal: unknown key, ignored",
+                f + "context[1].name: unknown key, ignored", f + "render.stepp: unknown key, ignored"}));
 }
 
 TEST_F(SceneTest, FileErrors) {
@@ -139,7 +141,9 @@ TEST_F(SceneTest, FileErrors) {
   writeFile(dir_ / "bad.json", "{\"volume\": ");
   auto bad = loadScene(dir_ / "bad.json");
   ASSERT_FALSE(bad.ok());
-  EXPECT_EQ(bad.error().message.rfind((dir_ / "bad.json").string() + ": not valid JSON: parse error at line 1", 0), 0u)
+  EXPECT_EQ(
+      bad.error().message.rfind((dir_ / "bad.json").string() + ": not valid JSON: parse error at line 1", 0),
+      0u)
       << bad.error().message;
   writeFile(dir_ / "arr.json", "[1]");
   auto arr = loadScene(dir_ / "arr.json");
@@ -152,13 +156,24 @@ TEST_F(SceneTest, VolumeErrors) {
   EXPECT_EQ(error([](json& j) { j["volume"] = "angio"; }), "volume: expected an object");
   EXPECT_EQ(error([](json& j) { j["volume"]["store"] = "store.vrb"; }),
             "volume: give either \"store\" or \"input\" (with \"cache\")");
-  EXPECT_EQ(error([](json& j) { j["volume"] = {{"cache", "c.vrb"}}; }),
+  EXPECT_EQ(error([](json& j) {
+              j["volume"] = {{"cache", "c.vrb"}};
+            }),
             "volume: give either \"store\" or \"input\" (with \"cache\")");
-  EXPECT_EQ(error([](json& j) { j["volume"] = {{"store", "nope.vrb"}}; }), "volume.store: no such file " + path("nope.vrb"));
-  EXPECT_EQ(error([](json& j) { j["volume"] = {{"store", "store.vrb"}, {"cache", "c"}}; }),
+  EXPECT_EQ(error([](json& j) {
+              j["volume"] = {{"store", "nope.vrb"}};
+            }),
+            "volume.store: no such file " + path("nope.vrb"));
+  EXPECT_EQ(error([](json& j) {
+              j["volume"] = {{"store", "store.vrb"}, {"cache", "c"}};
+            }),
             "volume.cache: only with \"input\" (a store needs no cache)");
-  EXPECT_EQ(error([](json& j) { j["volume"]["input"] = "angio:0"; }).rfind("volume.input: angio:0: size must be", 0), 0u);
-  EXPECT_EQ(error([](json& j) { j["volume"]["input"] = "data/ct.nrrd"; }), "volume.input: no such file " + path("data/ct.nrrd"));
+  EXPECT_EQ(error([](json& j) {
+              j["volume"]["input"] = "angio:0";
+            }).rfind("volume.input: angio:0: size must be", 0),
+            0u);
+  EXPECT_EQ(error([](json& j) { j["volume"]["input"] = "data/ct.nrrd"; }),
+            "volume.input: no such file " + path("data/ct.nrrd"));
   EXPECT_EQ(error([](json& j) { j["volume"]["input"] = 3; }),
             "volume.input: expected a generator (e.g. \"angio:256\") or a NRRD/NIfTI file");
   EXPECT_EQ(error([](json& j) { j["volume"].erase("cache"); }),
@@ -166,34 +181,52 @@ TEST_F(SceneTest, VolumeErrors) {
 }
 
 TEST_F(SceneTest, TransformErrors) {
-  const auto wfv = [&](const std::string& text) { return error([&](json& j) { j["world_from_volume"] = json::parse(text); }); };
-  EXPECT_EQ(wfv("[[1,0,0,0],[0,1,0,0],[0,0,1,0]]"), "world_from_volume: expected a 4x4 matrix: four rows of four numbers");
+  const auto wfv = [&](const std::string& text) {
+    return error([&](json& j) { j["world_from_volume"] = json::parse(text); });
+  };
+  EXPECT_EQ(wfv("[[1,0,0,0],[0,1,0,0],[0,0,1,0]]"),
+            "world_from_volume: expected a 4x4 matrix: four rows of four numbers");
   EXPECT_EQ(wfv("[[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,\"a\",1]]"),
             "world_from_volume: expected a 4x4 matrix: four rows of four numbers");
   EXPECT_EQ(wfv("[[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,1,1]]"),
             "world_from_volume: the last row must be [0, 0, 0, 1] (an affine transform)");
   EXPECT_EQ(wfv("[[1,0,0,0],[0,0,0,0],[0,0,1,0],[0,0,0,1]]"), "world_from_volume: the matrix is singular");
   EXPECT_EQ(wfv("\"identity\""),
-            "world_from_volume: expected a 4x4 matrix (four rows of four numbers) or {translation, rotation, scale}");
+            "world_from_volume: expected a 4x4 matrix (four rows of four numbers) or {translation, rotation, "
+            "scale}");
   EXPECT_EQ(wfv("{\"translation\": [0, 1]}"), "world_from_volume.translation: expected [x, y, z]");
-  EXPECT_EQ(wfv("{\"rotation\": [0, 0, 0, 2]}"), "world_from_volume.rotation: expected a unit quaternion [qx, qy, qz, qw]");
+  EXPECT_EQ(wfv("{\"rotation\": [0, 0, 0, 2]}"),
+            "world_from_volume.rotation: expected a unit quaternion [qx, qy, qz, qw]");
   EXPECT_EQ(wfv("{\"scale\": -1}"), "world_from_volume.scale: expected a positive number or [sx, sy, sz]");
-  EXPECT_EQ(wfv("{\"scale\": [1, 0, 1]}"), "world_from_volume.scale: expected a positive number or [sx, sy, sz]");
-  EXPECT_EQ(error([](json& j) { j["context"][1]["world_from_model"] = {{"scale", 0}}; }),
+  EXPECT_EQ(wfv("{\"scale\": [1, 0, 1]}"),
+            "world_from_volume.scale: expected a positive number or [sx, sy, sz]");
+  EXPECT_EQ(error([](json& j) {
+              j["context"][1]["world_from_model"] = {{"scale", 0}};
+            }),
             "context[1].world_from_model.scale: expected a positive number or [sx, sy, sz]");
 }
 
 TEST_F(SceneTest, TfErrors) {
-  EXPECT_EQ(error([](json& j) { j.erase("tf"); }), "tf: missing (required): a TF file path or an inline TF object");
+  EXPECT_EQ(error([](json& j) { j.erase("tf"); }),
+            "tf: missing (required): a TF file path or an inline TF object");
   EXPECT_EQ(error([](json& j) { j["tf"] = "tf/none.json"; }), "tf: no such file " + path("tf/none.json"));
   EXPECT_EQ(error([](json& j) { j["tf"] = 5; }), "tf: expected a path to a TF JSON file");
-  EXPECT_EQ(error([](json& j) { j["tf"] = {{"colour_space", "cmyk"}}; }).rfind("tf: transfer function: unknown colour_space 'cmyk'", 0), 0u);
+  EXPECT_EQ(error([](json& j) {
+              j["tf"] = {{"colour_space", "cmyk"}};
+            }).rfind("tf: transfer function: unknown colour_space 'cmyk'", 0),
+            0u);
   writeFile(dir_ / "tf/bad.json", R"({"points": 3})");
-  EXPECT_EQ(error([](json& j) { j["tf"] = "tf/bad.json"; }).rfind("tf: " + path("tf/bad.json") + ": transfer function:", 0), 0u);
+  EXPECT_EQ(error([](json& j) {
+              j["tf"] = "tf/bad.json";
+            }).rfind("tf: " + path("tf/bad.json") + ": transfer function:", 0),
+            0u);
 }
 
 TEST_F(SceneTest, ContextErrors) {
-  EXPECT_EQ(error([](json& j) { j["context"] = json::array({"assets/table.gltf"}); }).rfind("context[0]: expected {\"gltf\"", 0), 0u);
+  EXPECT_EQ(error([](json& j) {
+              j["context"] = json::array({"assets/table.gltf"});
+            }).rfind("context[0]: expected {\"gltf\"", 0),
+            0u);
   EXPECT_EQ(error([](json& j) { j["context"] = 1; }).rfind("context: expected a list", 0), 0u);
   EXPECT_EQ(error([](json& j) { j["context"][1]["gltf"] = "assets/catheter.gltf"; }),
             "context[1].gltf: no such file " + path("assets/catheter.gltf"));
@@ -204,25 +237,36 @@ TEST_F(SceneTest, BudgetErrors) {
   EXPECT_EQ(error([](json& j) { j.erase("budgets"); }), "budgets: missing (required)");
   EXPECT_EQ(error([](json& j) { j["budgets"].erase("uploads"); }), "budgets.uploads: missing (required)");
   for (const json& bad : {json(0), json(-3), json(2.5), json("256"), json(true), json(1ull << 40)})
-    EXPECT_EQ(error([&](json& j) { j["budgets"]["bricks"] = bad; }), "budgets.bricks: expected a positive integer") << bad;
-  EXPECT_EQ(error([](json& j) { j["budgets"]["uploads"] = 0; }), "budgets.uploads: expected a positive integer");
-  EXPECT_EQ(error([](json& j) { j["budgets"]["frame_ms"] = -5; }), "budgets.frame_ms: expected a positive number of milliseconds");
+    EXPECT_EQ(error([&](json& j) { j["budgets"]["bricks"] = bad; }),
+              "budgets.bricks: expected a positive integer")
+        << bad;
+  EXPECT_EQ(error([](json& j) { j["budgets"]["uploads"] = 0; }),
+            "budgets.uploads: expected a positive integer");
+  EXPECT_EQ(error([](json& j) { j["budgets"]["frame_ms"] = -5; }),
+            "budgets.frame_ms: expected a positive number of milliseconds");
 }
 
 TEST_F(SceneTest, RenderErrors) {
   EXPECT_EQ(error([](json& j) { j["render"] = 1; }), "render: expected an object");
-  EXPECT_EQ(error([](json& j) { j["render"]["step"] = 0; }), "render.step: expected a step in finest voxels in (0, 64]");
-  EXPECT_EQ(error([](json& j) { j["render"]["ert_threshold"] = 3; }).rfind("render.ert_threshold: expected an opacity", 0), 0u);
+  EXPECT_EQ(error([](json& j) { j["render"]["step"] = 0; }),
+            "render.step: expected a step in finest voxels in (0, 64]");
+  EXPECT_EQ(error([](json& j) {
+              j["render"]["ert_threshold"] = 3;
+            }).rfind("render.ert_threshold: expected an opacity", 0),
+            0u);
   EXPECT_EQ(error([](json& j) { j["render"]["sampling"] = "adaptive"; }),
             "render.sampling: expected \"constant\", \"opacity\" or \"lod\"");
   EXPECT_EQ(error([](json& j) { j["render"]["classification"] = "pre"; }),
             "render.classification: expected \"preintegrated\" or \"post\"");
   for (const char* bad : {"640", "x480", "640x", "0x480", "640x48a", "99999x1", "-1x4"})
-    EXPECT_EQ(error([&](json& j) { j["render"]["size"] = bad; }).rfind("render.size: expected \"WxH\"", 0), 0u) << bad;
+    EXPECT_EQ(error([&](json& j) { j["render"]["size"] = bad; }).rfind("render.size: expected \"WxH\"", 0),
+              0u)
+        << bad;
 }
 
 TEST_F(SceneTest, HeadPathErrors) {
-  EXPECT_EQ(error([](json& j) { j["head_path"] = "paths/none.path"; }), "head_path: no such file " + path("paths/none.path"));
+  EXPECT_EQ(error([](json& j) { j["head_path"] = "paths/none.path"; }),
+            "head_path: no such file " + path("paths/none.path"));
   EXPECT_EQ(error([](json& j) { j["head_path"] = ""; }), "head_path: expected a path to a head-path file");
 }
 

@@ -13,8 +13,8 @@ constexpr std::size_t kHeadFields = 8;
 constexpr std::size_t kEyeFields = 12;  // keyword + pose (7) + FOV (4)
 constexpr std::size_t kFullFields = kHeadFields + 2 * kEyeFields;
 constexpr const char* kHeadNames[] = {"t", "px", "py", "pz", "qx", "qy", "qz", "qw"};
-constexpr const char* kEyeNames[] = {"px", "py", "pz", "qx", "qy", "qz", "qw",
-                                     "angleLeft", "angleRight", "angleUp", "angleDown"};
+constexpr const char* kEyeNames[] = {"px", "py",        "pz",         "qx",      "qy",       "qz",
+                                     "qw", "angleLeft", "angleRight", "angleUp", "angleDown"};
 
 std::vector<std::string_view> tokens(std::string_view line) {
   std::vector<std::string_view> out;
@@ -37,8 +37,8 @@ class LineParser {
     const std::string_view s = t_[index];
     double x = 0.0;
     const auto [ptr, ec] = std::from_chars(s.data(), s.data() + s.size(), x);
-    const std::string head = where_ + ": field " + std::to_string(index + 1) + " (" + field + "): '" +
-                             std::string(s) + "' ";
+    const std::string head =
+        where_ + ": field " + std::to_string(index + 1) + " (" + field + "): '" + std::string(s) + "' ";
     if (ec != std::errc() || ptr != s.data() + s.size()) return makeError(head + "is not a number");
     if (!std::isfinite(x)) return makeError(head + "is not a finite number");
     return x;
@@ -86,7 +86,8 @@ Expected<HeadPathFrame> parseFrame(const std::vector<std::string_view>& t, const
                      "each followed by px py pz qx qy qz qw angleLeft angleRight angleUp angleDown)");
   if (t.size() == kFullFields && (t[kHeadFields] != "left" || t[kHeadFields + kEyeFields] != "right"))
     return makeError(where + ": field 9 must be 'left' and field 21 'right' (found '" +
-                     std::string(t[kHeadFields]) + "' and '" + std::string(t[kHeadFields + kEyeFields]) + "')");
+                     std::string(t[kHeadFields]) + "' and '" + std::string(t[kHeadFields + kEyeFields]) +
+                     "')");
   const LineParser p(t, where);
   HeadPathFrame frame;
   VR_TRY(frame.time, p.number(0, kHeadNames[0]));
@@ -229,8 +230,11 @@ Expected<HeadPathWriter> HeadPathWriter::create(const std::filesystem::path& fil
 }
 
 HeadPathWriter::HeadPathWriter(HeadPathWriter&& other) noexcept
-    : file_(std::exchange(other.file_, nullptr)), path_(std::move(other.path_)),
-      options_(std::move(other.options_)), frames_(other.frames_), since_flush_(other.since_flush_),
+    : file_(std::exchange(other.file_, nullptr)),
+      path_(std::move(other.path_)),
+      options_(std::move(other.options_)),
+      frames_(other.frames_),
+      since_flush_(other.since_flush_),
       last_time_(other.last_time_) {}
 
 HeadPathWriter& HeadPathWriter::operator=(HeadPathWriter&& other) noexcept {

@@ -18,8 +18,7 @@ Status checkFov(const Fov& fov, const std::string& where) {
       return makeError(where + ": field-of-view angles must be finite radians inside (-pi/2, pi/2)");
   if (fov.angle_left >= fov.angle_right)
     return makeError(where + ": angleLeft must be smaller than angleRight");
-  if (fov.angle_down >= fov.angle_up)
-    return makeError(where + ": angleDown must be smaller than angleUp");
+  if (fov.angle_down >= fov.angle_up) return makeError(where + ": angleDown must be smaller than angleUp");
   return Ok{};
 }
 
@@ -65,8 +64,8 @@ EyeView makeEyeView(const Pose& eye, const Fov& fov, const ProjectionSettings& s
   return EyeView{poseFromWorld(eye), clipFromEye(fov, settings), fov, eye.position, eye.orientation};
 }
 
-FrameViews framesFromHead(double time, const Pose& head, const Fov& fov,
-                          const ProjectionSettings& settings, double ipd) {
+FrameViews framesFromHead(double time, const Pose& head, const Fov& fov, const ProjectionSettings& settings,
+                          double ipd) {
   FrameViews views;
   views.time = time;
   views.head = head;

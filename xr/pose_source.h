@@ -73,7 +73,7 @@ struct EyeView {
   glm::dmat4 eye_from_world{1.0};
   glm::dmat4 clip_from_eye{1.0};  // see clipFromEye
   Fov fov;
-  glm::dvec3 position{0.0};       // world space, metres
+  glm::dvec3 position{0.0};  // world space, metres
   glm::dquat orientation{1.0, 0.0, 0.0, 0.0};
 };
 
