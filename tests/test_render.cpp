@@ -171,6 +171,24 @@ void printDiff(const char* what, const ImageDifference& d) {
   std::printf("%-40s dE mean %.3f  p95 %.3f  max %.3f\n", what, d.mean, d.p95, d.max);
 }
 
+// The messenger really counts: an invalid create-info (a zero-sized buffer, VUID
+// VkBufferCreateInfo-size-00912) on a context of its own must raise the count the fixture checks.
+TEST_F(RenderTest, ValidationErrorsAreCounted) {
+  auto own = Context::create({.validation = true, .print_device = false});
+  ASSERT_TRUE(own.ok()) << own.error().message;
+  const std::uint32_t before = (*own)->validationErrors();
+  VkBufferCreateInfo info{};
+  info.sType = VK_STRUCTURE_TYPE_BUFFER_CREATE_INFO;
+  info.size = 0;
+  info.usage = VK_BUFFER_USAGE_STORAGE_BUFFER_BIT;
+  VkBuffer buffer = VK_NULL_HANDLE;
+  std::fprintf(stderr, "(the next validation error is expected)\n");
+  if (vkCreateBuffer((*own)->device(), &info, nullptr, &buffer) == VK_SUCCESS && buffer != VK_NULL_HANDLE)
+    vkDestroyBuffer((*own)->device(), buffer, nullptr);
+  EXPECT_GT((*own)->validationErrors(), before);
+  EXPECT_FALSE((*own)->validationMessages().empty());
+}
+
 TEST_F(RenderTest, ContextPicksADeviceWithValidation) {
   EXPECT_TRUE(ctx_->validationEnabled());
   EXPECT_FALSE(ctx_->deviceDescription().empty());
