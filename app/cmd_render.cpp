@@ -22,7 +22,7 @@ struct RenderOptions {
   std::string sampling = "constant", classification = "post", cache = "out", heatmap;
   std::uint32_t budget = 256, uploads = 64, max_frames = 200;
   float step = 0.5f, h_max = 2.0f, ert = 0.99f;
-  bool compare = false, validation = false;
+  bool compare = false, validation = false, transition = false;
   RawFlags raw;
 };
 
@@ -94,7 +94,7 @@ int runRender(const RenderOptions& o) {
   const RayCastSettings settings{.sampling = *sampling,
                                  .classification = preint ? Classification::PreIntegrated : Classification::PostClassified,
                                  .base_step = o.step, .h_min = o.step, .h_max = std::max(o.h_max, o.step),
-                                 .ert_threshold = o.ert};
+                                 .ert_threshold = o.ert, .lod_transition = o.transition};
   const StereoView view = stereoView(*pose, double(width) / height);
 
   // Converge the cut: one split-and-collapse frame and one rendered frame at a time (at most M
@@ -153,6 +153,7 @@ const CommandRegistrar reg("render", [](CLI::App& root, int& exit_code) {
   cmd->add_option("--h-max", o->h_max, "Opacity-adaptive h_max in finest voxels")->capture_default_str()->check(CLI::Range(0.01f, 64.0f));
   cmd->add_option("--ert", o->ert, "Early ray termination threshold (above 1: off)")->capture_default_str()->check(CLI::Range(0.0f, 2.0f));
   cmd->add_option("--max-frames", o->max_frames, "Frames allowed for the cut to converge")->capture_default_str();
+  cmd->add_flag("--lod-transition", o->transition, "Blend finer bricks towards coarser face neighbours near their face");
   cmd->add_flag("--compare-reference", o->compare, "Print dE against the reference renderer");
   cmd->add_option("--heatmap", o->heatmap, "With --compare-reference: write the dE heat map PNG here");
   cmd->add_flag("--validation", o->validation, "Enable the Vulkan validation layer (errors fail the command)");

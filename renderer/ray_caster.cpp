@@ -289,15 +289,17 @@ void Renderer::createFrameSlots() {
   }
 }
 
-VkPipeline Renderer::pipeline(bool bricked, SamplingMode sampling, bool preint) {
-  const auto key = std::make_tuple(bricked, sampling, preint);
+VkPipeline Renderer::pipeline(bool bricked, SamplingMode sampling, bool preint, bool transition) {
+  const auto key = std::make_tuple(bricked, sampling, preint, transition);
   auto it = pipelines_.find(key);
   if (it != pipelines_.end()) return it->second.get();
-  const std::uint32_t values[3] = {bricked ? 1u : 0u, static_cast<std::uint32_t>(sampling), preint ? 1u : 0u};
-  const VkSpecializationMapEntry entries[3] = {{gpu::kSpecBricked, 0, 4},
+  const std::uint32_t values[4] = {bricked ? 1u : 0u, static_cast<std::uint32_t>(sampling), preint ? 1u : 0u,
+                                   transition ? 1u : 0u};
+  const VkSpecializationMapEntry entries[4] = {{gpu::kSpecBricked, 0, 4},
                                                {gpu::kSpecSampling, 4, 4},
-                                               {gpu::kSpecPreint, 8, 4}};
-  const VkSpecializationInfo spec{.mapEntryCount = 3, .pMapEntries = entries, .dataSize = sizeof(values),
+                                               {gpu::kSpecPreint, 8, 4},
+                                               {gpu::kSpecTransition, 12, 4}};
+  const VkSpecializationInfo spec{.mapEntryCount = 4, .pMapEntries = entries, .dataSize = sizeof(values),
                                   .pData = values};
   const VkComputePipelineCreateInfo info{
       .sType = VK_STRUCTURE_TYPE_COMPUTE_PIPELINE_CREATE_INFO,
@@ -311,7 +313,7 @@ VkPipeline Renderer::pipeline(bool bricked, SamplingMode sampling, bool preint) 
   VK_CHECK(vkCreateComputePipelines(ctx_.device(), VK_NULL_HANDLE, 1, &info, nullptr, &handle));
   ctx_.name(handle, VK_OBJECT_TYPE_PIPELINE,
             std::string("raycast/") + (bricked ? "bricked-" : "plain-") + samplingModeName(sampling) +
-                (preint ? "-preint" : "-post"));
+                (preint ? "-preint" : "-post") + (transition ? "-transition" : ""));
   return pipelines_.emplace(key, PipelineOwner(ctx_.device(), handle)).first->second.get();
 }
 
@@ -411,7 +413,8 @@ void Renderer::record(FrameSlot& slot, const FrameRequest& request) {
                VK_IMAGE_LAYOUT_GENERAL, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, VK_ACCESS_SHADER_WRITE_BIT,
                VK_IMAGE_LAYOUT_GENERAL);
   const bool preint = request.settings.classification == Classification::PreIntegrated;
-  vkCmdBindPipeline(cmd, VK_PIPELINE_BIND_POINT_COMPUTE, pipeline(!request.plain, request.settings.sampling, preint));
+  vkCmdBindPipeline(cmd, VK_PIPELINE_BIND_POINT_COMPUTE, pipeline(!request.plain, request.settings.sampling, preint,
+                                                                request.settings.lod_transition));
   vkCmdBindDescriptorSets(cmd, VK_PIPELINE_BIND_POINT_COMPUTE, pipeline_layout_.get(), 0, 1, &slot.set, 0, nullptr);
   const std::uint32_t local = gpu::kLocalSize;
   vkCmdDispatch(cmd, (options_.width + local - 1) / local, (options_.height + local - 1) / local, 2);

@@ -4,8 +4,10 @@
 // of the frame slot it reuses, and wait() collects a frame's GPU timestamps and image.
 // Expected failures (budgets, reads, missing tables) come back as errors; a failing Vulkan call
 // (device lost, out of memory) throws VulkanError from VK_CHECK, which commands print as one line.
-// Not done yet: blending across a transition zone between bricks of different levels (ALGORITHMS.md
-// section 7); each brick is sampled at its own level up to its face.
+// LOD borders: optionally (RayCastSettings::lod_transition) a finer brick blends towards its coarser
+// neighbour within half a coarse sample of their face, the zone the coarse brick's apron covers;
+// the authors' one-brick transition zone (ALGORITHMS.md section 7) needs both levels resident and
+// is not done.
 #pragma once
 
 #include <cstdint>
@@ -41,6 +43,9 @@ struct RayCastSettings {
   float opacity_exponent = 1.0f;
   // Early ray termination once accumulated opacity reaches it; above 1 it never triggers.
   float ert_threshold = 0.99f;
+  // Blend towards a coarser face neighbour within half its sample spacing (gpu_shared.h,
+  // kSpecTransition): a continuous field across LOD borders.
+  bool lod_transition = false;
 };
 inline constexpr float kNoEarlyTermination = 2.0f;
 
@@ -117,7 +122,7 @@ class Renderer {
   void createTables(const TransferFunction& tf);
   void createPipelineLayout();
   void createFrameSlots();
-  VkPipeline pipeline(bool bricked, SamplingMode sampling, bool preint);
+  VkPipeline pipeline(bool bricked, SamplingMode sampling, bool preint, bool transition);
   void collect(FrameSlot& slot);
   void writeUniforms(FrameSlot& slot, const FrameRequest& request) const;
   void writePageTable(FrameSlot& slot, std::span<const std::uint32_t> cut) const;
@@ -135,7 +140,7 @@ class Renderer {
   DescriptorPoolOwner descriptor_pool_;
   ShaderModuleOwner shader_;
   QueryPoolOwner queries_;
-  std::map<std::tuple<bool, SamplingMode, bool>, PipelineOwner> pipelines_;
+  std::map<std::tuple<bool, SamplingMode, bool, bool>, PipelineOwner> pipelines_;
   std::vector<std::unique_ptr<FrameSlot>> slots_;
   std::uint64_t next_frame_ = 0;
 };

@@ -40,6 +40,10 @@ VR_CONST uint kBindingCounters = 7u; // buffer: uint samples taken (per frame)
 VR_CONST uint kSpecBricked = 0u;   // 1: traverse the cut's bricks; 0: one plain 3D texture
 VR_CONST uint kSpecSampling = 1u;  // a SamplingMode value
 VR_CONST uint kSpecPreint = 2u;    // 1: pre-integrated classification; 0: post-classification
+// 1: inside a finer brick, within half a coarse sample of a face whose neighbour is coarser, blend
+// towards the coarse brick's value (which its apron still reconstructs there), so the sampled
+// field is continuous across LOD borders.
+VR_CONST uint kSpecTransition = 3u;
 
 VR_CONST uint kSamplingConstant = 0u;
 VR_CONST uint kSamplingLod = 1u;      // h doubles per level coarser than the finest, capped

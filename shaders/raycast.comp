@@ -11,6 +11,7 @@ layout(local_size_x = kLocalSize, local_size_y = kLocalSize, local_size_z = 1) i
 layout(constant_id = kSpecBricked) const bool kBricked = true;
 layout(constant_id = kSpecSampling) const uint kSampling = kSamplingConstant;
 layout(constant_id = kSpecPreint) const bool kPreint = false;
+layout(constant_id = kSpecTransition) const bool kTransition = false;
 
 layout(set = 0, binding = kBindingFrame, std140) uniform FrameBlock { FrameUniforms u; };
 layout(set = 0, binding = kBindingVolume) uniform sampler3D volumeTex;
@@ -27,11 +28,59 @@ struct Segment {
   float tex_scale;
   vec3 box_lo;
   float level_factor;  // finest voxels per sample of the segment's level
+  vec3 box_hi;
+  uint coarse[6];      // per face (-x, +x, -y, +y, -z, +z): a coarser neighbour node, or kEmptyCell
 };
 
-float sampleValue(Segment s, vec3 p) {
-  vec3 texel = s.tex_origin + (p - s.box_lo) * s.tex_scale;
+float sampleAt(vec3 tex_origin, float tex_scale, vec3 box_lo, vec3 p) {
+  vec3 texel = tex_origin + (p - box_lo) * tex_scale;
   return texture(volumeTex, texel / u.atlas_dims.xyz).r;
+}
+
+float sampleValue(Segment s, vec3 p) {
+  float v = sampleAt(s.tex_origin, s.tex_scale, s.box_lo, p);
+  if (!kTransition || !kBricked) return v;
+  // The nearest face with a coarser neighbour; within half a coarse sample of it, blend from the
+  // coarse value at the face to this brick's own value.
+  float best = 1e30;
+  uint nb = kEmptyCell;
+  for (int f = 0; f < 6; ++f) {
+    if (s.coarse[f] == kEmptyCell) continue;
+    int a = f / 2;
+    float d = (f % 2 == 0) ? p[a] - s.box_lo[a] : s.box_hi[a] - p[a];
+    if (d < best) {
+      best = d;
+      nb = s.coarse[f];
+    }
+  }
+  if (nb == kEmptyCell) return v;
+  float zone = 0.5 * nodes[nb].box_hi.w;
+  if (best >= zone) return v;
+  GpuNode c = nodes[nb];
+  float coarse = sampleAt(c.slot_origin.xyz, c.slot_origin.w, c.box_lo.xyz, p);
+  return mix(coarse, v, clamp(best / zone, 0.0, 1.0));
+}
+
+uint cellNode(vec3 p) {
+  float cell_size = float(u.grid_dims.w);
+  if (any(lessThan(p, vec3(0.0))) || any(greaterThanEqual(p, u.volume_dims.xyz))) return kEmptyCell;
+  ivec3 grid = u.grid_dims.xyz;
+  ivec3 cell = clamp(ivec3(floor(p / cell_size)), ivec3(0), grid - 1);
+  return cells[(cell.z * grid.y + cell.y) * grid.x + cell.x];
+}
+
+// Coarser face neighbours of a node (a coarser neighbour covers the whole face, so the cell just
+// across the face centre finds it).
+void findCoarseNeighbours(inout Segment s, float level) {
+  for (int f = 0; f < 6; ++f) {
+    s.coarse[f] = kEmptyCell;
+    if (!kTransition) continue;
+    int a = f / 2;
+    vec3 q = 0.5 * (s.box_lo + s.box_hi);
+    q[a] = (f % 2 == 0) ? s.box_lo[a] - 0.5 : s.box_hi[a] + 0.5;
+    uint n = cellNode(q);
+    if (n != kEmptyCell && nodes[n].box_lo.w < level) s.coarse[f] = n;
+  }
 }
 
 // Normalised internal value -> TF domain coordinate in [0, 1].
@@ -139,7 +188,8 @@ void main() {
   uint count = 0u;
   if (t0 < t1) {
     if (!kBricked) {
-      Segment whole = Segment(vec3(0.0), 1.0, vec3(0.0), 1.0);
+      uint none[6] = uint[6](kEmptyCell, kEmptyCell, kEmptyCell, kEmptyCell, kEmptyCell, kEmptyCell);
+      Segment whole = Segment(vec3(0.0), 1.0, vec3(0.0), 1.0, dims, none);
       marchSegment(whole, o, d, t0, t1, acc, count);
     } else {
       float cell_size = float(u.grid_dims.w);
@@ -163,7 +213,10 @@ void main() {
         float t_exit = max(min(boxExit(o, inv_d, lo, hi), t1), t + 1e-3);
         if (index != kEmptyCell) {
           GpuNode node = nodes[index];
-          Segment s = Segment(node.slot_origin.xyz, node.slot_origin.w, node.box_lo.xyz, node.box_hi.w);
+          uint none[6] = uint[6](kEmptyCell, kEmptyCell, kEmptyCell, kEmptyCell, kEmptyCell, kEmptyCell);
+          Segment s = Segment(node.slot_origin.xyz, node.slot_origin.w, node.box_lo.xyz, node.box_hi.w,
+                              node.box_hi.xyz, none);
+          findCoarseNeighbours(s, node.box_lo.w);
           marchSegment(s, o, d, t, t_exit, acc, count);
         }
         t = t_exit;

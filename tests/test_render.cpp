@@ -382,6 +382,17 @@ TEST_F(RenderTest, MixedLevelCutSitsBetweenItsUniformCuts) {
   const double e_coarse = compareImages(draw(*r, coarse_cut, pose, constantStep(0.5f)), reference).mean;
   const ImageDifference d = compareImages(img_mixed, reference);
   printDiff("mixed levels vs reference", d);
+  RayCastSettings blended = constantStep(0.5f);
+  blended.lod_transition = true;
+  const StereoImage img_blended = draw(*r, mixed, pose, blended);
+  const ImageDifference d_blend = compareImages(img_blended, reference);
+  printDiff("mixed levels, LOD transition blend", d_blend);
+  // Only pixels whose rays cross the LOD border change; the blend must stay within the error of
+  // the two uniform cuts too.
+  EXPECT_GT(maxChannelDifference(img_blended, img_mixed), 0.0);
+  EXPECT_LT(d_blend.mean, e_coarse + 0.01);
+  // Without coarser neighbours the blend changes nothing.
+  EXPECT_EQ(maxChannelDifference(draw(*r, fine_cut, pose, blended), draw(*r, fine_cut, pose, constantStep(0.5f))), 0.0);
   std::printf("  finest %.3f, coarser %.3f\n", e_fine, e_coarse);
   EXPECT_LT(e_fine, e_coarse);
   EXPECT_GT(d.mean, e_fine - 0.01);
