@@ -22,6 +22,9 @@ option(VOLROAM_DEBUG_CHECKS "Run the expensive per-frame invariant checks" OFF)
 add_library(volroam_warnings INTERFACE)
 target_compile_options(volroam_warnings INTERFACE -Wall -Wextra -Wpedantic -Wshadow
   -Wnon-virtual-dtor -Wcast-align -Wunused -Woverloaded-virtual -Wdouble-promotion
+  # Create-info style structs are filled with designated initializers naming only what differs
+  # from the defaults (STYLE.md); -Wextra would flag every omitted member.
+  -Wno-missing-field-initializers
   -Wformat=2 -Wimplicit-fallthrough)
 target_compile_definitions(volroam_warnings INTERFACE VOLROAM_DEBUG_CHECKS=$<BOOL:${VOLROAM_DEBUG_CHECKS}>)
 if(VOLROAM_WERROR)

@@ -7,7 +7,6 @@
 #include "app/command.h"
 #include "app/inspection.h"
 #include "app/volume_input.h"
-#include "volume/brick_builder.h"
 #include "volume/procedural.h"
 
 namespace volroam::app {
@@ -28,27 +27,7 @@ int runDemo(const DemoOptions& o) {
   auto tf = TransferFunction::load(tf_path);
   if (!tf) return fail(tf.error().message);
 
-  std::error_code ec;
-  std::filesystem::create_directories(o.cache, ec);
-  if (ec) return fail(o.cache + ": cannot create cache folder: " + ec.message());
-  bool build = o.rebuild || !std::filesystem::exists(store_path);
-  if (!build && !BrickStore::open(store_path)) {
-    std::fprintf(stderr, "volroam: cached store %s is unreadable; rebuilding it\n", store_path.c_str());
-    build = true;
-  }
-  if (build) {
-    auto source = openVolume(spec);
-    if (!source) return fail(source.error().message);
-    BuildOptions options;
-    ProgressLine progress("preprocess " + spec);
-    options.progress = [&](double f, const char* phase) { progress.update(f, phase); };
-    auto stats = buildBrickStore(**source, store_path, options);
-    if (!stats) return fail(stats.error().message);
-    std::printf("preprocessed %s in %.2f s\n", spec.c_str(), stats->pass1_seconds + stats->pass2_seconds);
-  } else {
-    std::printf("using cached %s (--rebuild to build it again)\n", store_path.c_str());
-  }
-  auto store = BrickStore::open(store_path);
+  auto store = openCachedStore(spec, {}, store_path, o.rebuild);
   if (!store) return fail(store.error().message);
   printInspection(stdout, **store, &tf.value(), std::filesystem::path(tf_path).filename().string());
   return 0;

@@ -43,7 +43,7 @@ case "$mode" in
     install_missing
     build build -DCMAKE_BUILD_TYPE=Release
     shift
-    exec build/app/volroam demo "$@"
+    exec build/app/volroam replay scenes/default.json "$@"
     ;;
   test)
     install_missing

@@ -7,6 +7,7 @@
 #include <vector>
 
 #include "app/command.h"
+#include "volume/brick_builder.h"
 
 namespace volroam::app {
 namespace {
@@ -66,6 +67,27 @@ Expected<RawOptions> toRawOptions(const RawFlags& f) {
 Expected<std::unique_ptr<VolumeSource>> openInput(const std::string& input, const RawFlags& flags) {
   VR_TRY(RawOptions raw, toRawOptions(flags));
   return openVolume(input, raw);
+}
+
+Expected<std::unique_ptr<BrickStore>> openCachedStore(const std::string& input, const RawFlags& flags,
+                                                      const std::filesystem::path& cache_file,
+                                                      bool rebuild) {
+  if (!rebuild && std::filesystem::exists(cache_file)) {
+    auto cached = BrickStore::open(cache_file);
+    if (cached) return cached;
+    std::fprintf(stderr, "volroam: cached store unreadable (%s); rebuilding it\n", cached.error().message.c_str());
+  }
+  VR_TRY(auto source, openInput(input, flags));
+  std::error_code ec;
+  if (cache_file.has_parent_path()) std::filesystem::create_directories(cache_file.parent_path(), ec);
+  if (ec) return makeError(cache_file.parent_path().string() + ": cannot create the cache folder: " + ec.message());
+  BuildOptions options;
+  ProgressLine progress("preprocess " + input);
+  options.progress = [&](double f, const char* phase) { progress.update(f, phase); };
+  VR_TRY(BuildStats stats, buildBrickStore(*source, cache_file, options));
+  std::fprintf(stderr, "volroam: preprocessed %s into %s (%.2f s)\n", input.c_str(), cache_file.c_str(),
+               stats.pass1_seconds + stats.pass2_seconds);
+  return BrickStore::open(cache_file);
 }
 
 bool isBrickStore(const std::string& path) {

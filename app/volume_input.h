@@ -2,6 +2,7 @@
 // (a procedural spec, a NRRD/NIfTI/raw file) or a brick store.
 #pragma once
 
+#include <filesystem>
 #include <memory>
 #include <string>
 
@@ -23,6 +24,12 @@ struct RawFlags {
 void addRawFlags(CLI::App& cmd, RawFlags& flags);
 Expected<RawOptions> toRawOptions(const RawFlags& flags);
 Expected<std::unique_ptr<VolumeSource>> openInput(const std::string& input, const RawFlags& flags);
+
+// The brick store at `cache_file`, built from `input` first when it is missing or unreadable
+// (then "preprocessed INPUT into FILE" goes to stderr, with a progress line on a terminal).
+Expected<std::unique_ptr<BrickStore>> openCachedStore(const std::string& input, const RawFlags& flags,
+                                                      const std::filesystem::path& cache_file,
+                                                      bool rebuild = false);
 
 // True when `path` is a file starting with the brick store magic.
 bool isBrickStore(const std::string& path);

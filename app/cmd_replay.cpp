@@ -1,0 +1,353 @@
+// `volroam replay SCENE`: the headless main job. Plays the scene's head path frame by frame:
+// head pose -> point of interest -> one split-and-collapse step of the shared cut under N and the
+// governor's upload allowance -> one stereo ray-cast frame on the GPU (lavapipe here). Writes
+// the frames (PNG, eyes side by side), stats.csv, summary.json and a chart into --out, built in a
+// temporary folder and renamed into place when complete.
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <unistd.h>
+
+#include <glm/gtc/matrix_access.hpp>
+#include <glm/gtc/quaternion.hpp>
+
+#include "app/bench_util.h"
+#include "app/command.h"
+#include "app/volume_input.h"
+#include "renderer/cut_session.h"
+#include "renderer/governor.h"
+#include "renderer/image_metric.h"
+#include "renderer/ray_caster.h"
+#include "renderer/scene.h"
+#include "renderer/vk_check.h"
+#include "xr/head_path.h"
+
+namespace volroam::app {
+namespace {
+
+struct ReplayOptions {
+  std::string scene, path, size, out = "out/replay";
+  std::uint32_t frames = 0;  // 0: the whole path
+  std::uint32_t reference_every = 0;
+  std::int64_t fixed_uploads = -1;
+  bool validation = false, no_png = false;
+};
+
+struct FrameRow {
+  std::uint32_t frame = 0;
+  double time = 0, gpu_upload_ms = 0, gpu_raycast_ms = 0, gpu_frame_ms = 0, cpu_cut_ms = 0;
+  std::uint32_t uploads = 0, allowance = 0, cut_size = 0, entered = 0, left = 0;
+  double cut_error = 0;
+  double de_mean = -1, de_p95 = -1, de_max = -1;  // -1: no reference this frame
+};
+
+// The volume's box, centred at the origin with its longest side 1 (renderer's world), placed
+// in the scene's world by world_from_volume.
+Pose toVolumeSpace(const xr::Pose& head, const glm::dmat4& volume_from_world) {
+  Pose p;
+  p.position = glm::dvec3(volume_from_world * glm::dvec4(head.position, 1.0));
+  glm::dmat3 r(volume_from_world);
+  for (int c = 0; c < 3; ++c) r[c] = glm::normalize(r[c]);
+  p.orientation = glm::normalize(glm::quat_cast(r) * head.orientation);
+  return p;
+}
+
+StereoView toStereoView(const xr::FrameViews& v, const glm::dmat4& world_from_volume) {
+  StereoView s;
+  for (int e = 0; e < 2; ++e) {
+    s.eye[e].eye_from_world = v.eyes[e].eye_from_world * world_from_volume;
+    s.eye[e].clip_from_eye = v.eyes[e].clip_from_eye;
+  }
+  return s;
+}
+
+Expected<std::pair<std::uint32_t, std::uint32_t>> parseSize(const std::string& text) {
+  unsigned w = 0, h = 0;
+  char x = 0, extra = 0;
+  if (std::sscanf(text.c_str(), "%u%c%u%c", &w, &x, &h, &extra) == 3 && x == 'x' && w >= 8 && h >= 8 &&
+      w <= 4096 && h <= 4096)
+    return std::make_pair(w, h);
+  return makeError("--size: '" + text + "' is not WxH with 8 <= W, H <= 4096 (pixels per eye)");
+}
+
+RayCastSettings toSettings(const SceneRender& r) {
+  RayCastSettings s;
+  s.sampling = r.sampling == SceneSampling::Lod ? SamplingMode::Lod
+             : r.sampling == SceneSampling::Opacity ? SamplingMode::Opacity : SamplingMode::Constant;
+  s.classification = r.classification == SceneClassification::PreIntegrated ? Classification::PreIntegrated
+                                                                           : Classification::PostClassified;
+  s.base_step = static_cast<float>(r.step);
+  s.h_min = static_cast<float>(r.step);
+  s.h_max = static_cast<float>(std::max(4.0 * r.step, r.step));
+  s.ert_threshold = static_cast<float>(r.ert_threshold);
+  return s;
+}
+
+// Field of view for a WxH image: 90 degrees vertically, the horizontal from the aspect.
+xr::Fov fovFor(std::uint32_t width, std::uint32_t height) {
+  const double half_v = glm::radians(kDefaultFovDegrees / 2.0);
+  const double half_h = std::atan(std::tan(half_v) * double(width) / double(height));
+  return {-half_h, half_h, half_v, -half_v};
+}
+
+double percentile(std::vector<double> v, double q) {
+  if (v.empty()) return 0.0;
+  std::sort(v.begin(), v.end());
+  return v[std::min(v.size() - 1, static_cast<std::size_t>(q * double(v.size() - 1) + 0.5))];
+}
+
+double mean(const std::vector<double>& v) {
+  double s = 0.0;
+  for (double x : v) s += x;
+  return v.empty() ? 0.0 : s / double(v.size());
+}
+
+// Frames after each jump (the first frame, or a head move > 10 cm / 20 degrees) until a frame
+// changes nothing in the cut; -1 when the path ended first.
+std::vector<int> convergenceAfterJumps(const std::vector<FrameRow>& rows, const std::vector<xr::Pose>& poses) {
+  std::vector<int> out;
+  constexpr std::size_t kNone = ~std::size_t(0);
+  std::size_t start = kNone;
+  for (std::size_t i = 0; i < rows.size(); ++i) {
+    bool jump = i == 0;
+    if (i > 0) {
+      const double moved = glm::length(poses[i].position - poses[i - 1].position);
+      const double turned = 2.0 * std::acos(std::min(1.0, std::abs(glm::dot(poses[i].orientation, poses[i - 1].orientation))));
+      jump = moved > 0.1 || turned > glm::radians(20.0);
+    }
+    if (jump) {
+      if (start != kNone) out.push_back(-1);
+      start = i;
+    }
+    if (start != kNone && i > start && rows[i].entered == 0 && rows[i].left == 0) {
+      out.push_back(static_cast<int>(i - start));
+      start = kNone;
+    }
+  }
+  if (start != kNone) out.push_back(-1);
+  return out;
+}
+
+Status writeCsv(const std::filesystem::path& file, const std::vector<FrameRow>& rows) {
+  std::ofstream out(file);
+  out << "frame,time_s,gpu_upload_ms,gpu_raycast_ms,gpu_frame_ms,cpu_cut_ms,uploads,allowance,cut_bricks,"
+         "entered,left,cut_error,de_mean,de_p95,de_max\n";
+  char line[512];
+  for (const FrameRow& r : rows) {
+    std::snprintf(line, sizeof line, "%u,%.6f,%.4f,%.4f,%.4f,%.4f,%u,%u,%u,%u,%u,%.8g,%.4f,%.4f,%.4f\n", r.frame,
+                  r.time, r.gpu_upload_ms, r.gpu_raycast_ms, r.gpu_frame_ms, r.cpu_cut_ms, r.uploads, r.allowance,
+                  r.cut_size, r.entered, r.left, r.cut_error, r.de_mean, r.de_p95, r.de_max);
+    out << line;
+  }
+  if (!out) return makeError(file.string() + ": cannot write");
+  return Ok{};
+}
+
+void writeChart(const std::filesystem::path& dir, double budget_ms) {
+  const std::string csv = (dir / "stats.csv").string(), png = (dir / "summary.png").string();
+  runGnuplot("set datafile separator ','\nset terminal png size 900,420\nset output '" + png + "'\n"
+             "set title 'volroam replay: GPU frame time and E(cut) per frame'\nset xlabel 'frame'\n"
+             "set ylabel 'GPU ms'\nset y2label 'E(cut)'\nset y2tics\nset key outside bottom center horizontal\n"
+             "plot '" + csv + "' every ::1 using 1:5 with lines title 'GPU frame ms', " +
+             std::to_string(budget_ms) + " with lines dt 2 title 'budget', '" + csv +
+             "' every ::1 using 1:12 axes x1y2 with lines title 'E(cut)'\n");
+}
+
+// Replaces `final_dir` by `temp_dir` (the old output, if any, is removed only after the swap).
+Status publish(const std::filesystem::path& temp_dir, const std::filesystem::path& final_dir) {
+  std::error_code ec;
+  const std::filesystem::path old = final_dir.string() + ".old-" + std::to_string(::getpid());
+  if (std::filesystem::exists(final_dir)) std::filesystem::rename(final_dir, old, ec);
+  if (ec) return makeError(final_dir.string() + ": cannot move the previous output aside: " + ec.message());
+  std::filesystem::rename(temp_dir, final_dir, ec);
+  if (ec) return makeError(final_dir.string() + ": cannot rename the finished output into place: " + ec.message());
+  std::filesystem::remove_all(old, ec);
+  return Ok{};
+}
+
+class TempDir {
+ public:
+  explicit TempDir(std::filesystem::path p) : path_(std::move(p)) {}
+  ~TempDir() {
+    std::error_code ec;
+    if (!kept_) std::filesystem::remove_all(path_, ec);
+  }
+  TempDir(const TempDir&) = delete;
+  TempDir& operator=(const TempDir&) = delete;
+  const std::filesystem::path& path() const { return path_; }
+  void keep() { kept_ = true; }
+
+ private:
+  std::filesystem::path path_;
+  bool kept_ = false;
+};
+
+int runReplay(const ReplayOptions& o) {
+  auto scene = loadScene(o.scene);
+  if (!scene) return fail(scene.error().message);
+  for (const std::string& w : scene->warnings) std::fprintf(stderr, "volroam: warning: %s\n", w.c_str());
+  const std::filesystem::path path_file = !o.path.empty() ? std::filesystem::path(o.path)
+                                          : scene->head_path.value_or(std::filesystem::path{});
+  if (path_file.empty()) return fail(o.scene + ": no head_path in the scene; give --path FILE");
+  auto path = xr::loadHeadPath(path_file);
+  if (!path) return fail(path.error().message);
+  std::uint32_t width = scene->render.width, height = scene->render.height;
+  if (!o.size.empty()) {
+    auto size = parseSize(o.size);
+    if (!size) return fail(size.error().message);
+    std::tie(width, height) = *size;
+  }
+  const SceneBudgets& budgets = scene->budgets;
+  if (o.fixed_uploads > std::int64_t(budgets.uploads))
+    return fail("--fixed-uploads " + std::to_string(o.fixed_uploads) + " exceeds the scene's budgets.uploads (M = " +
+                std::to_string(budgets.uploads) + ")");
+
+  auto store = scene->volume.kind == SceneVolume::Kind::Store
+                   ? BrickStore::open(scene->volume.store)
+                   : openCachedStore(scene->volume.input, {}, scene->volume.cache);
+  if (!store) return fail(store.error().message);
+  auto ctx = Context::create({.validation = o.validation});
+  if (!ctx) return fail(ctx.error().message);
+  const RayCastSettings settings = toSettings(scene->render);
+  const bool preint = settings.classification == Classification::PreIntegrated;
+  auto renderer = Renderer::create(**ctx, **store, scene->tf,
+                                   {.width = width, .height = height,
+                                    .atlas = {.max_bricks = budgets.bricks, .max_uploads = budgets.uploads},
+                                    .plain_volume = o.reference_every > 0, .preintegration = preint});
+  if (!renderer) return fail(renderer.error().message);
+
+  std::error_code ec;
+  const std::filesystem::path out_dir(o.out);
+  if (out_dir.has_parent_path()) std::filesystem::create_directories(out_dir.parent_path(), ec);
+  TempDir temp(out_dir.string() + ".tmp-" + std::to_string(::getpid()));
+  std::filesystem::create_directories(temp.path(), ec);
+  if (ec) return fail(temp.path().string() + ": cannot create the output folder: " + ec.message());
+
+  xr::ReplaySettings replay;
+  replay.fov = fovFor(width, height);
+  replay.projection.near_metres = kNearMetres;
+  xr::ReplayPoseSource source(std::move(path).value(), replay);
+  GovernorSettings gs;
+  gs.budget_ms = budgets.frame_ms;
+  gs.max_uploads = budgets.uploads;
+  if (o.fixed_uploads >= 0) gs.fixed = static_cast<std::uint32_t>(o.fixed_uploads);
+  UploadGovernor governor(gs);
+  CutSession session(**store, scene->tf, {.max_bricks = budgets.bricks, .max_uploads = budgets.uploads});
+  const glm::dmat4 world_from_volume = scene->volume.world_from_volume;
+  const glm::dmat4 volume_from_world = glm::inverse(world_from_volume);
+
+  std::printf("replay %s: %s, %ux%u per eye, N = %u, M = %u, budget %.1f ms, %s, %s\n", o.scene.c_str(),
+              source.describe().c_str(), width, height, budgets.bricks, budgets.uploads, budgets.frame_ms,
+              samplingModeName(settings.sampling), preint ? "pre-integrated" : "post-classified");
+  std::vector<FrameRow> rows;
+  std::vector<xr::Pose> poses;
+  ProgressLine progress("replay");
+  const std::size_t total = o.frames > 0 ? std::min<std::size_t>(o.frames, source.frameCount()) : source.frameCount();
+  for (std::uint32_t i = 0; i < total; ++i) {
+    auto views = source.next();
+    if (!views) return fail(views.error().message);
+    if (!*views) break;
+    FrameRow row;
+    row.frame = i;
+    row.time = (*views)->time;
+    row.allowance = governor.allowance();
+    session.setUploadAllowance(row.allowance);
+    const auto t0 = std::chrono::steady_clock::now();
+    const CutDelta delta = session.step(toVolumeSpace((*views)->head, volume_from_world));
+    row.cpu_cut_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+    row.entered = static_cast<std::uint32_t>(delta.entered.size());
+    row.left = static_cast<std::uint32_t>(delta.left.size());
+    row.cut_size = static_cast<std::uint32_t>(session.cut().size());
+    row.cut_error = session.updater().lastStats().output_error;
+    const StereoView view = toStereoView(**views, world_from_volume);
+    const bool reference = o.reference_every > 0 && i % o.reference_every == 0;
+    auto frame = (*renderer)->render({.cut = session.cut(), .view = view, .settings = settings,
+                                      .readback = !o.no_png || reference});
+    if (!frame) return fail(frame.error().message);
+    const FrameStats& st = frame->stats;
+    row.gpu_upload_ms = st.upload_ms;
+    row.gpu_raycast_ms = st.raycast_ms;
+    row.gpu_frame_ms = st.frame_ms;
+    row.uploads = st.uploads;
+    governor.observe(st.frame_ms, st.upload_ms, st.uploads);
+    if (!o.no_png) {
+      char name[32];
+      std::snprintf(name, sizeof name, "frame_%04u.png", i);
+      if (auto s = writeStereoPng(*frame->image, temp.path() / name); !s) return fail(s.error().message);
+    }
+    if (reference) {
+      auto ref = (*renderer)->render({.cut = {}, .view = view, .settings = referenceSettings(), .plain = true, .readback = true});
+      if (!ref) return fail(ref.error().message);
+      const ImageDifference d = compareImages(*frame->image, *ref->image);
+      row.de_mean = d.mean;
+      row.de_p95 = d.p95;
+      row.de_max = d.max;
+    }
+    rows.push_back(row);
+    poses.push_back((*views)->head);
+    progress.update(double(i + 1) / double(total), "frames");
+  }
+  if (rows.empty()) return fail(path_file.string() + ": the head path has no frames");
+  if (auto s = writeCsv(temp.path() / "stats.csv", rows); !s) return fail(s.error().message);
+
+  std::vector<double> gpu, cpu;
+  std::size_t within = 0;
+  for (const FrameRow& r : rows) {
+    gpu.push_back(r.gpu_frame_ms);
+    cpu.push_back(r.cpu_cut_ms);
+    within += r.gpu_frame_ms <= budgets.frame_ms;
+  }
+  const auto convergence = convergenceAfterJumps(rows, poses);
+  nlohmann::json summary = {
+      {"scene", o.scene}, {"head_path", path_file.string()}, {"device", (*ctx)->deviceDescription()},
+      {"machine", machineDescription()}, {"command", commandLine()}, {"frames", rows.size()},
+      {"size_per_eye", {width, height}}, {"budget_bricks", budgets.bricks}, {"budget_uploads", budgets.uploads},
+      {"budget_frame_ms", budgets.frame_ms}, {"gpu_frame_ms_mean", mean(gpu)},
+      {"gpu_frame_ms_p50", percentile(gpu, 0.5)}, {"gpu_frame_ms_p95", percentile(gpu, 0.95)},
+      {"cpu_cut_update_ms_p50", percentile(cpu, 0.5)}, {"cpu_cut_update_ms_max", percentile(cpu, 1.0)},
+      {"share_within_budget", double(within) / double(rows.size())},
+      {"convergence_frames_after_jumps", convergence},
+      {"final_cut_bricks", rows.back().cut_size}, {"final_cut_error", rows.back().cut_error}};
+  if (auto s = writeJsonAtomically((temp.path() / "summary.json").string(), summary); !s) return fail(s.error().message);
+  writeChart(temp.path(), budgets.frame_ms);
+  if ((*ctx)->validationErrors() > 0)
+    return fail(std::to_string((*ctx)->validationErrors()) + " Vulkan validation errors (see above)");
+  if (auto s = publish(temp.path(), out_dir); !s) return fail(s.error().message);
+  temp.keep();
+
+  std::string conv;
+  for (int c : convergence) conv += (conv.empty() ? "" : " ") + (c < 0 ? std::string("not converged") : std::to_string(c));
+  std::printf("frames %zu; GPU frame ms p50 %.2f p95 %.2f (budget %.1f, %.0f%% within); cut update CPU ms p50 %.3f max %.3f\n",
+              rows.size(), percentile(gpu, 0.5), percentile(gpu, 0.95), budgets.frame_ms,
+              100.0 * double(within) / double(rows.size()), percentile(cpu, 0.5), percentile(cpu, 1.0));
+  std::printf("cut: %u bricks, E(cut) %.6g at the end; frames to converge after each jump: %s\n", rows.back().cut_size,
+              rows.back().cut_error, conv.c_str());
+  std::printf("wrote %s (%s stats.csv, summary.json, summary.png)\n", out_dir.c_str(), o.no_png ? "" : "frame_*.png,");
+  return 0;
+}
+
+const CommandRegistrar reg("replay", [](CLI::App& root, int& exit_code) {
+  auto o = std::make_shared<ReplayOptions>();
+  CLI::App* cmd = root.add_subcommand("replay", "Replay a scene's head path headless: frames, stats.csv, summary");
+  cmd->add_option("scene", o->scene, "Scene JSON (docs/SCENES.md)")->required();
+  cmd->add_option("--path", o->path, "Head path to replay instead of the scene's (docs/HEAD_PATH.md)");
+  cmd->add_option("--frames", o->frames, "Replay at most this many frames (0: all)")->capture_default_str();
+  cmd->add_option("--size", o->size, "Pixels per eye WxH (default: the scene's render.size)");
+  cmd->add_option("--out", o->out, "Output folder (replaced when the replay completes)")->capture_default_str();
+  cmd->add_option("--reference-every", o->reference_every, "Also render the reference every K frames and report dE")->capture_default_str();
+  cmd->add_option("--fixed-uploads", o->fixed_uploads, "Constant upload allowance instead of the governor (deterministic runs)");
+  cmd->add_flag("--no-png", o->no_png, "Do not write frame PNGs");
+  cmd->add_flag("--validation", o->validation, "Enable the Vulkan validation layer (errors fail the command)");
+  cmd->callback([o, &exit_code] {
+    try {
+      exit_code = runReplay(*o);
+    } catch (const VulkanError& e) {
+      exit_code = fail(std::string("Vulkan: ") + e.what());
+    }
+  });
+});
+
+}  // namespace
+}  // namespace volroam::app

@@ -1,0 +1,122 @@
+// `volroam replay` end to end on lavapipe with a tiny scene: frame count, stats sane, the governor
+// holding a tight budget, deterministic cuts with a fixed allowance, and scene errors that leave
+// no output behind.
+#include <gtest/gtest.h>
+
+#include <fstream>
+#include <sstream>
+
+#include <nlohmann/json.hpp>
+
+#include "tests/test_support.h"
+
+namespace volroam {
+namespace {
+
+using test::runVolroam;
+using test::ScratchDir;
+
+std::string slurp(const std::filesystem::path& p) {
+  std::ifstream in(p);
+  std::stringstream ss;
+  ss << in.rdbuf();
+  return ss.str();
+}
+
+std::vector<std::vector<std::string>> readCsv(const std::filesystem::path& p) {
+  std::vector<std::vector<std::string>> rows;
+  std::ifstream in(p);
+  for (std::string line; std::getline(in, line);) {
+    std::vector<std::string> cells;
+    std::stringstream ss(line);
+    for (std::string c; std::getline(ss, c, ',');) cells.push_back(c);
+    rows.push_back(cells);
+  }
+  return rows;
+}
+
+// A scene of a 64^3 head phantom looking at it from 1.2 m, moving sideways over 12 frames.
+void writeScene(const ScratchDir& dir, double frame_ms, std::uint32_t bricks = 20) {
+  std::ofstream path(dir / "p.path");
+  path << "volroam-head-path 1\n";
+  for (int i = 0; i < 12; ++i) path << i / 30.0 << " " << 0.02 * i << " 0 1.2 0 0 0 1\n";
+  nlohmann::json scene = {
+      {"volume", {{"input", "head:64"}, {"cache", (dir / "head.vrs").string()}}},
+      {"tf", std::string(VOLROAM_SOURCE_DIR) + "/scenes/tf/head.json"},
+      {"budgets", {{"bricks", bricks}, {"uploads", 8}, {"frame_ms", frame_ms}}},
+      {"render", {{"size", "32x32"}, {"sampling", "constant"}, {"classification", "post"}}},
+      {"head_path", "p.path"}};
+  std::ofstream(dir / "s.json") << scene.dump(2);
+}
+
+TEST(ReplayCli, WritesFramesStatsAndSummary) {
+  ScratchDir dir("replay");
+  writeScene(dir, 1000.0);
+  const auto out = dir / "out";
+  const auto r = runVolroam("replay " + (dir / "s.json").string() + " --out " + out.string() + " --reference-every 5 --validation");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const auto rows = readCsv(out / "stats.csv");
+  ASSERT_EQ(rows.size(), 13u) << "header + 12 frames";
+  EXPECT_TRUE(std::filesystem::exists(out / "frame_0011.png"));
+  EXPECT_FALSE(std::filesystem::exists(out / "frame_0012.png"));
+  for (std::size_t i = 1; i < rows.size(); ++i) {
+    EXPECT_LE(std::stoul(rows[i][8]), 20u) << "cut over N";
+    EXPECT_LE(std::stoul(rows[i][6]), std::stoul(rows[i][7])) << "uploads over the allowance";
+    EXPECT_GT(std::stod(rows[i][4]), 0.0) << "no GPU time";
+  }
+  EXPECT_GE(std::stod(rows[1][12]), 0.0) << "dE at frame 0";
+  EXPECT_LT(std::stod(rows[2][12]), 0.0) << "no reference at frame 1";
+  auto summary = nlohmann::json::parse(slurp(out / "summary.json"));
+  EXPECT_EQ(summary["frames"], 12);
+  EXPECT_DOUBLE_EQ(summary["share_within_budget"].get<double>(), 1.0);
+  // The cut error falls from the first frame to the last as the cut refines.
+  EXPECT_LT(std::stod(rows.back()[11]), std::stod(rows[1][11]));
+}
+
+TEST(ReplayCli, GovernorThrottlesUploadsUnderATightBudget) {
+  ScratchDir dir("replay-tight");
+  writeScene(dir, 0.001);  // no frame can make it: the allowance must fall to 1
+  const auto r = runVolroam("replay " + (dir / "s.json").string() + " --out " + (dir / "out").string() + " --no-png");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const auto rows = readCsv(dir / "out" / "stats.csv");
+  ASSERT_EQ(rows.size(), 13u);
+  EXPECT_EQ(rows[1][7], "8") << "first frame: M, nothing measured yet";
+  for (std::size_t i = 3; i < rows.size(); ++i) EXPECT_EQ(rows[i][7], "1") << "frame " << i - 1;
+}
+
+TEST(ReplayCli, FixedAllowanceGivesTheSameCutSequence) {
+  ScratchDir dir("replay-det");
+  writeScene(dir, 50.0);
+  std::vector<std::string> cuts;
+  for (int run = 0; run < 2; ++run) {
+    const auto out = dir / ("out" + std::to_string(run));
+    const auto r = runVolroam("replay " + (dir / "s.json").string() + " --out " + out.string() + " --no-png --fixed-uploads 2");
+    ASSERT_EQ(r.exit_code, 0) << r.output;
+    std::string seq;
+    for (const auto& row : readCsv(out / "stats.csv")) seq += row[8] + "/" + row[9] + "/" + row[10] + "/" + row[11] + ";";
+    cuts.push_back(seq);
+  }
+  EXPECT_EQ(cuts[0], cuts[1]);
+}
+
+TEST(ReplayCli, BadInputIsOneLineAndLeavesNoOutput) {
+  ScratchDir dir("replay-bad");
+  writeScene(dir, 50.0);
+  const auto out = dir / "out";
+  auto expectFail = [&](const std::string& args, const std::string& needle) {
+    const auto r = runVolroam("replay " + args + " --out " + out.string());
+    EXPECT_NE(r.exit_code, 0) << args;
+    EXPECT_NE(r.output.find(needle), std::string::npos) << r.output;
+    EXPECT_FALSE(std::filesystem::exists(out)) << args;
+    for (const auto& e : std::filesystem::directory_iterator(dir.path()))
+      EXPECT_EQ(e.path().filename().string().find("out.tmp-"), std::string::npos) << "temporary left behind";
+  };
+  expectFail((dir / "missing.json").string(), "missing.json");
+  std::ofstream(dir / "bad.path") << "volroam-head-path 1\n0 0 0 1 0 0 0 1\n1 0 0 x 0 0 0 1\n";
+  expectFail((dir / "s.json").string() + " --path " + (dir / "bad.path").string(), "bad.path:3");
+  expectFail((dir / "s.json").string() + " --size 3x3", "--size");
+  expectFail((dir / "s.json").string() + " --fixed-uploads 9", "exceeds");
+}
+
+}  // namespace
+}  // namespace volroam
