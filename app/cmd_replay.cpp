@@ -254,14 +254,14 @@ int runReplay(const ReplayOptions& o) {
     row.time = (*views)->time;
     row.allowance = governor.allowance();
     session.setUploadAllowance(row.allowance);
+    const StereoView view = toStereoView(**views, world_from_volume);
     const auto t0 = std::chrono::steady_clock::now();
-    const CutDelta delta = session.step(toVolumeSpace((*views)->head, volume_from_world));
+    const CutDelta delta = session.step(toVolumeSpace((*views)->head, volume_from_world), view);
     row.cpu_cut_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
     row.entered = static_cast<std::uint32_t>(delta.entered.size());
     row.left = static_cast<std::uint32_t>(delta.left.size());
     row.cut_size = static_cast<std::uint32_t>(session.cut().size());
     row.cut_error = session.updater().lastStats().output_error;
-    const StereoView view = toStereoView(**views, world_from_volume);
     const bool reference = o.reference_every > 0 && i % o.reference_every == 0;
     auto frame = (*renderer)->render({.cut = session.cut(), .view = view, .settings = settings,
                                       .readback = !o.no_png || reference});

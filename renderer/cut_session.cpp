@@ -13,6 +13,18 @@ CutDelta CutSession::step(const Pose& head) {
   return updater_->update({pointOfInterest(head, store_.info()), 1.0}, budgets_);
 }
 
+CutDelta CutSession::step(const Pose& head, const StereoView& view) {
+  Importance imp{pointOfInterest(head, store_.info()), 1.0};
+  for (const EyeView& eye : view.eye) imp.frusta.push_back(frustumInVoxels(eye, store_.info()));
+  return updater_->update(imp, budgets_);
+}
+
+Frustum frustumInVoxels(const EyeView& eye, const VolumeInfo& info) {
+  const glm::dmat4 m = eye.clip_from_eye * eye.eye_from_world * worldFromVoxel(info);
+  auto row = [&](int i) { return glm::dvec4(m[0][i], m[1][i], m[2][i], m[3][i]); };
+  return {row(3) + row(0), row(3) - row(0), row(3) + row(1), row(3) - row(1), row(2), row(3) - row(2)};
+}
+
 std::vector<std::uint32_t> levelCut(const OctreeLayout& layout, const CutTree& tree, int level) {
   std::vector<std::uint32_t> cut;
   for (std::uint32_t id = layout.levelBegin(level); id < layout.levelBegin(level + 1); ++id)

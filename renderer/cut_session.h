@@ -20,6 +20,8 @@ class CutSession {
 
   // One frame of split-and-collapse with the PI in front of `head`.
   CutDelta step(const Pose& head);
+  // The same, and nodes outside both eyes' frusta are not split this frame (I(b) = 0 there).
+  CutDelta step(const Pose& head, const StereoView& view);
   // This frame's upload allowance (the governor's), at most the M given at construction.
   void setUploadAllowance(std::uint32_t uploads) { budgets_.max_uploads = std::min(uploads, max_uploads_); }
   const std::vector<std::uint32_t>& cut() const { return updater_->cut(); }
@@ -34,6 +36,10 @@ class CutSession {
   std::unique_ptr<CutTree> tree_;  // the updater keeps a reference: stable address
   std::unique_ptr<CutUpdater> updater_;
 };
+
+// The eye's view frustum in the volume's finest-voxel coordinates (Vulkan clip space: x, y in
+// [-w, w], depth in [0, w]); `view` uses the renderer's world (worldFromVoxel).
+Frustum frustumInVoxels(const EyeView& eye, const VolumeInfo& info);
 
 // Cuts built directly from the octree (tests, benchmarks): every visible node of one level
 // (each finest brick whose subtree the TF leaves visible is covered by exactly one of them).

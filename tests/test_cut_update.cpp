@@ -8,6 +8,7 @@
 
 #include "tests/cut_test_trees.h"
 #include "volume/cut_update.h"
+#include "volume/error_metric.h"
 #include "volume/optimal_cut.h"
 
 namespace volroam {
@@ -417,3 +418,36 @@ TEST(CutUpdate, ParsePriorityNames) {
 
 }  // namespace
 }  // namespace volroam
+
+// Frusta (FRAME.md): nodes outside both eyes' view are never split, so every cut node's parent
+// meets a frustum, and the cut is coarser behind the viewer than in front.
+TEST(CutUpdateFrusta, NodesOutsideBothFrustaAreNeverSplit) {
+  auto layout = volroam::OctreeLayout::create({240, 240, 240}, 32);
+  ASSERT_TRUE(layout.ok());
+  std::vector<double> d(layout->nodeCount());
+  for (std::uint32_t b = 0; b < d.size(); ++b) d[b] = layout->node(b).isLeaf() ? 0.0 : double(layout->node(b).voxels());
+  volroam::enforceBlockMonotonicity(*layout, d);
+  volroam::CutTree tree = volroam::CutTree::fromLayout(*layout, d, std::vector<std::uint8_t>(d.size(), 0));
+  volroam::CutUpdater updater(tree);
+  // One frustum: the half-space x >= 130 (the other five planes always hold).
+  volroam::Frustum half{glm::dvec4(1, 0, 0, -130), glm::dvec4(0, 0, 0, 1), glm::dvec4(0, 0, 0, 1),
+                        glm::dvec4(0, 0, 0, 1), glm::dvec4(0, 0, 0, 1), glm::dvec4(0, 0, 0, 1)};
+  volroam::Importance imp{{200, 120, 120}, 1.0, {half, half}};
+  const volroam::CutBudgets budgets{.max_bricks = 400, .max_uploads = 64};
+  for (int f = 0; f < 40; ++f) updater.update(imp, budgets);
+  ASSERT_TRUE(updater.checkInvariant({budgets.max_bricks, 0}).ok());
+  std::size_t in_front = 0, behind = 0;
+  for (std::uint32_t b : updater.cut()) {
+    const auto& n = layout->node(b);
+    if (n.parent != volroam::kNoNode) {
+      const auto& p = layout->node(n.parent);
+      EXPECT_FALSE(volroam::boxOutsideFrustum(glm::dvec3(p.voxel_lo), glm::dvec3(p.voxel_hi), half))
+          << "node " << b << " was split into although its parent is outside the view";
+    }
+    if (n.level != layout->finest()) continue;
+    in_front += n.voxel_lo.x >= 130;
+    behind += n.voxel_hi.x <= 130;
+  }
+  EXPECT_GT(in_front, 0u);
+  EXPECT_EQ(behind, 0u);
+}

@@ -112,10 +112,23 @@ void CutTree::normaliseTransparency() {
   }
 }
 
+bool boxOutsideFrustum(glm::dvec3 lo, glm::dvec3 hi, const Frustum& frustum) {
+  for (const glm::dvec4& p : frustum) {
+    // The box corner farthest along the plane's normal: if even it is outside, all are.
+    const glm::dvec3 far{p.x >= 0.0 ? hi.x : lo.x, p.y >= 0.0 ? hi.y : lo.y, p.z >= 0.0 ? hi.z : lo.z};
+    if (p.x * far.x + p.y * far.y + p.z * far.z + p.w < 0.0) return true;
+  }
+  return false;
+}
+
 double CutTree::importance(std::uint32_t b, const Importance& imp) const {
   if (!has_boxes_) return 1.0;
   const Hot& h = hot_[b];
   const glm::dvec3 lo(h.lo), hi(h.hi);
+  if (!imp.frusta.empty() &&
+      std::all_of(imp.frusta.begin(), imp.frusta.end(),
+                  [&](const Frustum& f) { return boxOutsideFrustum(lo, hi, f); }))
+    return 0.0;
   const glm::dvec3 d = glm::max(glm::max(lo - imp.pi, glm::dvec3(0.0)), imp.pi - hi);
   const double dist = std::sqrt(d.x * d.x + d.y * d.y + d.z * d.z);
   const double diag = static_cast<double>(h.diag);

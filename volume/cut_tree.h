@@ -4,12 +4,14 @@
 // there I(b) = 1 and the JSON `error` is E(b) directly).
 #pragma once
 
+#include <array>
 #include <cstdint>
 #include <span>
 #include <string>
 #include <vector>
 
 #include <glm/vec3.hpp>
+#include <glm/vec4.hpp>
 #include <nlohmann/json_fwd.hpp>
 
 #include "volume/expected.h"
@@ -17,10 +19,20 @@
 
 namespace volroam {
 
-// Point of interest in finest-voxel coordinates and the importance exponent of section 2.
+// A view frustum as planes (a, b, c, d) with a*x + b*y + c*z + d >= 0 inside, in finest-voxel
+// coordinates.
+using Frustum = std::array<glm::dvec4, 6>;
+
+// True when the box [lo, hi] lies entirely outside one of the frustum's planes.
+bool boxOutsideFrustum(glm::dvec3 lo, glm::dvec3 hi, const Frustum& frustum);
+
+// Point of interest in finest-voxel coordinates and the importance exponent of section 2. With
+// frusta (both eyes'), a node whose box is outside all of them has I(b) = 0: it is never split
+// this frame and is the first to be collapsed (FRAME.md: one cut for both eyes).
 struct Importance {
   glm::dvec3 pi{0.0};
   double exponent = 1.0;
+  std::vector<Frustum> frusta;  // empty: no view restriction
 };
 
 class CutTree {
