@@ -23,7 +23,8 @@ void UploadGovernor::observe(double frame_ms, double upload_ms, std::uint32_t up
   if (!per_upload_ms_) return;  // nothing uploaded yet: keep allowing M
   const double room = (1.0 - s_.headroom) * s_.budget_ms - *base_ms_;
   const double fit = *per_upload_ms_ > 0.0 ? std::floor(room / *per_upload_ms_) : double(s_.max_uploads);
-  allowance_ = static_cast<std::uint32_t>(std::clamp(fit, 1.0, double(std::max(1u, s_.max_uploads))));
+  const double floor = double(std::min(std::max(1u, s_.min_uploads), std::max(1u, s_.max_uploads)));
+  allowance_ = static_cast<std::uint32_t>(std::clamp(fit, floor, double(std::max(1u, s_.max_uploads))));
 }
 
 }  // namespace volroam

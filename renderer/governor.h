@@ -1,7 +1,8 @@
 // The frame-time governor (ALGORITHMS.md section 3, FRAME.md): measured GPU time against the
 // frame budget sets next frame's upload allowance, never above M. It models a frame as
 // "everything else" plus a cost per uploaded brick, both learned from the GPU timestamps, and
-// allows as many uploads as fit in the budget left (at least one, so a cut always converges).
+// allows as many uploads as fit in the budget left, but never fewer than one sibling group
+// (8 bricks): a split uploads its children together, so a smaller allowance would freeze the cut.
 #pragma once
 
 #include <cstdint>
@@ -12,6 +13,7 @@ namespace volroam {
 struct GovernorSettings {
   double budget_ms = 0.0;        // frame-time budget; <= 0 disables the governor (allowance M)
   std::uint32_t max_uploads = 0; // M
+  std::uint32_t min_uploads = 8; // one sibling group; clamped to M
   double headroom = 0.1;         // plan for (1 - headroom) * budget
   double smoothing = 0.3;        // weight of the newest frame in the running averages
   std::optional<std::uint32_t> fixed;  // a constant allowance (deterministic tests)

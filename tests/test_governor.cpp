@@ -16,7 +16,7 @@ TEST(UploadGovernor, AllowsMUntilItHasMeasuredAnUpload) {
 
 TEST(UploadGovernor, HoldsATightBudget) {
   // A simulated GPU: 6 ms of ray casting plus 0.5 ms per upload; budget 10 ms, M = 64.
-  UploadGovernor g({.budget_ms = 10.0, .max_uploads = 64});
+  UploadGovernor g({.budget_ms = 10.0, .max_uploads = 64, .min_uploads = 1});
   double worst_late = 0.0;
   for (int frame = 0; frame < 60; ++frame) {
     const std::uint32_t uploads = g.allowance();
@@ -29,10 +29,13 @@ TEST(UploadGovernor, HoldsATightBudget) {
   EXPECT_NEAR(g.perUploadMs(), 0.5, 1e-9);
 }
 
-TEST(UploadGovernor, NeverBelowOneNorAboveM) {
+TEST(UploadGovernor, NeverBelowOneSiblingGroupNorAboveM) {
   UploadGovernor slow({.budget_ms = 10.0, .max_uploads = 16});
   for (int i = 0; i < 10; ++i) slow.observe(40.0, 4.0, 4);  // ray casting alone is over budget
-  EXPECT_EQ(slow.allowance(), 1u);
+  EXPECT_EQ(slow.allowance(), 8u);  // one split's children still fit
+  UploadGovernor small({.budget_ms = 10.0, .max_uploads = 4});
+  for (int i = 0; i < 10; ++i) small.observe(40.0, 4.0, 4);
+  EXPECT_EQ(small.allowance(), 4u);
   UploadGovernor fast({.budget_ms = 100.0, .max_uploads = 16});
   for (int i = 0; i < 10; ++i) fast.observe(2.0, 0.1, 10);
   EXPECT_EQ(fast.allowance(), 16u);

@@ -36,14 +36,14 @@ std::vector<std::vector<std::string>> readCsv(const std::filesystem::path& p) {
 }
 
 // A scene of a 64^3 head phantom looking at it from 1.2 m, moving sideways over 12 frames.
-void writeScene(const ScratchDir& dir, double frame_ms, std::uint32_t bricks = 20) {
+void writeScene(const ScratchDir& dir, double frame_ms, std::uint32_t bricks = 20, std::uint32_t uploads = 8) {
   std::ofstream path(dir / "p.path");
   path << "volroam-head-path 1\n";
   for (int i = 0; i < 12; ++i) path << i / 30.0 << " " << 0.02 * i << " 0 1.2 0 0 0 1\n";
   nlohmann::json scene = {
       {"volume", {{"input", "head:64"}, {"cache", (dir / "head.vrs").string()}}},
       {"tf", std::string(VOLROAM_SOURCE_DIR) + "/scenes/tf/head.json"},
-      {"budgets", {{"bricks", bricks}, {"uploads", 8}, {"frame_ms", frame_ms}}},
+      {"budgets", {{"bricks", bricks}, {"uploads", uploads}, {"frame_ms", frame_ms}}},
       {"render", {{"size", "32x32"}, {"sampling", "constant"}, {"classification", "post"}}},
       {"head_path", "p.path"}};
   std::ofstream(dir / "s.json") << scene.dump(2);
@@ -75,13 +75,13 @@ TEST(ReplayCli, WritesFramesStatsAndSummary) {
 
 TEST(ReplayCli, GovernorThrottlesUploadsUnderATightBudget) {
   ScratchDir dir("replay-tight");
-  writeScene(dir, 0.001);  // no frame can make it: the allowance must fall to 1
+  writeScene(dir, 0.001, 20, 32);  // no frame can make it: the allowance falls to one sibling group
   const auto r = runVolroam("replay " + (dir / "s.json").string() + " --out " + (dir / "out").string() + " --no-png");
   ASSERT_EQ(r.exit_code, 0) << r.output;
   const auto rows = readCsv(dir / "out" / "stats.csv");
   ASSERT_EQ(rows.size(), 13u);
-  EXPECT_EQ(rows[1][7], "8") << "first frame: M, nothing measured yet";
-  for (std::size_t i = 3; i < rows.size(); ++i) EXPECT_EQ(rows[i][7], "1") << "frame " << i - 1;
+  EXPECT_EQ(rows[1][7], "32") << "first frame: M, nothing measured yet";
+  for (std::size_t i = 3; i < rows.size(); ++i) EXPECT_EQ(rows[i][7], "8") << "frame " << i - 1;
 }
 
 TEST(ReplayCli, FixedAllowanceGivesTheSameCutSequence) {
