@@ -21,19 +21,6 @@ struct ColourManagement::Impl {
 
 namespace {
 
-// OCIO's messages can span lines; the user sees one.
-std::string oneLine(const std::string& text) {
-  std::string out;
-  std::istringstream in(text);
-  for (std::string line; std::getline(in, line);) {
-    while (!line.empty() && (line.back() == '\r' || line.back() == ' ')) line.pop_back();
-    if (line.empty()) continue;
-    if (!out.empty()) out += "; ";
-    out += line;
-  }
-  return out;
-}
-
 OCIO::ConstCPUProcessorRcPtr exactCpu(const OCIO::ConstProcessorRcPtr& p) {
   return p->getOptimizedCPUProcessor(OCIO::BIT_DEPTH_F32, OCIO::BIT_DEPTH_F32, OCIO::OPTIMIZATION_LOSSLESS);
 }

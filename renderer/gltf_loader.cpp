@@ -33,16 +33,9 @@ constexpr std::uint32_t kGlbMagic = 0x46546C67;   // "glTF"
 constexpr std::uint32_t kChunkJson = 0x4E4F534A;  // "JSON"
 constexpr std::uint32_t kChunkBin = 0x004E4942;   // "BIN\0"
 
-// tinygltf's err/warn strings hold several lines; the user sees one.
-std::string oneLine(const std::string& text) {
-  std::string out;
-  std::istringstream in(text);
-  for (std::string line; std::getline(in, line);) {
-    while (!line.empty() && (line.back() == '\r' || line.back() == ' ')) line.pop_back();
-    if (line.empty()) continue;
-    if (!out.empty()) out += "; ";
-    out += line;
-  }
+// tinygltf quotes whole data URIs in its messages: cap the joined line so it stays readable.
+std::string condensed(const std::string& text) {
+  std::string out = oneLine(text);
   // Data URIs are quoted whole in tinygltf's messages; a line stays readable.
   constexpr std::size_t kMax = 240;
   if (out.size() > kMax) out = out.substr(0, kMax) + "...";
@@ -520,11 +513,11 @@ Expected<ContextModel> loadGltf(const std::filesystem::path& path) {
                          : loader.LoadASCIIFromString(&model, &err, &warn, bytes.data(),
                                                       static_cast<unsigned int>(bytes.size()), base_dir);
   if (!ok) {
-    const std::string why = oneLine(err.empty() ? warn : err);
+    const std::string why = condensed(err.empty() ? warn : err);
     return makeError(file + ": " + (why.empty() ? "tinygltf could not load the file" : why));
   }
   auto converted = Converter(model, file).run();
-  if (converted && !oneLine(warn).empty()) converted->warnings.push_back(file + ": " + oneLine(warn));
+  if (converted && !condensed(warn).empty()) converted->warnings.push_back(file + ": " + condensed(warn));
   return converted;
 }
 

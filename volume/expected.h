@@ -2,6 +2,7 @@
 // Expected<T> holds either a T or an Error whose message is the one line the user sees.
 #pragma once
 
+#include <algorithm>
 #include <string>
 #include <utility>
 #include <variant>
@@ -50,6 +51,20 @@ struct Ok {};
 using Status = Expected<Ok>;
 
 inline Error makeError(std::string message) { return Error{std::move(message)}; }
+
+// Joins a library's multi-line message into one line ("a; b; c"): the user sees one line per
+// failure (tinygltf's and OpenColorIO's messages span several).
+inline std::string oneLine(const std::string& text) {
+  std::string out, line;
+  for (std::size_t start = 0; start <= text.size();) {
+    const std::size_t end = std::min(text.find('\n', start), text.size());
+    line = text.substr(start, end - start);
+    while (!line.empty() && (line.back() == '\r' || line.back() == ' ')) line.pop_back();
+    if (!line.empty()) out += (out.empty() ? "" : "; ") + line;
+    start = end + 1;
+  }
+  return out;
+}
 
 }  // namespace volroam
 
