@@ -17,6 +17,7 @@
 #include "app/command.h"
 #include "app/volume_input.h"
 #include "renderer/cut_session.h"
+#include "renderer/gltf_loader.h"
 #include "renderer/governor.h"
 #include "renderer/image_metric.h"
 #include "renderer/ray_caster.h"
@@ -217,6 +218,24 @@ int runReplay(const ReplayOptions& o) {
                                     .atlas = {.max_bricks = budgets.bricks, .max_uploads = budgets.uploads},
                                     .plain_volume = o.reference_every > 0, .preintegration = preint});
   if (!renderer) return fail(renderer.error().message);
+  // Context geometry: each glTF placed by volume_from_world * world_from_model in the renderer's
+  // world (the volume frame the StereoView is built in).
+  std::vector<ContextModel> context_models;
+  context_models.reserve(scene->context.size());
+  for (const SceneMesh& mesh : scene->context) {
+    auto model = loadGltf(mesh.gltf);
+    if (!model) return fail(model.error().message);
+    for (const std::string& w : model->warnings) std::fprintf(stderr, "volroam: warning: %s\n", w.c_str());
+    context_models.push_back(std::move(model).value());
+  }
+  if (!context_models.empty()) {
+    const glm::dmat4 volume_from_scene_world = glm::inverse(scene->volume.world_from_volume);
+    std::vector<ContextMeshInstance> instances;
+    for (std::size_t i = 0; i < context_models.size(); ++i)
+      instances.push_back({&context_models[i], volume_from_scene_world * scene->context[i].world_from_model});
+    const Status meshes = (*renderer)->setContextMeshes(instances);
+    if (!meshes) return fail(meshes.error().message);
+  }
 
   std::error_code ec;
   const std::filesystem::path out_dir(o.out);

@@ -13,7 +13,7 @@ namespace volroam {
 
 namespace {
 constexpr std::uint32_t kQueriesPerFrame = 4;  // begin, after uploads, after ray cast, end
-constexpr std::uint32_t kBindingCount = 8;
+constexpr std::uint32_t kBindingCount = 10;
 }  // namespace
 
 const char* samplingModeName(SamplingMode mode) {
@@ -82,11 +82,20 @@ Expected<std::unique_ptr<Renderer>> Renderer::create(const Context& ctx, const B
   for (VkFormat f : {VK_FORMAT_R16_UNORM, VK_FORMAT_R32G32B32A32_SFLOAT})
     if (!supportsLinearSampling(ctx, f))
       return makeError("renderer: the device cannot filter format " + std::to_string(f) + " linearly");
+  {  // context geometry is drawn on the same queue
+    std::uint32_t count = 0;
+    vkGetPhysicalDeviceQueueFamilyProperties(ctx.physicalDevice(), &count, nullptr);
+    std::vector<VkQueueFamilyProperties> families(count);
+    vkGetPhysicalDeviceQueueFamilyProperties(ctx.physicalDevice(), &count, families.data());
+    if (ctx.queueFamily() >= count || !(families[ctx.queueFamily()].queueFlags & VK_QUEUE_GRAPHICS_BIT))
+      return makeError("renderer: the compute queue has no graphics support (context geometry needs it)");
+  }
   std::unique_ptr<Renderer> r(new Renderer(ctx, store, options));
   try {
     r->atlas_ = std::make_unique<BrickAtlas>(ctx, store, options.atlas);
     r->createTables(tf);
     r->createPipelineLayout();
+    r->meshes_ = std::make_unique<MeshPass>(ctx, options.width, options.height, kFramesInFlight);
     r->createFrameSlots();
   } catch (const VulkanError& e) {
     return makeError(std::string("renderer: ") + e.what());
@@ -186,8 +195,9 @@ void Renderer::createPipelineLayout() {
       VK_DESCRIPTOR_TYPE_UNIFORM_BUFFER,         VK_DESCRIPTOR_TYPE_COMBINED_IMAGE_SAMPLER,
       VK_DESCRIPTOR_TYPE_COMBINED_IMAGE_SAMPLER, VK_DESCRIPTOR_TYPE_COMBINED_IMAGE_SAMPLER,
       VK_DESCRIPTOR_TYPE_STORAGE_BUFFER,         VK_DESCRIPTOR_TYPE_STORAGE_BUFFER,
-      VK_DESCRIPTOR_TYPE_STORAGE_IMAGE,          VK_DESCRIPTOR_TYPE_STORAGE_BUFFER};
-  static_assert(gpu::kBindingCounters + 1 == kBindingCount);
+      VK_DESCRIPTOR_TYPE_STORAGE_IMAGE,          VK_DESCRIPTOR_TYPE_STORAGE_BUFFER,
+      VK_DESCRIPTOR_TYPE_STORAGE_IMAGE,          VK_DESCRIPTOR_TYPE_STORAGE_IMAGE};
+  static_assert(gpu::kBindingMeshDepth + 1 == kBindingCount);
   VkDescriptorSetLayoutBinding bindings[kBindingCount];
   for (std::uint32_t i = 0; i < kBindingCount; ++i)
     bindings[i] = {.binding = i, .descriptorType = types[i], .descriptorCount = 1,
@@ -218,7 +228,7 @@ void Renderer::createPipelineLayout() {
   VkDescriptorPoolSize sizes[4] = {{VK_DESCRIPTOR_TYPE_UNIFORM_BUFFER, kFramesInFlight},
                                    {VK_DESCRIPTOR_TYPE_COMBINED_IMAGE_SAMPLER, 3 * kFramesInFlight},
                                    {VK_DESCRIPTOR_TYPE_STORAGE_BUFFER, 3 * kFramesInFlight},
-                                   {VK_DESCRIPTOR_TYPE_STORAGE_IMAGE, kFramesInFlight}};
+                                   {VK_DESCRIPTOR_TYPE_STORAGE_IMAGE, 3 * kFramesInFlight}};
   const VkDescriptorPoolCreateInfo pool_info{.sType = VK_STRUCTURE_TYPE_DESCRIPTOR_POOL_CREATE_INFO,
                                              .maxSets = kFramesInFlight,
                                              .poolSizeCount = 4,
@@ -379,6 +389,8 @@ void Renderer::writeDescriptors(FrameSlot& slot, bool plain) const {
   const VkDescriptorImageInfo tf{sampler_.get(), tables_->tf.view.get(), VK_IMAGE_LAYOUT_SHADER_READ_ONLY_OPTIMAL};
   const VkDescriptorImageInfo preint{sampler_.get(), tables_->preint.view.get(), VK_IMAGE_LAYOUT_SHADER_READ_ONLY_OPTIMAL};
   const VkDescriptorImageInfo output{VK_NULL_HANDLE, slot.output.view.get(), VK_IMAGE_LAYOUT_GENERAL};
+  const VkDescriptorImageInfo mesh_colour{VK_NULL_HANDLE, meshes_->colourView(slot.index), VK_IMAGE_LAYOUT_GENERAL};
+  const VkDescriptorImageInfo mesh_depth{VK_NULL_HANDLE, meshes_->depthView(slot.index), VK_IMAGE_LAYOUT_GENERAL};
   const auto write = [&](std::uint32_t binding, VkDescriptorType type, const VkDescriptorBufferInfo* b,
                          const VkDescriptorImageInfo* i) {
     return VkWriteDescriptorSet{.sType = VK_STRUCTURE_TYPE_WRITE_DESCRIPTOR_SET, .dstSet = slot.set,
@@ -393,7 +405,9 @@ void Renderer::writeDescriptors(FrameSlot& slot, bool plain) const {
       write(gpu::kBindingGrid, VK_DESCRIPTOR_TYPE_STORAGE_BUFFER, &grid, nullptr),
       write(gpu::kBindingNodes, VK_DESCRIPTOR_TYPE_STORAGE_BUFFER, &nodes, nullptr),
       write(gpu::kBindingOutput, VK_DESCRIPTOR_TYPE_STORAGE_IMAGE, nullptr, &output),
-      write(gpu::kBindingCounters, VK_DESCRIPTOR_TYPE_STORAGE_BUFFER, &counter, nullptr)};
+      write(gpu::kBindingCounters, VK_DESCRIPTOR_TYPE_STORAGE_BUFFER, &counter, nullptr),
+      write(gpu::kBindingMeshColour, VK_DESCRIPTOR_TYPE_STORAGE_IMAGE, nullptr, &mesh_colour),
+      write(gpu::kBindingMeshDepth, VK_DESCRIPTOR_TYPE_STORAGE_IMAGE, nullptr, &mesh_depth)};
   vkUpdateDescriptorSets(ctx_.device(), kBindingCount, writes, 0, nullptr);
 }
 
@@ -409,6 +423,7 @@ void Renderer::record(FrameSlot& slot, const FrameRequest& request) {
   vkCmdWriteTimestamp(cmd, VK_PIPELINE_STAGE_TOP_OF_PIPE_BIT, queries, q + 0);
   if (!request.plain) atlas_->recordUploads(cmd, slot.index);
   vkCmdWriteTimestamp(cmd, VK_PIPELINE_STAGE_TRANSFER_BIT, queries, q + 1);
+  meshes_->record(cmd, slot.index, request.view);  // context geometry (cleared targets when none)
   imageBarrier(cmd, slot.output.get(), VK_PIPELINE_STAGE_TRANSFER_BIT, VK_ACCESS_TRANSFER_READ_BIT,
                VK_IMAGE_LAYOUT_GENERAL, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, VK_ACCESS_SHADER_WRITE_BIT,
                VK_IMAGE_LAYOUT_GENERAL);
@@ -510,6 +525,16 @@ FrameResult Renderer::wait(std::uint64_t frame) {
   FrameSlot& slot = *slots_[frame % kFramesInFlight];
   collect(slot);
   return slot.result;
+}
+
+Status Renderer::setContextMeshes(std::span<const ContextMeshInstance> meshes) {
+  for (auto& slot : slots_) collect(*slot);  // no frame may still read the old buffers
+  try {
+    meshes_->setMeshes(meshes);
+  } catch (const VulkanError& e) {
+    return makeError(std::string("renderer: context meshes: ") + e.what());
+  }
+  return Ok{};
 }
 
 Expected<FrameResult> Renderer::render(const FrameRequest& request) {

@@ -8,6 +8,8 @@
 // neighbour within half a coarse sample of their face, the zone the coarse brick's apron covers;
 // the authors' one-brick transition zone (ALGORITHMS.md section 7) needs both levels resident and
 // is not done.
+// Context geometry (setContextMeshes, mesh_pass.h) is drawn per eye before the dispatch; rays stop
+// at its depth and the volume composites front to back over its colour.
 #pragma once
 
 #include <cstdint>
@@ -24,6 +26,7 @@
 #include "renderer/brick_atlas.h"
 #include "renderer/context.h"
 #include "renderer/gpu_resources.h"
+#include "renderer/mesh_pass.h"
 #include "renderer/stereo_view.h"
 #include "volume/brick_store.h"
 #include "volume/transfer_function.h"
@@ -87,7 +90,8 @@ struct FrameStats {
   std::uint32_t uploads = 0;
   std::uint64_t samples = 0;   // volume samples taken by the ray caster
   bool timestamps = false;     // false when the queue has no timestamps
-  double upload_ms = 0.0, raycast_ms = 0.0, frame_ms = 0.0;  // GPU time
+  // GPU time; raycast_ms includes the context geometry pass.
+  double upload_ms = 0.0, raycast_ms = 0.0, frame_ms = 0.0;
 };
 
 struct FrameResult {
@@ -112,6 +116,11 @@ class Renderer {
   // submit + wait.
   Expected<FrameResult> render(const FrameRequest& request);
 
+  // Context geometry drawn before the ray cast of every later frame, each mesh placed by its
+  // renderer-world transform; rays stop at it and the volume composites over it. Waits for the
+  // frames in flight. An empty span removes the geometry (output as without it).
+  Status setContextMeshes(std::span<const ContextMeshInstance> meshes);
+
   const BrickAtlas& atlas() const { return *atlas_; }
   const RendererOptions& options() const { return options_; }
 
@@ -134,6 +143,7 @@ class Renderer {
   RendererOptions options_;
   std::unique_ptr<BrickAtlas> atlas_;
   std::unique_ptr<Tables> tables_;
+  std::unique_ptr<MeshPass> meshes_;
   SamplerOwner sampler_;
   DescriptorSetLayoutOwner set_layout_;
   PipelineLayoutOwner pipeline_layout_;

@@ -35,6 +35,10 @@ VR_CONST uint kBindingGrid = 4u;     // buffer: finest-brick cell -> cut node in
 VR_CONST uint kBindingNodes = 5u;    // buffer: GpuNode per cut node
 VR_CONST uint kBindingOutput = 6u;   // image2DArray rgba32f, layer = eye
 VR_CONST uint kBindingCounters = 7u; // buffer: uint samples taken (per frame)
+// Context geometry drawn before the ray cast (mesh_pass.h): premultiplied colour and the window
+// depth per pixel, layer = eye; depth 1 (the clear value) means no geometry.
+VR_CONST uint kBindingMeshColour = 8u;  // image2DArray rgba32f
+VR_CONST uint kBindingMeshDepth = 9u;   // image2DArray r32f
 
 // Specialization constant ids (variants, not copies of the shader).
 VR_CONST uint kSpecBricked = 0u;   // 1: traverse the cut's bricks; 0: one plain 3D texture

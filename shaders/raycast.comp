@@ -21,6 +21,8 @@ layout(set = 0, binding = kBindingGrid, std430) readonly buffer GridBlock { uint
 layout(set = 0, binding = kBindingNodes, std430) readonly buffer NodeBlock { GpuNode nodes[]; };
 layout(set = 0, binding = kBindingOutput, rgba32f) uniform writeonly image2DArray outImage;
 layout(set = 0, binding = kBindingCounters, std430) buffer CounterBlock { uint samples_taken; };
+layout(set = 0, binding = kBindingMeshColour, rgba32f) uniform readonly image2DArray meshColour;
+layout(set = 0, binding = kBindingMeshDepth, r32f) uniform readonly image2DArray meshDepth;
 
 // Where a segment samples: texel = tex_origin + (p - box_lo) * tex_scale, in atlas texels.
 struct Segment {
@@ -184,6 +186,14 @@ void main() {
   vec3 dims = u.volume_dims.xyz;
   float t0 = max(boxEntry(o, inv_d, vec3(0.0), dims), t_near);
   float t1 = boxExit(o, inv_d, vec3(0.0), dims);
+  // Context geometry: the ray stops at its depth, and the volume composites over its colour.
+  // Depth 1 (the clear value) is no geometry, so t1 and the result are unchanged there.
+  float mesh_z = imageLoad(meshDepth, ivec3(gid.xy, int(eye))).r;
+  bool has_mesh = mesh_z < 1.0;
+  if (has_mesh) {
+    vec4 mesh_h = u.eye[eye].voxel_from_clip * vec4(ndc, mesh_z, 1.0);
+    t1 = min(t1, length(mesh_h.xyz / mesh_h.w - o));
+  }
   vec4 acc = vec4(0.0);
   uint count = 0u;
   if (t0 < t1) {
@@ -223,6 +233,7 @@ void main() {
       }
     }
   }
+  if (has_mesh) acc += (1.0 - acc.a) * imageLoad(meshColour, ivec3(gid.xy, int(eye)));
   imageStore(outImage, ivec3(gid.xy, int(eye)), acc);
   atomicAdd(samples_taken, count);
 }

@@ -10,7 +10,7 @@ foreach(src ${TEST_SOURCES})
   get_filename_component(name ${src} NAME_WE)
   add_executable(${name} ${src})
   target_link_libraries(${name} PRIVATE volroam_test_support xr GTest::gtest_main volroam_warnings)
-  if(name MATCHES "^test_render|^test_gltf|^test_colour_management|^test_scene|^test_governor")
+  if(name MATCHES "^test_render|^test_gltf|^test_colour_management|^test_scene|^test_governor|^test_mesh_pass")
     target_link_libraries(${name} PRIVATE renderer)  # issue 5's Vulkan tests; issue 6's glTF, OCIO
   endif()
   target_compile_definitions(${name} PRIVATE
