@@ -104,24 +104,12 @@ std::vector<Sample> sampleReference(const TransferFunction& tf, const PreintTabl
 }
 
 PreintError sampledError(const PreintTable& t, const std::vector<Sample>& samples) {
-  PreintError e;
-  double sum = 0.0;
-  std::size_t count = 0;
+  PreintErrorAccumulator acc;
   for (const auto& s : samples) {
     const glm::vec4 v = t.entry(s.slice, s.f, s.b);
-    for (int c = 0; c < 4; ++c) {
-      const double d = std::abs(static_cast<double>(v[c]) - s.value[c]);
-      if (!std::isfinite(d)) {
-        ++e.non_finite;
-        continue;
-      }
-      e.max_abs = std::max(e.max_abs, d);
-      sum += d;
-      ++count;
-    }
+    for (int c = 0; c < 4; ++c) acc.add(static_cast<double>(v[c]), s.value[c]);
   }
-  e.mean_abs = count ? sum / static_cast<double>(count) : 0.0;
-  return e;
+  return acc.result();
 }
 
 struct Config {

@@ -166,26 +166,31 @@ glm::dvec4 preintegrateSegment(const TransferFunction& tf, double s_f, double s_
   return {p.r, p.g, p.b, 1.0 - p.t};
 }
 
+void PreintErrorAccumulator::add(double value, double expected) {
+  const double d = std::abs(value - expected);
+  if (!std::isfinite(d)) {
+    ++e_.non_finite;
+    return;
+  }
+  e_.max_abs = std::max(e_.max_abs, d);
+  sum_ += d;
+  ++count_;
+}
+
+PreintError PreintErrorAccumulator::result() const {
+  PreintError e = e_;
+  e.mean_abs = count_ ? sum_ / static_cast<double>(count_) : 0.0;
+  return e;
+}
+
 PreintError comparePreintTables(const PreintTable& table, const PreintTable& reference) {
   VR_CHECK(table.n() == reference.n() && table.h() == reference.h(),
            "comparePreintTables: tables of different shape");
-  PreintError e;
-  double sum = 0.0;
-  std::size_t count = 0;
+  PreintErrorAccumulator acc;
   const auto& a = table.data();
   const auto& b = reference.data();
-  for (std::size_t i = 0; i < a.size(); ++i) {
-    const double d = std::abs(static_cast<double>(a[i]) - static_cast<double>(b[i]));
-    if (!std::isfinite(d)) {
-      ++e.non_finite;
-      continue;
-    }
-    e.max_abs = std::max(e.max_abs, d);
-    sum += d;
-    ++count;
-  }
-  e.mean_abs = count ? sum / static_cast<double>(count) : 0.0;
-  return e;
+  for (std::size_t i = 0; i < a.size(); ++i) acc.add(static_cast<double>(a[i]), static_cast<double>(b[i]));
+  return acc.result();
 }
 
 namespace preint {

@@ -135,6 +135,18 @@ struct PreintError {
   double mean_abs = 0.0;
   std::size_t non_finite = 0;  // entries that are NaN or infinite (counted, not in max/mean)
 };
+
+// Accumulates per-channel absolute errors into a PreintError (whole tables or sampled entries).
+class PreintErrorAccumulator {
+ public:
+  void add(double value, double expected);
+  PreintError result() const;
+
+ private:
+  PreintError e_;
+  double sum_ = 0.0;
+  std::size_t count_ = 0;
+};
 // Per-channel absolute error of `table` against `reference`; both must have the same shape.
 PreintError comparePreintTables(const PreintTable& table, const PreintTable& reference);
 
