@@ -26,20 +26,6 @@ struct RenderOptions {
   RawFlags raw;
 };
 
-Expected<std::pair<std::uint32_t, std::uint32_t>> parseSize(const std::string& text) {
-  const auto x = text.find('x');
-  try {
-    if (x != std::string::npos) {
-      std::size_t used_w = 0, used_h = 0;
-      const int w = std::stoi(text.substr(0, x), &used_w), h = std::stoi(text.substr(x + 1), &used_h);
-      if (used_w == x && used_h == text.size() - x - 1 && w >= 8 && h >= 8 && w <= 4096 && h <= 4096)
-        return std::make_pair(static_cast<std::uint32_t>(w), static_cast<std::uint32_t>(h));
-    }
-  } catch (const std::exception&) {
-  }
-  return makeError("--size: '" + text + "' is not WxH with 8 <= W, H <= 4096 (pixels per eye)");
-}
-
 Expected<SamplingMode> parseSampling(const std::string& s) {
   if (s == "constant") return SamplingMode::Constant;
   if (s == "lod") return SamplingMode::Lod;
@@ -55,23 +41,13 @@ Expected<std::unique_ptr<BrickStore>> openOrBuildStore(const RenderOptions& o) {
   for (char& c : leaf)
     if (c == ':' || c == '/') c = '-';
   const std::filesystem::path path = std::filesystem::path(o.cache) / ("render-" + leaf + ".vrs");
-  if (std::filesystem::exists(path))
-    if (auto cached = BrickStore::open(path)) return cached;
-  auto source = openInput(o.input, o.raw);
-  if (!source) return source.error();
-  std::error_code ec;
-  std::filesystem::create_directories(o.cache, ec);
-  if (ec) return makeError(o.cache + ": cannot create the cache folder: " + ec.message());
-  auto built = buildBrickStore(**source, path);
-  if (!built) return built.error();
-  std::fprintf(stderr, "volroam: preprocessed %s into %s\n", o.input.c_str(), path.c_str());
-  return BrickStore::open(path);
+  return openCachedStore(o.input, o.raw, path);
 }
 
 int runRender(const RenderOptions& o) {
   auto pose = parsePose(o.pose);
   if (!pose) return fail(pose.error().message);
-  auto size = parseSize(o.size);
+  auto size = parsePixelSize(o.size);
   if (!size) return fail(size.error().message);
   auto sampling = parseSampling(o.sampling);
   if (!sampling) return fail(sampling.error().message);

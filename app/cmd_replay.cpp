@@ -64,15 +64,6 @@ StereoView toStereoView(const xr::FrameViews& v, const glm::dmat4& world_from_vo
   return s;
 }
 
-Expected<std::pair<std::uint32_t, std::uint32_t>> parseSize(const std::string& text) {
-  unsigned w = 0, h = 0;
-  char x = 0, extra = 0;
-  if (std::sscanf(text.c_str(), "%u%c%u%c", &w, &x, &h, &extra) == 3 && x == 'x' && w >= 8 && h >= 8 &&
-      w <= 4096 && h <= 4096)
-    return std::make_pair(w, h);
-  return makeError("--size: '" + text + "' is not WxH with 8 <= W, H <= 4096 (pixels per eye)");
-}
-
 RayCastSettings toSettings(const SceneRender& r) {
   RayCastSettings s;
   s.sampling = r.sampling == SceneSampling::Lod ? SamplingMode::Lod
@@ -196,7 +187,7 @@ int runReplay(const ReplayOptions& o) {
   if (!path) return fail(path.error().message);
   std::uint32_t width = scene->render.width, height = scene->render.height;
   if (!o.size.empty()) {
-    auto size = parseSize(o.size);
+    auto size = parsePixelSize(o.size);
     if (!size) return fail(size.error().message);
     std::tie(width, height) = *size;
   }

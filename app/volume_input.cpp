@@ -90,6 +90,15 @@ Expected<std::unique_ptr<BrickStore>> openCachedStore(const std::string& input, 
   return BrickStore::open(cache_file);
 }
 
+Expected<std::pair<std::uint32_t, std::uint32_t>> parsePixelSize(const std::string& text) {
+  unsigned w = 0, h = 0;
+  char x = 0, extra = 0;
+  if (std::sscanf(text.c_str(), "%u%c%u%c", &w, &x, &h, &extra) == 3 && x == 'x' && w >= 8 && h >= 8 &&
+      w <= 4096 && h <= 4096)
+    return std::make_pair(w, h);
+  return makeError("--size: '" + text + "' is not WxH with 8 <= W, H <= 4096 (pixels per eye)");
+}
+
 bool isBrickStore(const std::string& path) {
   std::ifstream in(path, std::ios::binary);
   char magic[sizeof kStoreMagic] = {};

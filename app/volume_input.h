@@ -31,6 +31,9 @@ Expected<std::unique_ptr<BrickStore>> openCachedStore(const std::string& input, 
                                                       const std::filesystem::path& cache_file,
                                                       bool rebuild = false);
 
+// "WxH" pixels per eye, 8 <= W, H <= 4096; the error names the --size flag.
+Expected<std::pair<std::uint32_t, std::uint32_t>> parsePixelSize(const std::string& text);
+
 // True when `path` is a file starting with the brick store magic.
 bool isBrickStore(const std::string& path);
 
