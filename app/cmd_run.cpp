@@ -15,7 +15,6 @@
 #include "app/command.h"
 #include "app/frame_loop.h"
 #include "app/volume_input.h"
-#include "renderer/gpu_resources.h"
 #include "renderer/vk_check.h"
 #include "xr/desktop_window.h"
 #include "xr/head_path.h"
@@ -30,7 +29,7 @@ std::atomic<bool> g_interrupted{false};
 extern "C" void onInterrupt(int) { g_interrupted.store(true); }
 
 struct RunOptions {
-  std::string scene, mode = "auto", record, size, mirror = "left", stats;
+  std::string scene, mode = "auto", record, size, mirror = "left", stats, swapchain = "srgb";
   std::uint32_t frames = 0;
   bool validation = false;
 };
@@ -82,132 +81,24 @@ std::vector<std::uint8_t> mirrorImage(const StereoImage& image, bool both, const
   return out;
 }
 
-// Copies the renderer's read-back eyes (and the context geometry's depth) into the swapchain
-// images through one staging buffer; waits for its own fence before the images are released.
-class SwapchainCopier {
- public:
-  SwapchainCopier(const Context& ctx, std::uint32_t width, std::uint32_t height)
-      : ctx_(ctx), w_(width), h_(height),
-        staging_(createBuffer(ctx, VkDeviceSize(width) * height * 4 * 2, VK_BUFFER_USAGE_TRANSFER_SRC_BIT,
-                              MemoryIntent::Upload, "xr/colour-staging")),
-        depth_staging_(createBuffer(ctx, VkDeviceSize(width) * height * 4 * 2,
-                                    VK_BUFFER_USAGE_TRANSFER_SRC_BIT | VK_BUFFER_USAGE_TRANSFER_DST_BIT,
-                                    MemoryIntent::DeviceLocal, "xr/depth-staging")) {
-    const VkCommandBufferAllocateInfo alloc{.sType = VK_STRUCTURE_TYPE_COMMAND_BUFFER_ALLOCATE_INFO,
-                                            .commandPool = ctx.commandPool(),
-                                            .level = VK_COMMAND_BUFFER_LEVEL_PRIMARY,
-                                            .commandBufferCount = 1};
-    VK_CHECK(vkAllocateCommandBuffers(ctx.device(), &alloc, &cmd_));
-    const VkFenceCreateInfo fence_info{.sType = VK_STRUCTURE_TYPE_FENCE_CREATE_INFO};
-    VkFence fence = VK_NULL_HANDLE;
-    VK_CHECK(vkCreateFence(ctx.device(), &fence_info, nullptr, &fence));
-    fence_ = FenceOwner(ctx.device(), fence);
-    ctx.name(fence, VK_OBJECT_TYPE_FENCE, "xr/copy-fence");
-  }
-  ~SwapchainCopier() { vkFreeCommandBuffers(ctx_.device(), ctx_.commandPool(), 1, &cmd_); }
-  SwapchainCopier(const SwapchainCopier&) = delete;
-  SwapchainCopier& operator=(const SwapchainCopier&) = delete;
-
-  // `mesh_depth`: the renderer's two-layer R32F context depth of this frame (GENERAL layout).
-  void copy(const StereoImage& image, VkImage mesh_depth, const xr::SwapchainTargets& t) {
-    const bool bgra = t.colour_format == VK_FORMAT_B8G8R8A8_SRGB;
-    const std::size_t eye_pixels = std::size_t(w_) * h_;
-    for (int e = 0; e < 2; ++e)
-      srgb_.encode(&image.rgba[std::size_t(e) * eye_pixels * 4], eye_pixels,
-                   static_cast<std::uint8_t*>(staging_.mapped) + std::size_t(e) * eye_pixels * 4, bgra,
-                   image.display_referred);
-    const VkCommandBufferBeginInfo begin{.sType = VK_STRUCTURE_TYPE_COMMAND_BUFFER_BEGIN_INFO,
-                                         .flags = VK_COMMAND_BUFFER_USAGE_ONE_TIME_SUBMIT_BIT};
-    VK_CHECK(vkBeginCommandBuffer(cmd_, &begin));
-    const VkExtent3D extent{std::min(w_, t.width), std::min(h_, t.height), 1};
-    for (int e = 0; e < 2; ++e) {
-      barrier(t.colour[e], VK_IMAGE_ASPECT_COLOR_BIT, VK_IMAGE_LAYOUT_UNDEFINED, VK_IMAGE_LAYOUT_TRANSFER_DST_OPTIMAL);
-      const VkBufferImageCopy region{.bufferOffset = VkDeviceSize(e) * eye_pixels * 4,
-                                     .bufferRowLength = w_,
-                                     .imageSubresource = {VK_IMAGE_ASPECT_COLOR_BIT, 0, 0, 1},
-                                     .imageExtent = extent};
-      vkCmdCopyBufferToImage(cmd_, staging_.get(), t.colour[e], VK_IMAGE_LAYOUT_TRANSFER_DST_OPTIMAL, 1, &region);
-      barrier(t.colour[e], VK_IMAGE_ASPECT_COLOR_BIT, VK_IMAGE_LAYOUT_TRANSFER_DST_OPTIMAL,
-              VK_IMAGE_LAYOUT_COLOR_ATTACHMENT_OPTIMAL);
-    }
-    if (t.depth[0] != VK_NULL_HANDLE && mesh_depth != VK_NULL_HANDLE) copyDepth(mesh_depth, t, extent);
-    VK_CHECK(vkEndCommandBuffer(cmd_));
-    const VkSubmitInfo submit{.sType = VK_STRUCTURE_TYPE_SUBMIT_INFO, .commandBufferCount = 1, .pCommandBuffers = &cmd_};
-    VkFence fence = fence_.get();
-    VK_CHECK(vkQueueSubmit(ctx_.queue(), 1, &submit, fence));
-    VK_CHECK(vkWaitForFences(ctx_.device(), 1, &fence, VK_TRUE, UINT64_MAX));
-    VK_CHECK(vkResetFences(ctx_.device(), 1, &fence));
-  }
-
- private:
-  // R32F colour image -> buffer -> D32 depth image (a colour-to-depth image copy is not allowed).
-  void copyDepth(VkImage mesh_depth, const xr::SwapchainTargets& t, VkExtent3D extent) {
-    const std::size_t eye_bytes = std::size_t(w_) * h_ * 4;
-    for (int e = 0; e < 2; ++e) {
-      const VkBufferImageCopy from{.bufferOffset = VkDeviceSize(e) * eye_bytes,
-                                   .imageSubresource = {VK_IMAGE_ASPECT_COLOR_BIT, 0, std::uint32_t(e), 1},
-                                   .imageExtent = {w_, h_, 1}};
-      vkCmdCopyImageToBuffer(cmd_, mesh_depth, VK_IMAGE_LAYOUT_GENERAL, depth_staging_.get(), 1, &from);
-    }
-    const VkBufferMemoryBarrier written{.sType = VK_STRUCTURE_TYPE_BUFFER_MEMORY_BARRIER,
-                                        .srcAccessMask = VK_ACCESS_TRANSFER_WRITE_BIT,
-                                        .dstAccessMask = VK_ACCESS_TRANSFER_READ_BIT,
-                                        .srcQueueFamilyIndex = VK_QUEUE_FAMILY_IGNORED,
-                                        .dstQueueFamilyIndex = VK_QUEUE_FAMILY_IGNORED,
-                                        .buffer = depth_staging_.get(),
-                                        .size = VK_WHOLE_SIZE};
-    vkCmdPipelineBarrier(cmd_, VK_PIPELINE_STAGE_TRANSFER_BIT, VK_PIPELINE_STAGE_TRANSFER_BIT, 0, 0, nullptr, 1,
-                         &written, 0, nullptr);
-    for (int e = 0; e < 2; ++e) {
-      barrier(t.depth[e], VK_IMAGE_ASPECT_DEPTH_BIT, VK_IMAGE_LAYOUT_UNDEFINED, VK_IMAGE_LAYOUT_TRANSFER_DST_OPTIMAL);
-      const VkBufferImageCopy to{.bufferOffset = VkDeviceSize(e) * eye_bytes,
-                                 .bufferRowLength = w_,
-                                 .imageSubresource = {VK_IMAGE_ASPECT_DEPTH_BIT, 0, 0, 1},
-                                 .imageExtent = extent};
-      vkCmdCopyBufferToImage(cmd_, depth_staging_.get(), t.depth[e], VK_IMAGE_LAYOUT_TRANSFER_DST_OPTIMAL, 1, &to);
-      barrier(t.depth[e], VK_IMAGE_ASPECT_DEPTH_BIT, VK_IMAGE_LAYOUT_TRANSFER_DST_OPTIMAL,
-              VK_IMAGE_LAYOUT_DEPTH_STENCIL_ATTACHMENT_OPTIMAL);
-    }
-  }
-
-  void barrier(VkImage image, VkImageAspectFlags aspect, VkImageLayout from, VkImageLayout to) const {
-    const VkImageMemoryBarrier b{.sType = VK_STRUCTURE_TYPE_IMAGE_MEMORY_BARRIER,
-                                 .srcAccessMask = VK_ACCESS_MEMORY_WRITE_BIT,
-                                 .dstAccessMask = VK_ACCESS_MEMORY_READ_BIT | VK_ACCESS_MEMORY_WRITE_BIT,
-                                 .oldLayout = from,
-                                 .newLayout = to,
-                                 .srcQueueFamilyIndex = VK_QUEUE_FAMILY_IGNORED,
-                                 .dstQueueFamilyIndex = VK_QUEUE_FAMILY_IGNORED,
-                                 .image = image,
-                                 .subresourceRange = {aspect, 0, 1, 0, 1}};
-    vkCmdPipelineBarrier(cmd_, VK_PIPELINE_STAGE_ALL_COMMANDS_BIT, VK_PIPELINE_STAGE_ALL_COMMANDS_BIT, 0, 0, nullptr,
-                         0, nullptr, 1, &b);
-  }
-
-  const Context& ctx_;
-  std::uint32_t w_, h_;
-  Buffer staging_, depth_staging_;
-  VkCommandBuffer cmd_ = VK_NULL_HANDLE;
-  FenceOwner fence_;
-  SrgbEncoder srgb_;
-};
-
-// XR's sink: the frame into the swapchains (when the runtime will show it), then xrEndFrame; the
-// mirror window, if any, shows the same image.
+// XR's sink: when the runtime will show the frame, its swapchain images are acquired before the
+// frame is rendered and the renderer copies colour and depth into them on the GPU (no readback);
+// then xrEndFrame. The mirror window, if any, shows the same image, read back for it.
 class XrSink final : public FrameSink {
  public:
   XrSink(xr::OpenXrSession& session, SceneSetup& setup, xr::DesktopWindow* mirror, bool both)
-      : session_(session), setup_(setup), copier_(*setup.ctx, setup.width, setup.height), mirror_(mirror),
-        both_(both) {}
-  bool needsImage() const override { return true; }
+      : session_(session), setup_(setup), mirror_(mirror), both_(both) {}
+  bool needsImage() const override { return mirror_ != nullptr; }
+  Expected<std::optional<PresentTargets>> acquireTargets(std::uint32_t) override {
+    if (!session_.shouldRender()) return std::optional<PresentTargets>{};
+    auto t = session_.acquire();
+    if (!t) return t.error();
+    return std::optional<PresentTargets>(PresentTargets{.colour = t->colour, .colour_format = t->colour_format,
+                                                        .depth = t->depth, .width = t->width, .height = t->height});
+  }
   Status present(std::uint32_t, const xr::FrameViews&, const FrameResult& result) override {
-    if (session_.shouldRender()) {
-      auto targets = session_.acquire();
-      if (!targets) return targets.error();
-      copier_.copy(*result.image, setup_.renderer->contextDepthImage(result.stats.frame), *targets);
-    }
     if (auto s = session_.endFrame(); !s) return s;
-    if (mirror_) {
+    if (mirror_ && result.image) {
       mirror_->poll();
       if (!mirror_->closed()) {
         const auto pixels = mirrorImage(*result.image, both_, srgb_);
@@ -221,7 +112,6 @@ class XrSink final : public FrameSink {
  private:
   xr::OpenXrSession& session_;
   SceneSetup& setup_;
-  SwapchainCopier copier_;
   xr::DesktopWindow* mirror_;
   bool both_;
   SrgbEncoder srgb_;
@@ -349,7 +239,9 @@ int runXr(const RunOptions& o, bool& unavailable) {
   std::unique_ptr<SceneSetup> setup;
   auto scene = loadScene(o.scene);
   if (!scene) return fail(scene.error().message);
-  auto session = xr::OpenXrSession::create({.projection = projection, .world_from_space = startPose(*scene)});
+  xr::OpenXrOptions xr_options{.projection = projection, .world_from_space = startPose(*scene)};
+  if (o.swapchain == "unorm") xr_options.colour_formats = {VK_FORMAT_R8G8B8A8_UNORM, VK_FORMAT_B8G8R8A8_UNORM};
+  auto session = xr::OpenXrSession::create(xr_options);
   if (!session) return fail("OpenXR: " + session.error().message);
   xr::OpenXrSession& xr = **session;
   VulkanCreationHooks hooks{
@@ -470,6 +362,11 @@ const CommandRegistrar reg("run", [](CLI::App& root, int& exit_code) {
   cmd->add_option("--size", o->size, "Pixels per eye WxH (default: the scene's render.size)");
   cmd->add_option("--mirror", o->mirror, "Window content: the left eye or both eyes; none: no mirror window (xr mode)")
       ->check(CLI::IsMember({"left", "both", "none"}))
+      ->capture_default_str();
+  cmd->add_option("--swapchain", o->swapchain,
+                  "XR colour swapchain format: srgb (8-bit sRGB, else UNORM if that is all the runtime offers) "
+                  "or unorm (8-bit UNORM only, which the compositor takes as linear)")
+      ->check(CLI::IsMember({"srgb", "unorm"}))
       ->capture_default_str();
   cmd->add_option("--stats", o->stats, "Write one stats row per frame to this CSV file");
   cmd->add_flag("--validation", o->validation, "Enable the Vulkan validation layer (errors fail the command)");

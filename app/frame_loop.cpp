@@ -246,8 +246,11 @@ Expected<FrameLoopResult> runFrameLoop(SceneSetup& setup, xr::PoseSource& source
       row.stall_ms = session.lastCacheStats().stall_ms;
     }
     const bool reference = o.reference_every > 0 && i % o.reference_every == 0;
+    auto targets = sink.acquireTargets(i);
+    if (!targets) return targets.error();
     auto frame = renderer.render({.cut = session.cut(), .view = view, .settings = setup.settings,
-                                  .readback = sink.needsImage() || reference});
+                                  .readback = sink.needsImage() || reference,
+                                  .present = *targets ? &**targets : nullptr});
     if (!frame) return frame.error();
     const FrameStats& st = frame->stats;
     row.gpu_upload_ms = st.upload_ms;

@@ -39,10 +39,15 @@ struct FrameRow {
 };
 
 // Where each rendered frame goes. needsImage(): the loop reads the frame back for present().
+// acquireTargets(): images the renderer copies the frame into on the GPU (an XR swapchain's),
+// asked for before the frame is rendered; none by default.
 class FrameSink {
  public:
   virtual ~FrameSink() = default;
   virtual bool needsImage() const = 0;
+  virtual Expected<std::optional<PresentTargets>> acquireTargets(std::uint32_t /*frame*/) {
+    return std::optional<PresentTargets>{};
+  }
   // An error stops the loop and is reported; a sink that wants to end the loop cleanly (the
   // window was closed) returns Ok and answers true from finished().
   virtual Status present(std::uint32_t frame, const xr::FrameViews& views, const FrameResult& result) = 0;

@@ -8,9 +8,9 @@ set(SHADER_DIR ${PROJECT_SOURCE_DIR}/shaders)
 set(SHADER_OUT ${CMAKE_CURRENT_BINARY_DIR}/shaders)
 file(MAKE_DIRECTORY ${SHADER_OUT})
 set(SHADER_HEADERS)
-foreach(shader raycast.comp mesh.vert mesh.frag)
+foreach(shader raycast.comp present.comp mesh.vert mesh.frag)
   string(REPLACE "." "_" symbol ${shader})
-  string(REPLACE "_comp" "" symbol ${symbol})  # raycast_spv; mesh_vert_spv, mesh_frag_spv
+  string(REPLACE "_comp" "" symbol ${symbol})  # raycast_spv, present_spv; mesh_vert_spv, mesh_frag_spv
   set(out ${SHADER_OUT}/${shader}.spv.h)
   add_custom_command(
     OUTPUT ${out}

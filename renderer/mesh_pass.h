@@ -57,9 +57,6 @@ class MeshPass {
 
   VkImageView colourView(std::uint32_t slot) const { return targets_[slot].colour.view.get(); }
   VkImageView depthView(std::uint32_t slot) const { return targets_[slot].depth_copy.view.get(); }
-  // The R32F window depth itself (GENERAL layout after record()), for copies out: layer = eye for
-  // the opaque geometry, eye + gpu::kMeshBlendLayer for the blended layer.
-  VkImage depthImage(std::uint32_t slot) const { return targets_[slot].depth_copy.get(); }
 
  private:
   struct Target {

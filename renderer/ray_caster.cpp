@@ -13,7 +13,7 @@ namespace volroam {
 
 namespace {
 constexpr std::uint32_t kQueriesPerFrame = 4;  // begin, after uploads, after ray cast, end
-constexpr std::uint32_t kBindingCount = 11;
+constexpr std::uint32_t kBindingCount = 12;
 }  // namespace
 
 const char* samplingModeName(SamplingMode mode) {
@@ -66,7 +66,7 @@ struct Renderer::FrameSlot {
   FenceOwner fence;
   VkDescriptorSet set = VK_NULL_HANDLE;
   Buffer uniforms, grid, nodes, counter, readback;
-  Image output;
+  Image output, depth;  // stereo colour (RGBA32F) and window depth (R32F), layer = eye
   std::uint32_t index = 0;
   std::uint64_t frame = 0;
   bool in_flight = false, wants_readback = false;
@@ -231,8 +231,8 @@ void Renderer::createPipelineLayout() {
       VK_DESCRIPTOR_TYPE_STORAGE_BUFFER,         VK_DESCRIPTOR_TYPE_STORAGE_BUFFER,
       VK_DESCRIPTOR_TYPE_STORAGE_IMAGE,          VK_DESCRIPTOR_TYPE_STORAGE_BUFFER,
       VK_DESCRIPTOR_TYPE_STORAGE_IMAGE,          VK_DESCRIPTOR_TYPE_STORAGE_IMAGE,
-      VK_DESCRIPTOR_TYPE_COMBINED_IMAGE_SAMPLER};
-  static_assert(gpu::kBindingDisplayLut + 1 == kBindingCount);
+      VK_DESCRIPTOR_TYPE_COMBINED_IMAGE_SAMPLER, VK_DESCRIPTOR_TYPE_STORAGE_IMAGE};
+  static_assert(gpu::kBindingDepth + 1 == kBindingCount);
   VkDescriptorSetLayoutBinding bindings[kBindingCount];
   for (std::uint32_t i = 0; i < kBindingCount; ++i)
     bindings[i] = {.binding = i, .descriptorType = types[i], .descriptorCount = 1,
@@ -263,7 +263,7 @@ void Renderer::createPipelineLayout() {
   VkDescriptorPoolSize sizes[4] = {{VK_DESCRIPTOR_TYPE_UNIFORM_BUFFER, kFramesInFlight},
                                    {VK_DESCRIPTOR_TYPE_COMBINED_IMAGE_SAMPLER, 4 * kFramesInFlight},
                                    {VK_DESCRIPTOR_TYPE_STORAGE_BUFFER, 3 * kFramesInFlight},
-                                   {VK_DESCRIPTOR_TYPE_STORAGE_IMAGE, 3 * kFramesInFlight}};
+                                   {VK_DESCRIPTOR_TYPE_STORAGE_IMAGE, 4 * kFramesInFlight}};
   const VkDescriptorPoolCreateInfo pool_info{.sType = VK_STRUCTURE_TYPE_DESCRIPTOR_POOL_CREATE_INFO,
                                              .maxSets = kFramesInFlight,
                                              .poolSizeCount = 4,
@@ -311,16 +311,22 @@ void Renderer::createFrameSlots() {
                                VK_BUFFER_USAGE_STORAGE_BUFFER_BIT, MemoryIntent::Upload, prefix + "page-table/nodes");
     slot->counter = createBuffer(ctx_, sizeof(std::uint32_t), VK_BUFFER_USAGE_STORAGE_BUFFER_BIT,
                                  MemoryIntent::Readback, prefix + "sample-counter");
-    slot->readback = createBuffer(ctx_, pixels * 16, VK_BUFFER_USAGE_TRANSFER_DST_BIT, MemoryIntent::Readback,
+    slot->readback = createBuffer(ctx_, pixels * (16 + 4), VK_BUFFER_USAGE_TRANSFER_DST_BIT, MemoryIntent::Readback,
                                   prefix + "readback");
     slot->output = createImage(ctx_, {.type = VK_IMAGE_TYPE_2D, .view_type = VK_IMAGE_VIEW_TYPE_2D_ARRAY,
                                       .format = VK_FORMAT_R32G32B32A32_SFLOAT,
                                       .extent = {options_.width, options_.height, 1}, .layers = 2,
                                       .usage = VK_IMAGE_USAGE_STORAGE_BIT | VK_IMAGE_USAGE_TRANSFER_SRC_BIT},
                                prefix + "stereo-colour");
+    slot->depth = createImage(ctx_, {.type = VK_IMAGE_TYPE_2D, .view_type = VK_IMAGE_VIEW_TYPE_2D_ARRAY,
+                                     .format = VK_FORMAT_R32_SFLOAT,
+                                     .extent = {options_.width, options_.height, 1}, .layers = 2,
+                                     .usage = VK_IMAGE_USAGE_STORAGE_BIT | VK_IMAGE_USAGE_TRANSFER_SRC_BIT},
+                              prefix + "stereo-depth");
     ctx_.submitAndWait([&](VkCommandBuffer cmd) {
-      imageBarrier(cmd, slot->output.get(), VK_PIPELINE_STAGE_TOP_OF_PIPE_BIT, 0, VK_IMAGE_LAYOUT_UNDEFINED,
-                   VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, VK_ACCESS_SHADER_WRITE_BIT, VK_IMAGE_LAYOUT_GENERAL);
+      for (VkImage image : {slot->output.get(), slot->depth.get()})
+        imageBarrier(cmd, image, VK_PIPELINE_STAGE_TOP_OF_PIPE_BIT, 0, VK_IMAGE_LAYOUT_UNDEFINED,
+                     VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, VK_ACCESS_SHADER_WRITE_BIT, VK_IMAGE_LAYOUT_GENERAL);
       vkCmdResetQueryPool(cmd, queries_.get(), i * kQueriesPerFrame, kQueriesPerFrame);
     });
     const VkDescriptorSetLayout layout = set_layout_.get();
@@ -371,6 +377,7 @@ void Renderer::writeUniforms(FrameSlot& slot, const FrameRequest& request) const
     const EyeView& eye = request.view.eye[e];
     const glm::dmat4 clip_from_voxel = eye.clip_from_eye * eye.eye_from_world * world_from_voxel;
     u.eye[e].voxel_from_clip = glm::mat4(glm::inverse(clip_from_voxel));
+    u.eye[e].clip_from_voxel = glm::mat4(clip_from_voxel);
     const glm::dvec4 origin = glm::inverse(eye.eye_from_world * world_from_voxel) * glm::dvec4(0, 0, 0, 1);
     u.eye[e].origin_voxel = glm::vec4(glm::dvec3(origin) / origin.w, 1.0);
   }
@@ -385,6 +392,7 @@ void Renderer::writeUniforms(FrameSlot& slot, const FrameRequest& request) const
   u.image = {static_cast<int>(options_.width), static_cast<int>(options_.height), layout.finest(), 0};
   u.lod = {s.transition_zone, 0.0f, 0.0f, 0.0f};
   u.display = tables_->display_params;
+  u.depth = {s.depth_opacity, 0.0f, 0.0f, 0.0f};
   std::memcpy(slot.uniforms.mapped, &u, sizeof(u));
 }
 
@@ -426,6 +434,7 @@ void Renderer::writeDescriptors(FrameSlot& slot, bool plain) const {
   const VkDescriptorImageInfo tf{sampler_.get(), tables_->tf.view.get(), VK_IMAGE_LAYOUT_SHADER_READ_ONLY_OPTIMAL};
   const VkDescriptorImageInfo preint{sampler_.get(), tables_->preint.view.get(), VK_IMAGE_LAYOUT_SHADER_READ_ONLY_OPTIMAL};
   const VkDescriptorImageInfo output{VK_NULL_HANDLE, slot.output.view.get(), VK_IMAGE_LAYOUT_GENERAL};
+  const VkDescriptorImageInfo depth{VK_NULL_HANDLE, slot.depth.view.get(), VK_IMAGE_LAYOUT_GENERAL};
   const VkDescriptorImageInfo mesh_colour{VK_NULL_HANDLE, meshes_->colourView(slot.index), VK_IMAGE_LAYOUT_GENERAL};
   const VkDescriptorImageInfo mesh_depth{VK_NULL_HANDLE, meshes_->depthView(slot.index), VK_IMAGE_LAYOUT_GENERAL};
   const VkDescriptorImageInfo display{sampler_.get(), tables_->display.view.get(), VK_IMAGE_LAYOUT_SHADER_READ_ONLY_OPTIMAL};
@@ -446,7 +455,8 @@ void Renderer::writeDescriptors(FrameSlot& slot, bool plain) const {
       write(gpu::kBindingCounters, VK_DESCRIPTOR_TYPE_STORAGE_BUFFER, &counter, nullptr),
       write(gpu::kBindingMeshColour, VK_DESCRIPTOR_TYPE_STORAGE_IMAGE, nullptr, &mesh_colour),
       write(gpu::kBindingMeshDepth, VK_DESCRIPTOR_TYPE_STORAGE_IMAGE, nullptr, &mesh_depth),
-      write(gpu::kBindingDisplayLut, VK_DESCRIPTOR_TYPE_COMBINED_IMAGE_SAMPLER, nullptr, &display)};
+      write(gpu::kBindingDisplayLut, VK_DESCRIPTOR_TYPE_COMBINED_IMAGE_SAMPLER, nullptr, &display),
+      write(gpu::kBindingDepth, VK_DESCRIPTOR_TYPE_STORAGE_IMAGE, nullptr, &depth)};
   vkUpdateDescriptorSets(ctx_.device(), kBindingCount, writes, 0, nullptr);
 }
 
@@ -463,9 +473,11 @@ void Renderer::record(FrameSlot& slot, const FrameRequest& request) {
   if (!request.plain) atlas_->recordUploads(cmd, slot.index);
   vkCmdWriteTimestamp(cmd, VK_PIPELINE_STAGE_TRANSFER_BIT, queries, q + 1);
   meshes_->record(cmd, slot.index, request.view);  // context geometry (cleared targets when none)
-  imageBarrier(cmd, slot.output.get(), VK_PIPELINE_STAGE_TRANSFER_BIT, VK_ACCESS_TRANSFER_READ_BIT,
-               VK_IMAGE_LAYOUT_GENERAL, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, VK_ACCESS_SHADER_WRITE_BIT,
-               VK_IMAGE_LAYOUT_GENERAL);
+  // The last frame of this slot read them (readback copies, the present pass).
+  for (VkImage image : {slot.output.get(), slot.depth.get()})
+    imageBarrier(cmd, image, VK_PIPELINE_STAGE_TRANSFER_BIT | VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, 0,
+                 VK_IMAGE_LAYOUT_GENERAL, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, VK_ACCESS_SHADER_WRITE_BIT,
+                 VK_IMAGE_LAYOUT_GENERAL);
   const bool preint = request.settings.classification == Classification::PreIntegrated;
   vkCmdBindPipeline(cmd, VK_PIPELINE_BIND_POINT_COMPUTE, pipeline(!request.plain, request.settings.sampling, preint,
                                                                 request.settings.lod_transition));
@@ -473,14 +485,21 @@ void Renderer::record(FrameSlot& slot, const FrameRequest& request) {
   const std::uint32_t local = gpu::kLocalSize;
   vkCmdDispatch(cmd, (options_.width + local - 1) / local, (options_.height + local - 1) / local, 2);
   vkCmdWriteTimestamp(cmd, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, queries, q + 2);
+  for (VkImage image : {slot.output.get(), slot.depth.get()})
+    imageBarrier(cmd, image, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, VK_ACCESS_SHADER_WRITE_BIT, VK_IMAGE_LAYOUT_GENERAL,
+                 VK_PIPELINE_STAGE_TRANSFER_BIT | VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT,
+                 VK_ACCESS_TRANSFER_READ_BIT | VK_ACCESS_SHADER_READ_BIT, VK_IMAGE_LAYOUT_GENERAL);
   if (request.readback) {
-    imageBarrier(cmd, slot.output.get(), VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, VK_ACCESS_SHADER_WRITE_BIT,
-                 VK_IMAGE_LAYOUT_GENERAL, VK_PIPELINE_STAGE_TRANSFER_BIT, VK_ACCESS_TRANSFER_READ_BIT,
-                 VK_IMAGE_LAYOUT_GENERAL);
     const VkBufferImageCopy region{.imageSubresource = {VK_IMAGE_ASPECT_COLOR_BIT, 0, 0, 2},
                                    .imageExtent = {options_.width, options_.height, 1}};
     vkCmdCopyImageToBuffer(cmd, slot.output.get(), VK_IMAGE_LAYOUT_GENERAL, slot.readback.get(), 1, &region);
+    const VkBufferImageCopy depth{.bufferOffset = VkDeviceSize(options_.width) * options_.height * 2 * 16,
+                                  .imageSubresource = {VK_IMAGE_ASPECT_COLOR_BIT, 0, 0, 2},
+                                  .imageExtent = {options_.width, options_.height, 1}};
+    vkCmdCopyImageToBuffer(cmd, slot.depth.get(), VK_IMAGE_LAYOUT_GENERAL, slot.readback.get(), 1, &depth);
   }
+  if (request.present)
+    present_->record(cmd, slot.index, slot.depth.get(), options_.display_lut != nullptr, *request.present);
   const VkMemoryBarrier to_host{.sType = VK_STRUCTURE_TYPE_MEMORY_BARRIER,
                                 .srcAccessMask = VK_ACCESS_SHADER_WRITE_BIT | VK_ACCESS_TRANSFER_WRITE_BIT,
                                 .dstAccessMask = VK_ACCESS_HOST_READ_BIT};
@@ -517,7 +536,9 @@ void Renderer::collect(FrameSlot& slot) {
     img.width = options_.width;
     img.height = options_.height;
     const auto* src = static_cast<const float*>(slot.readback.mapped);
-    img.rgba.assign(src, src + std::size_t(img.width) * img.height * 2 * 4);
+    const std::size_t pixels = std::size_t(img.width) * img.height * 2;
+    img.rgba.assign(src, src + pixels * 4);
+    img.depth.assign(src + pixels * 4, src + pixels * 5);
     img.display_referred = options_.display_lut != nullptr;
     slot.result.image = std::move(img);
   }
@@ -533,6 +554,21 @@ Expected<std::uint64_t> Renderer::submit(const FrameRequest& request) {
     return makeError("renderer: steps must be positive with h_max >= h_min");
   if (!(s.transition_zone > 0.0f && s.transition_zone <= 1.0f))
     return makeError("renderer: the LOD transition zone must be in (0, 1] bricks");
+  if (!(s.depth_opacity > 0.0f))
+    return makeError("renderer: the depth opacity threshold must be positive (above 1: no volume depth)");
+  if (request.present) {
+    const PresentTargets& t = *request.present;
+    if (!isPresentFormat(t.colour_format))
+      return makeError("renderer: present targets of format " + std::to_string(t.colour_format) +
+                       ": expected R8G8B8A8 or B8G8R8A8, sRGB or UNORM");
+    if (t.colour[0] == VK_NULL_HANDLE || t.colour[1] == VK_NULL_HANDLE || t.width == 0 || t.height == 0)
+      return makeError("renderer: present targets without both eyes' colour images");
+    if (!present_) {
+      std::vector<VkImageView> views;
+      for (auto& slot : slots_) views.push_back(slot->output.view.get());
+      present_ = std::make_unique<PresentPass>(ctx_, options_.width, options_.height, views);
+    }
+  }
   const std::uint64_t frame = next_frame_;
   FrameSlot& slot = *slots_[frame % kFramesInFlight];
   collect(slot);  // the frame that used this slot two frames ago
@@ -567,11 +603,6 @@ FrameResult Renderer::wait(std::uint64_t frame) {
   FrameSlot& slot = *slots_[frame % kFramesInFlight];
   collect(slot);
   return slot.result;
-}
-
-VkImage Renderer::contextDepthImage(std::uint64_t frame) const {
-  VR_CHECK(frame < next_frame_ && frame + kFramesInFlight >= next_frame_, "contextDepthImage of a frame not in flight");
-  return meshes_->depthImage(slots_[frame % kFramesInFlight]->index);
 }
 
 Status Renderer::setContextMeshes(std::span<const ContextMeshInstance> meshes) {

@@ -10,6 +10,11 @@
 // (gpu_shared.h, kTransitionZone), which needs no second level resident.
 // Context geometry (setContextMeshes, mesh_pass.h) is drawn per eye before the dispatch; rays stop
 // at its depth and the volume composites front to back over its colour.
+// Depth: every frame also has a window depth per eye (what an XR depth layer carries): where the
+// ray's accumulated opacity first reaches RayCastSettings::depth_opacity, else the opaque context
+// geometry's depth, the nearer of the two; 1 (the far plane) where neither.
+// FrameRequest::present puts the frame into someone else's images (OpenXR swapchains) on the GPU,
+// in the frame's own command buffer (present_pass.h).
 // Colour: everything is composited in scene-linear Rec.709. With RendererOptions::display_lut the
 // final write applies the OCIO display transform (a 3D LUT, colour_management.h) on the GPU, so the
 // returned image is display-referred; without it the image stays scene-linear.
@@ -32,6 +37,7 @@
 #include "renderer/context.h"
 #include "renderer/gpu_resources.h"
 #include "renderer/mesh_pass.h"
+#include "renderer/present_pass.h"
 #include "renderer/stereo_view.h"
 #include "volume/brick_store.h"
 #include "volume/transfer_function.h"
@@ -59,6 +65,13 @@ struct RayCastSettings {
   // `transition_zone` bricks (in (0, 1]) of the finer level (gpu_shared.h, kTransition*).
   LodTransition lod_transition = LodTransition::None;
   float transition_zone = 1.0f;
+  // The frame's depth is taken where the accumulated opacity first reaches this (above 1: the
+  // volume writes no depth). 0.5: for an opaque ray, the median of where its colour comes from, so a
+  // compositor that reprojects with depth moves each pixel with most of what it shows; a ray that
+  // stays more transparent shows mostly what is behind it and keeps that depth. It is also the
+  // opacity the point of interest's first hit uses (OpaqueHitFinder). With an early termination
+  // threshold below it, rays stop before they reach it (no volume depth).
+  float depth_opacity = 0.5f;
 };
 inline constexpr float kNoEarlyTermination = 2.0f;
 
@@ -86,7 +99,9 @@ struct FrameRequest {
   StereoView view;
   RayCastSettings settings;
   bool plain = false;     // the plain finest-level texture instead of the cut's bricks
-  bool readback = false;  // copy the image back for wait()
+  bool readback = false;  // copy the image (and the depth) back for wait()
+  // Also copy the frame into these images on the GPU (valid until submit() returns).
+  const PresentTargets* present = nullptr;
 };
 
 struct StereoImage {
@@ -95,10 +110,15 @@ struct StereoImage {
   // scene-linear Rec.709, or, when display_referred, the display transform's output (display-
   // encoded, e.g. sRGB-encoded for the sRGB display), which PNGs store as is.
   std::vector<float> rgba;
+  // [eye][row][column]: the frame's window depth (0 near, 1 far / nothing), see the file comment.
+  std::vector<float> depth;
   bool display_referred = false;
   glm::vec4 at(int eye, std::uint32_t x, std::uint32_t y) const {
     const float* p = &rgba[((std::size_t(eye) * height + y) * width + x) * 4];
     return {p[0], p[1], p[2], p[3]};
+  }
+  float depthAt(int eye, std::uint32_t x, std::uint32_t y) const {
+    return depth[(std::size_t(eye) * height + y) * width + x];
   }
 };
 
@@ -138,11 +158,6 @@ class Renderer {
   // frames in flight. An empty span removes the geometry (output as without it).
   Status setContextMeshes(std::span<const ContextMeshInstance> meshes);
 
-  // The context geometry's window depth of `frame` (one of the last two submitted, waited for):
-  // an R32F image in GENERAL layout, layer = eye for the opaque (and alpha-masked) geometry
-  // (layers 2, 3 hold the blended geometry's nearest depth), depth 0 at the near plane, 1 where no
-  // geometry is; the volume writes no depth. Valid until that frame slot is reused.
-  VkImage contextDepthImage(std::uint64_t frame) const;
 
   const BrickAtlas& atlas() const { return *atlas_; }
   const RendererOptions& options() const { return options_; }
@@ -167,6 +182,7 @@ class Renderer {
   std::unique_ptr<BrickAtlas> atlas_;
   std::unique_ptr<Tables> tables_;
   std::unique_ptr<MeshPass> meshes_;
+  std::unique_ptr<PresentPass> present_;  // made at the first frame with present targets
   SamplerOwner sampler_;
   DescriptorSetLayoutOwner set_layout_;
   PipelineLayoutOwner pipeline_layout_;

@@ -43,6 +43,10 @@ VR_CONST uint kBindingMeshDepth = 9u;   // image2DArray r32f
 // The OCIO display transform as a 3D LUT (colour_management.h), applied at the final write when
 // FrameUniforms::display.w (the LUT size) is not 0.
 VR_CONST uint kBindingDisplayLut = 10u;  // sampler3D rgba32f
+// The frame's window depth per eye (layer = eye), what an XR depth layer carries: the depth of the
+// first point where the ray's accumulated opacity (volume and blended geometry) reaches
+// FrameUniforms::depth.x, or the opaque geometry's depth, the nearer of the two; 1 where neither.
+VR_CONST uint kBindingDepth = 11u;  // image2DArray r32f
 
 // Specialization constant ids (variants, not copies of the shader).
 VR_CONST uint kSpecBricked = 0u;   // 1: traverse the cut's bricks; 0: one plain 3D texture
@@ -72,6 +76,7 @@ VR_CONST uint kSamplingLodOpacity = 3u;
 
 struct GpuEye {
   mat4 voxel_from_clip;  // inverse of clip_from_eye * eye_from_world * world_from_voxel
+  mat4 clip_from_voxel;  // projects the ray's depth point (kBindingDepth)
   vec4 origin_voxel;     // eye position in finest-voxel coordinates (w = 1)
 };
 
@@ -86,6 +91,7 @@ struct FrameUniforms {
   ivec4 image;        // x, y: pixels per eye, z: finest level, w: unused
   vec4 lod;           // x: transition zone width in bricks (kTransitionZone), yzw: unused
   vec4 display;       // display LUT shaper: x knee, y max_linear, z 1 / log2(1 + max_linear / knee); w: LUT size (0: off)
+  vec4 depth;         // x: accumulated opacity at which the ray's depth is taken (above 1: never); yzw unused
 };
 
 // One node of the cut as the shader sees it.
@@ -112,10 +118,20 @@ struct MeshMaterial {
   vec4 alpha_cutoff;        // x: MASK cutoff; yzw unused
 };
 
+// The present pass (present.comp, renderer/present_pass.h): the frame's colour into 8-bit texels
+// as a swapchain image stores them, then copied (bit for bit) into that image.
+VR_CONST uint kPresentBindingColour = 0u;  // image2DArray rgba32f: the ray caster's output
+VR_CONST uint kPresentBindingOut = 1u;     // image2DArray rgba8 (R8G8B8A8_UNORM storage)
+VR_CONST uint kSpecPresentTransfer = 0u;   // a kPresent* value
+VR_CONST uint kSpecPresentBgra = 1u;       // 1: stored as blue, green, red (B8G8R8A8 targets)
+VR_CONST uint kPresentRaw = 0u;         // the values are already encoded as the target stores them
+VR_CONST uint kPresentEncodeSrgb = 1u;  // linear values into an sRGB target
+VR_CONST uint kPresentDecodeSrgb = 2u;  // sRGB-encoded (display-referred) values into a UNORM target
+
 #ifdef __cplusplus
-static_assert(sizeof(GpuEye) == 80);
+static_assert(sizeof(GpuEye) == 144);
 static_assert(sizeof(MeshMaterial) == 32);
-static_assert(sizeof(FrameUniforms) == 2 * 80 + 9 * 16);
+static_assert(sizeof(FrameUniforms) == 2 * 144 + 10 * 16);
 static_assert(sizeof(GpuNode) == 48);
 }  // namespace volroam::gpu
 #endif

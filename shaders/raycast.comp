@@ -24,6 +24,21 @@ layout(set = 0, binding = kBindingCounters, std430) buffer CounterBlock { uint s
 layout(set = 0, binding = kBindingMeshColour, rgba32f) uniform readonly image2DArray meshColour;
 layout(set = 0, binding = kBindingMeshDepth, r32f) uniform readonly image2DArray meshDepth;
 layout(set = 0, binding = kBindingDisplayLut) uniform sampler3D displayLut;
+layout(set = 0, binding = kBindingDepth, r32f) uniform writeonly image2DArray depthImage;
+
+// The ray's depth point (kBindingDepth): the ray parameter where the accumulated opacity first
+// reached u.depth.x; negative until then.
+float g_depth_t = -1.0;
+
+// Called when a step of opacity `a` over [t, t + dt] took the accumulated opacity from `before`
+// to at least the threshold: the crossing inside the step, with opacity accruing as in a
+// homogeneous medium (1 - (1 - a)^f over the fraction f of the step).
+void noteDepthCrossing(float before, float a, float t, float dt) {
+  float f = 0.0;
+  if (a < 0.999999 && before < u.depth.x)
+    f = clamp(log((1.0 - u.depth.x) / (1.0 - before)) / log(1.0 - a), 0.0, 1.0);
+  g_depth_t = t + f * dt;
+}
 
 // Where a segment samples: texel = tex_origin + (p - box_lo) * tex_scale, in atlas texels.
 struct Segment {
@@ -186,7 +201,9 @@ void marchSegment(Segment s, vec3 o, vec3 d, float ta, float tb, inout vec4 acc,
       c = classifyPost(sampleValue(s, o + d * (t + 0.5 * dt)), dt);
     }
     count += 1u;
+    float before = acc.a;
     acc += (1.0 - acc.a) * c;
+    if (g_depth_t < 0.0 && acc.a >= u.depth.x) noteDepthCrossing(before, c.a, t, dt);
     t += dt;
   }
 }
@@ -301,11 +318,19 @@ void main() {
     float t_blend = length(blend_h.xyz / blend_h.w - o);
     marchRange(o, d, inv_d, t0, min(t1, t_blend), acc, count);
     acc += (1.0 - acc.a) * imageLoad(meshColour, ivec3(gid.xy, int(eye + kMeshBlendLayer)));
+    if (g_depth_t < 0.0 && acc.a >= u.depth.x) g_depth_t = t_blend;
     marchRange(o, d, inv_d, max(t0, t_blend), t1, acc, count);
   } else {
     marchRange(o, d, inv_d, t0, t1, acc, count);
   }
   if (has_mesh) acc += (1.0 - acc.a) * imageLoad(meshColour, ivec3(gid.xy, int(eye)));
+  // Depth: the opaque geometry's (1: none), or the ray's depth point when it is nearer.
+  float depth = mesh_z;
+  if (g_depth_t >= 0.0) {
+    vec4 hit_h = u.eye[eye].clip_from_voxel * vec4(o + d * g_depth_t, 1.0);
+    depth = min(depth, clamp(hit_h.z / hit_h.w, 0.0, 1.0));
+  }
+  imageStore(depthImage, ivec3(gid.xy, int(eye)), vec4(depth));
   // Everything above is scene-linear, composited over black; the display transform comes last.
   if (u.display.w > 0.0) acc.rgb = displayTransform(acc.rgb);
   imageStore(outImage, ivec3(gid.xy, int(eye)), acc);

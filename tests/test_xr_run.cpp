@@ -190,9 +190,9 @@ TEST(RunCli, XrModeOnARuntimeReachesFocusedSubmitsFramesAndRecords) {
   ScratchDir dir("run-xr");
   writeScene(dir);
   const auto rec = dir / "rec.path";
-  const auto r = runVolroam("run " + (dir / "s.json").string() + " --mode xr --mirror none --frames 12 --record " +
+  const auto r = runVolroam("run " + (dir / "s.json").string() + " --mode xr --mirror none --frames 12 --validation --record " +
                             rec.string());
-  ASSERT_EQ(r.exit_code, 0) << r.output;
+  ASSERT_EQ(r.exit_code, 0) << r.output;  // a validation error fails the run
   for (const char* state : {"session READY", "session FOCUSED", "session STOPPING", "session EXITING"})
     EXPECT_NE(r.output.find(state), std::string::npos) << state << "\n" << r.output;
   EXPECT_NE(r.output.find("xr: 12 frames"), std::string::npos) << r.output;
@@ -201,6 +201,25 @@ TEST(RunCli, XrModeOnARuntimeReachesFocusedSubmitsFramesAndRecords) {
   ASSERT_TRUE(path) << path.error().message;
   EXPECT_EQ(path->frames.size(), 12u);
   ASSERT_TRUE(path->frames[0].eyes);
+}
+
+// The frame goes into the swapchains on the GPU (renderer/present_pass.h) for the formats a
+// runtime may offer: here Monado's UNORM colour swapchain (the compositor takes it as linear, so
+// the display-referred frame is decoded once), with the depth layer, under validation.
+TEST(RunCli, XrModeIntoUnormSwapchainsWithDepthHasNoValidationErrors) {
+  {
+    auto probe = xr::OpenXrSession::create({.log = [](const std::string&) {}});
+    if (!probe) GTEST_SKIP() << "no OpenXR session possible here: " << probe.error().message;
+  }
+  ScratchDir dir("run-xr-unorm");
+  writeScene(dir);
+  const auto r = runVolroam("run " + (dir / "s.json").string() +
+                            " --mode xr --mirror none --frames 6 --validation --swapchain unorm");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("_UNORM"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("with depth D32_SFLOAT"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("xr: 6 frames"), std::string::npos) << r.output;
+  EXPECT_EQ(r.output.find(" 0 frames submitted"), std::string::npos) << r.output;
 }
 
 }  // namespace

@@ -59,6 +59,17 @@ XrPosef toXrPose(const Pose& p) {
   return out;
 }
 
+const char* formatName(VkFormat f) {
+  switch (f) {
+    case VK_FORMAT_R8G8B8A8_SRGB: return "R8G8B8A8_SRGB";
+    case VK_FORMAT_B8G8R8A8_SRGB: return "B8G8R8A8_SRGB";
+    case VK_FORMAT_R8G8B8A8_UNORM: return "R8G8B8A8_UNORM";
+    case VK_FORMAT_B8G8R8A8_UNORM: return "B8G8R8A8_UNORM";
+    case VK_FORMAT_D32_SFLOAT: return "D32_SFLOAT";
+    default: return "another format";
+  }
+}
+
 struct Swapchain {
   XrSwapchain handle = XR_NULL_HANDLE;
   std::vector<XrSwapchainImageVulkan2KHR> images;
@@ -261,10 +272,13 @@ Status OpenXrSession::start(VkInstance instance, VkPhysicalDevice physical, VkDe
   std::vector<std::int64_t> formats(count);
   XR_TRY(xrEnumerateSwapchainFormats(m.session, count, &count, formats.data()));
   auto offered = [&](VkFormat f) { return std::find(formats.begin(), formats.end(), std::int64_t(f)) != formats.end(); };
-  // 8-bit sRGB: the caller encodes the renderer's linear colour once, the compositor decodes it.
-  for (VkFormat f : {VK_FORMAT_R8G8B8A8_SRGB, VK_FORMAT_B8G8R8A8_SRGB})
+  for (VkFormat f : m.options.colour_formats)
     if (m.colour_format == VK_FORMAT_UNDEFINED && offered(f)) m.colour_format = f;
-  if (m.colour_format == VK_FORMAT_UNDEFINED) return makeError("the OpenXR runtime offers no 8-bit sRGB swapchain format");
+  if (m.colour_format == VK_FORMAT_UNDEFINED) {
+    std::string wanted;
+    for (VkFormat f : m.options.colour_formats) wanted += std::string(wanted.empty() ? "" : ", ") + formatName(f);
+    return makeError("the OpenXR runtime offers none of the swapchain formats " + wanted);
+  }
   if (m.depth_offered) {
     for (VkFormat f : {VK_FORMAT_D32_SFLOAT})
       if (m.depth_format == VK_FORMAT_UNDEFINED && offered(f)) m.depth_format = f;
@@ -298,7 +312,8 @@ Status OpenXrSession::start(VkInstance instance, VkPhysicalDevice physical, VkDe
       if (auto s = make(m.depth[e], m.depth_format, XR_SWAPCHAIN_USAGE_DEPTH_STENCIL_ATTACHMENT_BIT); !s) return s;
   }
   m.options.log("xr: session created, swapchains " + std::to_string(m.width) + "x" + std::to_string(m.height) +
-                " per eye" + (m.depth_offered ? " with depth" : ""));
+                " per eye, " + formatName(m.colour_format) +
+                (m.depth_offered ? std::string(" with depth ") + formatName(m.depth_format) : std::string()));
   return Ok{};
 }
 

@@ -3,7 +3,7 @@
 // configuration with one colour (and, with XR_KHR_composition_layer_depth, one depth) swapchain
 // per eye, the session state machine (xr/session_state.h), views located at the predicted display
 // time (xr/tracked_pose.h) and frames ended with a projection layer. Knows Vulkan handles, not the
-// renderer: the caller copies its images into the swapchain images this class hands out.
+// renderer: the caller renders or copies into the swapchain images this class hands out.
 // OpenXR itself stays inside openxr_session.cpp.
 #pragma once
 
@@ -13,6 +13,7 @@
 #include <memory>
 #include <optional>
 #include <string>
+#include <vector>
 
 #include <vulkan/vulkan.h>
 
@@ -26,11 +27,17 @@ struct OpenXrOptions {
   ProjectionSettings projection;  // near/far of the clip_from_eye the views get (and the depth layer)
   Pose world_from_space;          // where the LOCAL reference space sits in the scene's world
   bool depth_layer = true;        // submit depth when XR_KHR_composition_layer_depth is offered
+  // Colour swapchain formats by preference, the first the runtime offers is used: 8-bit sRGB
+  // first (the compositor decodes it; fewer bands in the darks than linear 8 bits), then UNORM,
+  // which the compositor takes as linear.
+  std::vector<VkFormat> colour_formats{VK_FORMAT_R8G8B8A8_SRGB, VK_FORMAT_B8G8R8A8_SRGB, VK_FORMAT_R8G8B8A8_UNORM,
+                                       VK_FORMAT_B8G8R8A8_UNORM};
   std::function<void(const std::string&)> log;  // one line per event; default: stderr
 };
 
-// This frame's swapchain images, acquired and waited for; the caller fills them and leaves them
-// in COLOR_ATTACHMENT_OPTIMAL (colour) and DEPTH_STENCIL_ATTACHMENT_OPTIMAL (depth).
+// This frame's swapchain images, acquired and waited for, in COLOR_ATTACHMENT_OPTIMAL (colour) and
+// DEPTH_STENCIL_ATTACHMENT_OPTIMAL (depth); the caller fills them (its commands submitted to the
+// session's queue before endFrame) and leaves them in those layouts.
 struct SwapchainTargets {
   std::array<VkImage, 2> colour{};
   std::array<VkImage, 2> depth{};  // VK_NULL_HANDLE without a depth layer
