@@ -360,7 +360,8 @@ const CommandRegistrar reg("run", [](CLI::App& root, int& exit_code) {
       ->capture_default_str();
   cmd->add_option("--record", o->record, "Write the head path to FILE as it goes (docs/HEAD_PATH.md)");
   cmd->add_option("--size", o->size, "Pixels per eye WxH (default: the scene's render.size)");
-  cmd->add_option("--mirror", o->mirror, "Window content: the left eye or both eyes; none: no mirror window (xr mode)")
+  cmd->add_option("--mirror", o->mirror, "Window content: the left eye or both eyes; none: no mirror window (xr mode: "
+                  "the frame then goes to the headset on the GPU only, with no readback)")
       ->check(CLI::IsMember({"left", "both", "none"}))
       ->capture_default_str();
   cmd->add_option("--swapchain", o->swapchain,

@@ -1,7 +1,8 @@
 // `volroam run` and the live pieces end to end. Without a runtime and a display (CI): auto falls
 // back to a headless replay and says so; xr and desktop modes fail in one line. With a display
 // (Xvfb) the window shows, resizes and closes, and desktop mode runs and records; with an OpenXR
-// runtime (Monado headless, docs/BENCHMARKS.md) an XR session reaches FOCUSED, submits frames and
+// runtime (Monado headless, docs/BENCHMARKS.md) an XR session reaches FOCUSED, submits frames
+// (colour and depth copied into sRGB or UNORM swapchains on the GPU) without validation errors and
 // records a head path that replays. Tests that need a display or a runtime skip, saying why.
 #include <gtest/gtest.h>
 
