@@ -1,4 +1,4 @@
-// `volroam cut-solve TREE.json --method naive|improved|improved-net|improved-upload|ours|optimal`: one cut update on
+// `volroam cut-solve TREE.json --method naive|improved|improved-net|improved-upload|ours|lagrangian|optimal`: one cut update on
 // a tree given as JSON (node errors E(b), resident flags, start cut, budgets), so anyone can
 // drive and check the solvers without a volume. Prints one JSON object on stdout.
 #include <algorithm>
@@ -80,9 +80,9 @@ const CommandRegistrar reg("cut-solve", [](CLI::App& root, int& exit_code) {
   auto o = std::make_shared<SolveOptions>();
   CLI::App* cmd = root.add_subcommand("cut-solve", "One cut update on a JSON tree (errors, residency, start cut, budgets)");
   cmd->add_option("tree", o->tree, "TREE.json: {nodes: [{id, parent, error, voxels, resident}], cut, budget_bricks, budget_uploads, total_voxels}")->required();
-  cmd->add_option("--method", o->method, "naive | improved | improved-net | improved-upload | ours | optimal")
+  cmd->add_option("--method", o->method, "naive | improved | improved-net | improved-upload | ours | lagrangian | optimal")
       ->capture_default_str()
-      ->check(CLI::IsMember({"naive", "improved", "improved-net", "improved-upload", "ours", "optimal"}));
+      ->check(CLI::IsMember({"naive", "improved", "improved-net", "improved-upload", "ours", "lagrangian", "optimal"}));
   cmd->callback([o, &exit_code] { exit_code = runSolve(*o); });
 });
 

@@ -41,7 +41,7 @@ void expectError(const json& tree, const std::string& needle) {
 TEST(CutSolveCli, EachMethodPrintsTheOutputFormat) {
   test::ScratchDir dir("cut-solve");
   double optimal = 0.0;
-  for (const char* method : {"optimal", "naive", "improved", "improved-net", "improved-upload", "ours"}) {
+  for (const char* method : {"optimal", "naive", "improved", "improved-net", "improved-upload", "ours", "lagrangian"}) {
     const auto r = solve(dir, validTree(), method);
     ASSERT_EQ(r.exit_code, 0) << r.output;
     const json out = json::parse(r.output);

@@ -15,8 +15,8 @@ namespace volroam {
 namespace {
 
 constexpr CutPriority kAll[] = {CutPriority::Naive, CutPriority::Improved, CutPriority::ImprovedNet,
-                                CutPriority::ImprovedUpload, CutPriority::Ours};
-constexpr int kPriorities = 5;
+                                CutPriority::ImprovedUpload, CutPriority::Ours, CutPriority::Lagrangian};
+constexpr int kPriorities = 6;
 
 CutUpdateOptions checked(CutPriority p = CutPriority::Improved, bool skip = false) {
   CutUpdateOptions o;
@@ -136,7 +136,8 @@ TEST(CutUpdate, StopRuleCollapseCostAndTheExchange) {
       ASSERT_TRUE(up.setCut(kASplit).ok());
       const CutDelta d = up.update({}, {9, 8});
       // improved-upload prices B's 7 extra bricks at A's 4/7 per brick: B's key is negative, so
-      // rule (1) ends the frame before rule (3) is asked (ours has no brick price in its keys).
+      // rule (1) ends the frame before rule (3) is asked (ours has no brick price in its keys;
+      // lagrangian's plan weighs B past its key, with A's collapse, and names rule (3)).
       EXPECT_EQ(up.lastStats().stop,
                 p == CutPriority::ImprovedUpload ? StopRule::ZeroError : StopRule::CollapseCost)
           << priorityName(p);
@@ -171,7 +172,7 @@ TEST(CutUpdate, StopRuleCollapseWouldExceedUploads) {
 // The cut {A's children, B, C} is full at N = 10. Collapsing A costs 1.0 and frees 7 bricks;
 // splitting B or C gains 0.7 each and needs 3. Neither split pays for the collapse alone, both
 // together do (1.4 > 1.0): only a method that plans the frame as a whole finds it.
-TEST(CutUpdate, OursPairsOneCollapseWithTwoSplits) {
+TEST(CutUpdate, OursAndLagrangianPairOneCollapseWithTwoSplits) {
   std::vector<std::uint32_t> parent{kNoNode, 0, 0, 0};
   for (int i = 0; i < 8; ++i) parent.push_back(1);
   for (int i = 0; i < 4; ++i) parent.push_back(2);
@@ -198,7 +199,7 @@ TEST(CutUpdate, OursPairsOneCollapseWithTwoSplits) {
     ASSERT_TRUE(up.setCut(start).ok());
     const CutDelta d = up.update({}, budgets);
     EXPECT_LE(d.uploads.size(), budgets.max_uploads);
-    if (p == CutPriority::Ours) {
+    if (p == CutPriority::Ours || p == CutPriority::Lagrangian) {
       EXPECT_EQ(up.lastStats().collapses, 1u);
       EXPECT_EQ(up.lastStats().splits, 2u);
       EXPECT_NEAR(up.lastStats().output_error, opt->error, 1e-15);
@@ -209,6 +210,64 @@ TEST(CutUpdate, OursPairsOneCollapseWithTwoSplits) {
       EXPECT_EQ(sorted(up.cut()), sorted(start)) << priorityName(p);
     }
   }
+}
+
+// Root 0; A = 1 (children 3, 4), B = 2 (children 5, 6); 3 and 4 each have one child (7, 8).
+// With the cut {A, B} resident, N = 3 and M = 2 only one split fits. Splitting A gains 2 at once
+// but 10 with its children's single-child steps, which cost no further upload or brick;
+// splitting B gains 3. Lagrangian counts the chains when it ranks A and takes them.
+TEST(CutUpdate, LagrangianCountsFreeSingleChildChains) {
+  const std::vector<std::uint32_t> parent{kNoNode, 0, 0, 1, 1, 2, 2, 3, 4};
+  const std::vector<double> err{100.0, 10.0, 3.0, 4.0, 4.0, 0.0, 0.0, 0.0, 0.0};
+  std::vector<std::uint8_t> resident(parent.size(), 0);
+  resident[1] = resident[2] = 1;
+  const CutTree base = CutTree::fromParents(parent, err, std::vector<std::uint64_t>(parent.size(), 1), resident);
+  const CutBudgets budgets{3, 2};
+  const auto opt = optimalCut(base, {}, budgets);
+  ASSERT_TRUE(opt.ok());
+  EXPECT_EQ(sorted(opt->cut), (std::vector<std::uint32_t>{2, 7, 8}));
+  for (CutPriority p : kAll) {
+    CutTree tree = base;
+    CutUpdater up(tree, checked(p));
+    ASSERT_TRUE(up.setCut(std::vector<std::uint32_t>{1, 2}).ok());
+    const CutDelta d = up.update({}, budgets);
+    EXPECT_LE(d.uploads.size(), 2u);
+    EXPECT_GE(up.lastStats().output_error, opt->error - 1e-15) << priorityName(p);
+    if (p == CutPriority::Lagrangian) {
+      EXPECT_EQ(sorted(up.cut()), sorted(opt->cut));
+      EXPECT_EQ(up.lastStats().splits, 3u);  // A, then 3 and 4 down their chains
+    }
+  }
+}
+
+// Two collapses are needed: A and B (4 children each, error increase 1 each) free 3 bricks
+// each; C (8 children) needs 7 more bricks (one is free) and 8 uploads and gains 5. One
+// collapse frees too little, the pair costs 2 < 5. Lagrangian's plan takes k = 2 collapses; the one-split
+// exchange of the other methods collapses the cheapest parents one at a time and reaches the
+// same here, so this checks the plan against the optimum, not against them.
+TEST(CutUpdate, LagrangianPlanTakesSeveralCollapsesForOneSplit) {
+  std::vector<std::uint32_t> parent{kNoNode, 0, 0, 0};
+  for (int i = 0; i < 4; ++i) parent.push_back(1);
+  for (int i = 0; i < 4; ++i) parent.push_back(2);
+  for (int i = 0; i < 8; ++i) parent.push_back(3);
+  std::vector<double> err(parent.size(), 0.0);
+  err[0] = 100.0, err[1] = 1.0, err[2] = 1.0, err[3] = 5.0;
+  std::vector<std::uint8_t> resident(parent.size(), 1);
+  resident[0] = resident[1] = resident[2] = 0;
+  for (int i = 12; i < 20; ++i) resident[i] = 0;
+  const CutTree base = CutTree::fromParents(parent, err, std::vector<std::uint64_t>(parent.size(), 1), resident);
+  std::vector<std::uint32_t> start{3};
+  for (std::uint32_t i = 4; i < 12; ++i) start.push_back(i);
+  const CutBudgets budgets{10, 10};  // one brick free: 1 + 3 + 3 = C's 7
+  const auto opt = optimalCut(base, {}, budgets);
+  ASSERT_TRUE(opt.ok());
+  CutTree tree = base;
+  CutUpdater up(tree, checked(CutPriority::Lagrangian));
+  ASSERT_TRUE(up.setCut(start).ok());
+  up.update({}, budgets);
+  EXPECT_EQ(up.lastStats().collapses, 2u);
+  EXPECT_NEAR(up.lastStats().output_error, opt->error, 1e-15);
+  EXPECT_EQ(sorted(up.cut()), sorted(opt->cut));
 }
 
 TEST(CutUpdate, SkipUnaffordableTriesTheNextSplit) {
@@ -458,6 +517,7 @@ TEST(CutUpdate, ParsePriorityNames) {
   EXPECT_EQ(parsePriority("improved-net").value(), CutPriority::ImprovedNet);
   EXPECT_EQ(parsePriority("improved-upload").value(), CutPriority::ImprovedUpload);
   EXPECT_EQ(parsePriority("ours").value(), CutPriority::Ours);
+  EXPECT_EQ(parsePriority("lagrangian").value(), CutPriority::Lagrangian);
   EXPECT_FALSE(parsePriority("optimal").ok());
 }
 

@@ -75,13 +75,13 @@ TEST(OptimalCut, GreedyIsValidAndNeverBetter) {
     const auto opt = optimalCut(tree, {}, budgets);
     ASSERT_TRUE(opt.ok());  // the start cut itself fits
     constexpr CutPriority kAll[] = {CutPriority::Naive, CutPriority::Improved, CutPriority::ImprovedNet,
-                                    CutPriority::ImprovedUpload, CutPriority::Ours};
-    for (int variant = 0; variant < 10; ++variant) {
-      const CutPriority p = kAll[variant % 5];
+                                    CutPriority::ImprovedUpload, CutPriority::Ours, CutPriority::Lagrangian};
+    for (int variant = 0; variant < 12; ++variant) {
+      const CutPriority p = kAll[variant % 6];
       CutTree copy = tree;
       CutUpdateOptions options;
       options.priority = p;
-      options.skip_unaffordable = variant >= 5;
+      options.skip_unaffordable = variant >= 6;
       options.check_every_frame = true;
       CutUpdater up(copy, options);
       ASSERT_TRUE(up.setCut(start).ok());
@@ -94,7 +94,7 @@ TEST(OptimalCut, GreedyIsValidAndNeverBetter) {
       ++compared;
     }
   }
-  EXPECT_EQ(compared, 3000);
+  EXPECT_EQ(compared, 3600);
 }
 
 TEST(OptimalCut, InfeasibleBudgetsAreAnError) {

@@ -27,6 +27,7 @@ std::string_view priorityName(CutPriority p) {
     case CutPriority::ImprovedNet: return "improved-net";
     case CutPriority::ImprovedUpload: return "improved-upload";
     case CutPriority::Ours: return "ours";
+    case CutPriority::Lagrangian: return "lagrangian";
   }
   return "?";
 }
@@ -37,8 +38,9 @@ Expected<CutPriority> parsePriority(std::string_view name) {
   if (name == "improved-net") return CutPriority::ImprovedNet;
   if (name == "improved-upload") return CutPriority::ImprovedUpload;
   if (name == "ours") return CutPriority::Ours;
+  if (name == "lagrangian") return CutPriority::Lagrangian;
   return makeError("unknown cut priority \"" + std::string(name) +
-                   "\" (expected naive, improved, improved-net, improved-upload or ours)");
+                   "\" (expected naive, improved, improved-net, improved-upload, ours or lagrangian)");
 }
 
 std::string_view stopRuleName(StopRule r) {
@@ -103,6 +105,7 @@ double CutUpdater::perBrick(double value, std::uint32_t m, bool for_split) const
       return for_split ? value * kSingleChildBoost : kInf;
     case CutPriority::ImprovedUpload:  // splits go through uploadPriced()
     case CutPriority::Ours:
+    case CutPriority::Lagrangian:
       return m > 1 ? value / static_cast<double>(m - 1) : kInf;
   }
   return value;
@@ -175,13 +178,30 @@ void CutUpdater::copyChildTerms(CutRec& r) const {
 double CutUpdater::childErrorLowerBound(const CutRec& r) const {
   if (!tree_.hasBoxes()) return r.child_distortion;
   if (!imp_.frusta.empty()) return 0.0;
-  const glm::dvec3 lo(r.terms.lo), hi(r.terms.hi);
-  const glm::dvec3 d = glm::max(glm::max(lo - imp_.pi, glm::dvec3(0.0)), imp_.pi - hi);
-  const double far = std::sqrt(d.x * d.x + d.y * d.y + d.z * d.z) + static_cast<double>(r.terms.diag);
+  const double far = r.dist + static_cast<double>(r.terms.diag);
   const double cd = static_cast<double>(r.child_diag);
   double i = cd / (cd + far);
   if (imp_.exponent != 1.0) i = std::pow(i, imp_.exponent);
   return (1.0 - 1e-6) * i * r.child_distortion;  // margin for float boxes
+}
+
+// E(b) and dist(PI, box(b)) from b's record, one box distance per node and frame (the refresh's
+// inner loop); E(b) is computed as CutTree::error computes it, so it is bit-identical.
+void CutUpdater::refreshRecord(CutRec& r) const {
+  if (!tree_.hasBoxes()) {
+    r.err = r.terms.distortion;
+    return;
+  }
+  const glm::dvec3 lo(r.terms.lo), hi(r.terms.hi);
+  if (!imp_.frusta.empty()) {  // the children's bound is 0 with frusta: no distance needed
+    r.err = tree_.error(r.terms, imp_);
+    return;
+  }
+  const glm::dvec3 d = glm::max(glm::max(lo - imp_.pi, glm::dvec3(0.0)), imp_.pi - hi);
+  r.dist = std::sqrt(d.x * d.x + d.y * d.y + d.z * d.z);
+  const double diag = static_cast<double>(r.terms.diag);
+  const double i = diag / (diag + r.dist);
+  r.err = (imp_.exponent == 1.0 ? i : std::pow(i, imp_.exponent)) * r.terms.distortion;
 }
 
 // An upper bound of the exact split key from b's record alone (E(b) minus a lower bound of its
@@ -286,7 +306,7 @@ void CutUpdater::addToCut(std::uint32_t b) {
   cut_.push_back(b);
   CutRec r;
   r.terms = tree_.errorTerms(b);
-  r.err = tree_.error(r.terms, imp_);
+  refreshRecord(r);
   r.id = b;
   r.visible_children = tree_.visibleChildren(b);
   r.splittable = tree_.splittable(b) ? 1 : 0;
@@ -361,7 +381,7 @@ void CutUpdater::collapse(std::uint32_t p) {
 
 // The O(N) part of a frame: only the dense cut and C records are read and written.
 void CutUpdater::refreshErrors() {
-  for (CutRec& r : cut_rec_) r.err = tree_.error(r.terms, imp_);
+  for (CutRec& r : cut_rec_) refreshRecord(r);
   for (CollRec& c : coll_rec_) {
     c.err = tree_.error(c.terms, imp_);
     c.child_sum = 0.0;
@@ -941,8 +961,240 @@ void CutUpdater::planFrame(const CutBudgets& budgets) {
   }
 }
 
+// The single visible child of c when stepping down to it is free and does not raise E: c is not
+// resident (the upload moves one level down, no brick is added) and E(child) <= E(c) (always
+// on octrees with block-monotone D, as I shrinks towards the leaves). kNoNode otherwise.
+std::uint32_t CutUpdater::chainChild(std::uint32_t c) const {
+  if (tree_.resident(c) || !tree_.splittable(c) || tree_.visibleChildren(c) != 1) return kNoNode;
+  std::uint32_t next = tree_.firstChild(c);
+  while (tree_.transparent(next)) ++next;
+  return tree_.error(next, imp_) <= tree_.error(c, imp_) ? next : kNoNode;
+}
+
+// Lagrangian: split b, then each new node down its chain of free single-child steps. Returns
+// the splits done.
+std::uint32_t CutUpdater::splitChain(std::uint32_t b) {
+  split(b);
+  std::uint32_t splits = 1;
+  const std::uint32_t first = tree_.firstChild(b);
+  for (std::uint32_t i = 0; i < tree_.childCount(b); ++i) {
+    std::uint32_t c = first + i;
+    if (tree_.transparent(c)) continue;
+    for (std::uint32_t next = chainChild(c); next != kNoNode; next = chainChild(c)) {
+      if (hooks_.may_split && !hooks_.may_split(c)) break;
+      split(c);
+      ++splits;
+      c = next;
+    }
+  }
+  return splits;
+}
+
+namespace {
+
+// One expansion of the Lagrangian plan: split a cut node (and its single-child chains).
+struct PlanSplit {
+  std::uint32_t b;
+  double gain;          // E(b) - sum of E over the nodes that replace it
+  std::uint32_t uploads;  // DL growth
+  std::uint32_t extra;  // bricks added
+};
+struct PlanCollapse {
+  std::uint32_t p;
+  double cost;          // E(p) - sum of E(c) over its children
+  std::uint32_t uploads;
+  std::uint32_t freed;
+};
+struct Plan {
+  double gain = 0.0, cost = 0.0;
+  std::vector<std::uint32_t> splits, collapses;  // indices into the candidates
+  double objective() const { return gain - cost; }
+};
+
+// Splits in order of priced gain per upload (the bricks they add priced at lambda).
+void priceOrder(double lambda, const std::vector<PlanSplit>& splits,
+                std::vector<std::pair<double, std::uint32_t>>& order) {
+  order.clear();
+  for (std::uint32_t i = 0; i < splits.size(); ++i) {
+    const PlanSplit& s = splits[i];
+    const double priced = s.gain - lambda * s.extra;
+    if (!(priced > 0.0)) continue;
+    order.push_back({priced / std::max(static_cast<double>(s.uploads), 0.25), i});
+  }
+  std::sort(order.begin(), order.end(), [](const auto& x, const auto& y) { return x.first > y.first; });
+}
+
+// With the resources fixed (uploads and bricks left after the chosen collapses), take the
+// splits in the given order that still fit both.
+Plan fill(const std::vector<std::pair<double, std::uint32_t>>& order, const std::vector<PlanSplit>& splits,
+          std::uint32_t uploads, long bricks) {
+  Plan plan;
+  std::uint32_t used = 0;
+  long added = 0;
+  for (const auto& [score, i] : order) {
+    const PlanSplit& s = splits[i];
+    if (used + s.uploads > uploads || added + static_cast<long>(s.extra) > bricks) continue;
+    used += s.uploads;
+    added += s.extra;
+    plan.gain += s.gain;
+    plan.splits.push_back(i);
+  }
+  return plan;
+}
+
+// Why no plan was found, named by the rules of section 4 for the best split of S (the first
+// candidate): it alone exceeds the uploads (2), the collapses that would make room exceed them
+// (3), C cannot free enough bricks, or the collapses cost more than the split gains (3).
+StopRule whyNoPlan(const PlanSplit& s, const std::vector<PlanCollapse>& colls, std::uint32_t room,
+                   long free_bricks) {
+  if (s.uploads > room) return StopRule::UploadBudget;
+  std::uint32_t uploads = s.uploads;
+  long bricks = free_bricks;
+  for (const PlanCollapse& c : colls) {
+    if (bricks >= static_cast<long>(s.extra)) break;
+    uploads += c.uploads;
+    if (uploads > room) return StopRule::CollapseUploads;
+    bricks += c.freed;
+  }
+  return bricks >= static_cast<long>(s.extra) ? StopRule::CollapseCost : StopRule::NoCollapsible;
+}
+
+}  // namespace
+
+// Lagrangian, the first step of a frame. The frame's problem is a knapsack with two resources
+// (N bricks, M uploads) over the splits of S and the collapses of C. Candidates: the 2M' + 8
+// best splits of S by upload-priced key (M' = uploads left), each descending its single-child
+// chains (free in uploads and bricks), and the cheapest collapses of C by increase per freed
+// brick, enough to free 2M' + 16 bricks. For each brick price lambda at the collapses'
+// breakpoints (0, each candidate's cost per freed brick, no collapses at all), priceAt() builds
+// a plan; the plan of largest true reduction (gain - cost) is executed if its collapses cost
+// less than (1 - h) x its splits' gain. O(M log M) on top of the heap operations.
+bool CutUpdater::planPriced(const CutBudgets& budgets) {
+  const long max_bricks = std::max<std::uint32_t>(budgets.max_bricks, 1);
+  const auto room = dl_.size() < allowance_ ? static_cast<std::uint32_t>(allowance_ - dl_.size()) : 0u;
+  const long free_bricks = std::max(0L, max_bricks - static_cast<long>(cut_.size()));
+
+  std::vector<PlanSplit> splits;
+  std::vector<IndexedHeap<true>::Entry> popped_s;
+  const std::size_t k_split = 2 * std::size_t(room) + 8;
+  while (splits.size() < k_split && popped_s.size() < 4 * k_split) {
+    // In key order (reduction per upload at the queue's brick price), but past keys <= 0: a
+    // split whose bricks look too dear at that price may pay at a lower one (free bricks, or
+    // bricks a collapse frees anyway).
+    const std::uint32_t b = splitTop();
+    if (b == kNoNode) break;
+    popped_s.push_back({split_.topKey(), b});
+    split_.pop();
+    if (hooks_.may_split && !hooks_.may_split(b)) continue;  // the loop below counts the veto
+    PlanSplit s{b, nodeError(b), 0, 0};
+    std::uint32_t count = 0;
+    const std::uint32_t first = tree_.firstChild(b);
+    for (std::uint32_t i = 0; i < tree_.childCount(b); ++i) {
+      std::uint32_t c = first + i;
+      if (tree_.transparent(c)) continue;
+      for (std::uint32_t next = chainChild(c); next != kNoNode; next = chainChild(c)) c = next;
+      s.gain -= tree_.error(c, imp_);
+      s.uploads += tree_.resident(c) ? 0 : 1;
+      ++count;
+    }
+    if (st_[b].dl_pos != kNoNode && s.uploads > 0) --s.uploads;  // b itself leaves DL
+    s.extra = count - 1;
+    if (!(s.gain > 0.0)) continue;
+    splits.push_back(s);
+    st_[tree_.parent(b) == kNoNode ? b : tree_.parent(b)].mark = 1;
+  }
+  for (const auto& e : popped_s) split_.push(st_[e.id].cut_pos, e.key);
+  if (splits.empty()) {
+    stats_.stop = StopRule::ZeroError;
+    return false;
+  }
+
+  std::vector<PlanCollapse> colls;
+  std::vector<IndexedHeap<false>::Entry> popped_c;
+  std::uint64_t freed = 0;
+  const std::size_t pop_limit = 4 * std::size_t(room) + 32;
+  while (colls.size() < room && freed < 2 * std::uint64_t(room) + 16 && !collapse_.empty() &&
+         popped_c.size() < pop_limit) {
+    const std::uint32_t p = topCollapsible();
+    popped_c.push_back({collapse_.topKey(), collapse_.top()});
+    collapse_.pop();
+    if (tree_.visibleChildren(p) < 2 || st_[p].mark || !mayCollapse(p)) continue;
+    const CollRec& r = coll_rec_[st_[p].c_pos];
+    const int du = uploadChange(p);
+    colls.push_back({p, r.err - r.child_sum, static_cast<std::uint32_t>(std::max(du, 0)), r.visible_children - 1});
+    freed += r.visible_children - 1;
+  }
+  for (const auto& e : popped_c) collapse_.push(e.id, e.key);
+  for (const PlanSplit& s : splits) st_[tree_.parent(s.b) == kNoNode ? s.b : tree_.parent(s.b)].mark = 0;
+
+  // The collapses: the k cheapest per freed brick (k <= kMaxCollapses, a constant), leaving
+  // room - uploads(k) uploads and free + freed(k) bricks. The splits for those resources: a
+  // greedy fill by gain per upload with the bricks priced at lambda, for lambda in a fixed set
+  // of multiples of the collapses' price per brick (the Lagrangian multiplier of the brick
+  // budget; 0 = bricks free). The (k, lambda) of largest true reduction wins.
+  constexpr std::size_t kMaxCollapses = 16;
+  constexpr double kPriceFactors[] = {0.0, 0.25, 0.5, 1.0, 2.0, 4.0};
+  double ref_price = 0.0;
+  for (std::size_t k = 0; k < colls.size() && k < 4; ++k)
+    ref_price = std::max(ref_price, colls[k].cost / static_cast<double>(colls[k].freed));
+  if (!(ref_price > 0.0)) {
+    for (const PlanSplit& sp : splits)
+      if (sp.extra > 0) ref_price = std::max(ref_price, sp.gain / sp.extra);
+  }
+  const std::size_t kmax = std::min(colls.size(), kMaxCollapses);
+  std::vector<std::pair<double, std::uint32_t>> order;
+  const double keep = 1.0 - opt_.hysteresis;
+  Plan best;
+  for (double factor : kPriceFactors) {
+    priceOrder(factor * ref_price, splits, order);
+    std::uint32_t cu = 0;
+    long cf = 0;
+    double cc = 0.0;
+    for (std::size_t k = 0; k <= kmax; ++k) {
+      if (k > 0) {
+        cu += colls[k - 1].uploads;
+        cf += colls[k - 1].freed;
+        cc += colls[k - 1].cost;
+      }
+      if (cu > room) break;
+      Plan p = fill(order, splits, room - cu, free_bricks + cf);
+      p.cost = cc;
+      for (std::size_t j = 0; j < k; ++j) p.collapses.push_back(static_cast<std::uint32_t>(j));
+      if (p.objective() > best.objective() && (k == 0 || p.cost < keep * p.gain)) best = std::move(p);
+    }
+  }
+  if (!(best.gain > 0.0)) {  // no plan lowers E(S) within both budgets
+    stats_.stop = whyNoPlan(splits.front(), colls, room, free_bricks);
+    return false;
+  }
+
+  // Execute: collapses first (they make the room), then the splits, each checked again.
+  for (std::uint32_t j : best.collapses) {
+    const std::uint32_t p = colls[j].p;
+    if (collapsible(p) && mayCollapse(p) &&
+        static_cast<long>(dl_.size()) + uploadChange(p) <= static_cast<long>(allowance_)) {
+      collapse(p);
+      ++stats_.collapses;
+    }
+  }
+  for (std::uint32_t i : best.splits) {
+    const PlanSplit& s = splits[i];
+    if (!inCut(s.b) || !tree_.splittable(s.b)) continue;
+    if (static_cast<long>(cut_.size() + s.extra) > max_bricks) continue;
+    if (dl_.size() + s.uploads > allowance_) continue;
+    if (hooks_.may_split && !hooks_.may_split(s.b)) {
+      ++stats_.blocked_splits;
+      continue;
+    }
+    stats_.splits += splitChain(s.b);
+  }
+  return true;
+}
+
 bool CutUpdater::setAside(std::uint32_t b, std::uint32_t& skips, std::uint32_t limit) {
-  if ((!opt_.skip_unaffordable && opt_.priority != CutPriority::Ours) || skips >= limit) return false;
+  if ((!opt_.skip_unaffordable && opt_.priority != CutPriority::Ours &&
+       opt_.priority != CutPriority::Lagrangian) || skips >= limit)
+    return false;
   aside_.push_back({split_.key(st_[b].cut_pos), b});
   split_.remove(st_[b].cut_pos);
   ++skips;
@@ -958,11 +1210,23 @@ void CutUpdater::splitAndCollapse(const CutBudgets& budgets) {
       planFrame(budgets);
       if (stats_.splits + stats_.collapses == ops || dl_.size() >= allowance_) break;
     }
+  if (opt_.priority == CutPriority::Lagrangian) {
+    // The loop below only follows up a plan that changed the cut (the new nodes' splits) while
+    // uploads are left: when the plan, which weighed the 2M' + 8 best splits of S (including
+    // any into resident children) with up to 16 collapses each, found nothing, neither would
+    // the loop's one-split exchanges.
+    if (!planPriced(budgets)) return;
+    if (dl_.size() >= allowance_) {
+      stats_.stop = StopRule::UploadBudget;
+      return;
+    }
+  }
   const std::size_t max_bricks = std::max<std::uint32_t>(budgets.max_bricks, 1);
   const std::uint64_t cap = std::uint64_t(opt_.operation_cap_factor) *
                             (std::uint64_t(budgets.max_bricks) + budgets.max_uploads + 16);
-  const std::uint32_t skip_limit =
-      8 * budgets.max_uploads + 64;
+  // Lagrangian: its plan has already weighed the 2M' + 8 best splits; fewer set-asides after it.
+  const std::uint32_t skip_limit = opt_.priority == CutPriority::Lagrangian ? 2 * budgets.max_uploads + 8
+                                                                             : 8 * budgets.max_uploads + 64;
   std::uint32_t skips = 0;
   aside_.clear();
   while (true) {

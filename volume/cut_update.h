@@ -34,9 +34,16 @@ enum class CutPriority {
   // whose collapses are chosen by error plus upload cost per freed brick, going on past refused
   // splits. See docs/ARCHITECTURE.md, "Cut update".
   Ours,
+  // Lagrangian (the renderer's default, volume/cut_update.cpp "planPriced"): each frame first a
+  // plan over O(M) candidates (the best splits of S, each descending chains of single-child
+  // nodes, which cost no upload, and the cheapest collapses of C), for brick prices lambda at
+  // the collapse breakpoints (the Lagrangian multiplier of N): splits taken by priced gain per
+  // upload, bundled with the collapses that pay for their bricks; the plan of largest true
+  // E(S) reduction is executed; then the improved-upload loop with set-asides. O(N + M log M).
+  Lagrangian,
 };
 std::string_view priorityName(CutPriority p);
-Expected<CutPriority> parsePriority(std::string_view name);  // naive | improved | improved-net | improved-upload | ours
+Expected<CutPriority> parsePriority(std::string_view name);  // naive | improved | improved-net | improved-upload | ours | lagrangian
 
 struct CutBudgets {
   std::uint32_t max_bricks = 0;   // N
@@ -163,6 +170,7 @@ class CutUpdater {
   struct CutRec {
     CutTree::ErrorTerms terms;
     double err = 0.0;                    // E(b) this frame
+    double dist = 0.0;                   // dist(PI, box(b)) this frame (for the children's bound)
     std::uint32_t id = kNoNode;
     std::uint32_t parent_slot = kNoNode; // the parent's index in coll_ while the parent is in C
     std::uint32_t visible_children = 0;  // m(b)
@@ -192,6 +200,9 @@ class CutUpdater {
   bool exchange(std::uint32_t b, std::uint32_t uploads_after_split, const CutBudgets& budgets);
   void planFrame(const CutBudgets& budgets);
   bool exchangeOurs(std::uint32_t b, std::uint32_t uploads_after_split, const CutBudgets& budgets);
+  bool planPriced(const CutBudgets& budgets);  // true when it changed the cut
+  std::uint32_t splitChain(std::uint32_t b);
+  std::uint32_t chainChild(std::uint32_t c) const;
   std::uint32_t splitTop();
   bool setAside(std::uint32_t b, std::uint32_t& skips, std::uint32_t limit);
   bool mayCollapse(std::uint32_t p) const { return !hooks_.may_collapse || hooks_.may_collapse(p); }
@@ -207,6 +218,7 @@ class CutUpdater {
   double cutChildErrorSum(std::uint32_t p) const;   // children in S: cached E(c)
   double splitBound(const CutRec& r) const;
   double childErrorLowerBound(const CutRec& r) const;
+  void refreshRecord(CutRec& r) const;
   void copyChildTerms(CutRec& r) const;
   double collapseKey(const CollRec& r) const;
   double uploadPriced(std::uint32_t b, double gain) const;
@@ -215,7 +227,8 @@ class CutUpdater {
   int uploadChange(std::uint32_t p) const;  // DL change if p were collapsed
   std::uint32_t splitUploads(std::uint32_t b) const;  // DL size after splitting b
   bool uploadKeys() const {
-    return opt_.priority == CutPriority::ImprovedUpload || opt_.priority == CutPriority::Ours;
+    return opt_.priority == CutPriority::ImprovedUpload || opt_.priority == CutPriority::Ours ||
+           opt_.priority == CutPriority::Lagrangian;
   }
   bool inSplitQueue(std::uint32_t b) const { return inCut(b) && split_.contains(st_[b].cut_pos); }
   std::uint32_t topCollapsible() const { return coll_[collapse_.top()]; }
