@@ -27,7 +27,7 @@ namespace {
 using Clock = std::chrono::steady_clock;
 using nlohmann::json;
 constexpr CutPriority kGreedy[] = {CutPriority::Naive, CutPriority::Improved, CutPriority::ImprovedNet,
-                                   CutPriority::Ours};
+                                   CutPriority::Ours, CutPriority::Lagrangian};
 
 // The greedy methods measured: the three priorities with section 4's literal stopping rules, and
 // the same with `skip_unaffordable` (a split that does not fit this frame is set aside, not the end).
@@ -36,11 +36,12 @@ struct Variant {
   bool skip;
   std::string name() const { return std::string(priorityName(priority)) + (skip ? "+skip" : ""); }
 };
-// (ours always goes on past refused splits: it has no literal variant.)
+// (ours and lagrangian always go on past refused splits: they have no literal variant.)
 const std::vector<Variant> kVariants = {
     {CutPriority::Naive, false}, {CutPriority::Improved, false}, {CutPriority::ImprovedNet, false},
     {CutPriority::Naive, true},  {CutPriority::Improved, true},  {CutPriority::ImprovedNet, true},
-    {CutPriority::ImprovedUpload, false}, {CutPriority::ImprovedUpload, true}, {CutPriority::Ours, false}};
+    {CutPriority::ImprovedUpload, false}, {CutPriority::ImprovedUpload, true}, {CutPriority::Ours, false},
+    {CutPriority::Lagrangian, false}};
 const std::size_t kOpt = kVariants.size();  // index of the optimal row
 
 double msSince(Clock::time_point t0) {
@@ -70,9 +71,12 @@ std::string cpuModel() {
   return "unknown";
 }
 
+// Timed: no O(N) invariant check inside the frame (as in release builds); Table 3 checks every
+// method's cut against both budgets after each frame, outside the timed call.
 CutUpdateOptions optionsFor(CutPriority p, bool stabilised = true, bool skip = false) {
   CutUpdateOptions o;
   o.priority = p;
+  o.check_every_frame = false;
   o.skip_unaffordable = skip;
   if (!stabilised) {
     o.hysteresis = 0.0;
@@ -175,6 +179,8 @@ Scenario runTable3(const Phantom& ph, bool tf_editing, const CutBudgets& budgets
       if (tf_editing) up.updateAfterTfChange(imp, budgets);
       else up.update(imp, budgets);
       sc.rows[m].ms += msSince(t0);
+      VR_CHECK(checkCut(copy, up.cut(), budgets.max_bricks, budgets.max_uploads + up.lastStats().forced_uploads).ok(),
+               "bench: a method left an invalid cut or broke a budget");
       sc.rows[m].input += up.lastStats().input_error;
       sc.rows[m].output += up.lastStats().output_error;
       sc.rows[m].forced += up.lastStats().forced_uploads;
@@ -263,22 +269,36 @@ Timing summarise(std::vector<double> v) {
   return t;
 }
 
-// Fill the cut to N with a generous upload budget, settle at M, then time `frames` frames of a
-// moving PI.
-Timing timeUpdates(const CutTree& base, const Variant& v, const CutBudgets& budgets, int frames) {
-  CutTree tree = base;
-  CutUpdater up(tree, optionsFor(v.priority, true, v.skip));
-  const glm::dvec3 dims = glm::dvec3(tree.boxHi(0));
-  up.update({piPath(dims, 0), 1.0}, {budgets.max_bricks, budgets.max_bricks});
-  for (int f = 1; f <= 10; ++f) up.update({piPath(dims, f), 1.0}, budgets);
+// One timed method on its own copy of a tree: the cut filled to N with a generous upload
+// budget, settled for 10 frames at M, then timed frame by frame along the moving PI's path.
+struct TimedRun {
+  std::unique_ptr<CutTree> tree;
+  std::unique_ptr<CutUpdater> up;
+  CutBudgets budgets;
+  glm::dvec3 dims{0.0};
+  int frame = 11;
   std::vector<double> ms;
-  for (int f = 11; f < 11 + frames; ++f) {
-    const Importance imp{piPath(dims, f), 1.0};
-    const auto t0 = Clock::now();
-    up.update(imp, budgets);
-    ms.push_back(msSince(t0));
+
+  TimedRun(const CutTree& base, const Variant& v, const CutBudgets& b)
+      : tree(std::make_unique<CutTree>(base)), budgets(b), dims(glm::dvec3(base.boxHi(0))) {
+    up = std::make_unique<CutUpdater>(*tree, optionsFor(v.priority, true, v.skip));
+    up->update({piPath(dims, 0), 1.0}, {b.max_bricks, b.max_bricks});
+    for (int f = 1; f <= 10; ++f) up->update({piPath(dims, f), 1.0}, b);
   }
-  return summarise(ms);
+  void run(int frames) {
+    for (int i = 0; i < frames; ++i, ++frame) {
+      const Importance imp{piPath(dims, frame), 1.0};
+      const auto t0 = Clock::now();
+      up->update(imp, budgets);
+      ms.push_back(msSince(t0));
+    }
+  }
+};
+
+Timing timeUpdates(const CutTree& base, const Variant& v, const CutBudgets& budgets, int frames) {
+  TimedRun run(base, v, budgets);
+  run.run(frames);
+  return summarise(run.ms);
 }
 
 CutTree virtualTree(std::uint32_t edge, std::uint32_t brick, std::uint64_t seed) {
@@ -427,10 +447,10 @@ void writeChart(const std::vector<Scenario>& scenarios, const std::string& png) 
        << "set xlabel 'update time per frame [ms] (log)'\nset ylabel 'reduction, % of optimal'\n"
        << "set logscale x\nset grid\nset key bottom right\nset yrange [0:105]\n"
        << "plot ";
-    const int point_types[] = {6, 4, 8, 7, 5, 9, 3, 11, 15, 13};
+    const int point_types[] = {6, 4, 8, 7, 5, 9, 3, 11, 15, 1, 13};
     for (std::size_t m = 0; m <= kOpt; ++m)
       gp << (m == 0 ? "'" + data.string() + "'" : std::string("''")) << " index " << m
-         << " using 1:2 with points pt " << point_types[std::min<std::size_t>(m, 9)] << " ps 1.5 title '"
+         << " using 1:2 with points pt " << point_types[std::min<std::size_t>(m, 10)] << " ps 1.5 title '"
          << (m < kOpt ? kVariants[m].name() : std::string("optimal (DP)")) << "', ";
     gp << "'' index " << kOpt - 1 << " using 1:2:3 with labels offset 0,1 font ',8' notitle\n";
   }
@@ -504,21 +524,30 @@ int runBench(const BenchOptions& o) {
     }
 
   // Against the dataset size at N = 4096, M = 64 (virtual volumes, B = 16, synthetic D).
-  std::printf("\nUpdate time vs dataset size, N=4096 M=64, virtual volumes B=16, SYNTHETIC D\n");
+  std::printf("\nUpdate time vs dataset size, N=4096 M=64, virtual volumes B=16, SYNTHETIC D, sizes interleaved\n");
   std::printf("  %-18s %6s %9s %9s %9s %9s\n", "method", "edge", "nodes", "median", "mean", "p95");
   out["time_vs_size"] = json::array();
   const std::vector<std::uint32_t> edges = o.quick ? std::vector<std::uint32_t>{256, 512}
                                                    : std::vector<std::uint32_t>{256, 512, 1024, 2048};
+  // The sizes interleaved: per method, one run per size, advanced in rounds of frames over every
+  // size in turn, so a change of the machine's load hits all sizes alike; medians over all rounds.
   std::vector<std::vector<double>> medians(kVariants.size());
-  for (std::uint32_t edge : edges) {
-    const CutTree t = virtualTree(edge, 16, 13);
-    for (std::size_t m = 0; m < kVariants.size(); ++m) {
-      const Timing tm = timeUpdates(t, kVariants[m], {4096, 64}, timed);
+  std::vector<CutTree> size_trees;
+  for (std::uint32_t edge : edges) size_trees.push_back(virtualTree(edge, 16, 13));
+  const int rounds = o.quick ? 2 : 10;
+  for (std::size_t m = 0; m < kVariants.size(); ++m) {
+    std::vector<std::unique_ptr<TimedRun>> runs;
+    for (const CutTree& t : size_trees) runs.push_back(std::make_unique<TimedRun>(t, kVariants[m], CutBudgets{4096, 64}));
+    for (int r = 0; r < rounds; ++r)
+      for (auto& run : runs) run->run(timed / rounds);
+    for (std::size_t e = 0; e < edges.size(); ++e) {
+      const Timing tm = summarise(runs[e]->ms);
       medians[m].push_back(tm.median);
-      std::printf("  %-18s %6u %9u %9.4f %9.4f %9.4f\n", kVariants[m].name().c_str(), edge,
-                  t.size(), tm.median, tm.mean, tm.p95);
-      out["time_vs_size"].push_back({{"method", kVariants[m].name()}, {"edge", edge}, {"nodes", t.size()},
-                                     {"median_ms", tm.median}, {"mean_ms", tm.mean}, {"p95_ms", tm.p95}});
+      std::printf("  %-18s %6u %9u %9.4f %9.4f %9.4f\n", kVariants[m].name().c_str(), edges[e],
+                  size_trees[e].size(), tm.median, tm.mean, tm.p95);
+      out["time_vs_size"].push_back({{"method", kVariants[m].name()}, {"edge", edges[e]},
+                                     {"nodes", size_trees[e].size()}, {"median_ms", tm.median},
+                                     {"mean_ms", tm.mean}, {"p95_ms", tm.p95}});
     }
   }
   for (std::size_t m = 0; m < kVariants.size(); ++m) {
