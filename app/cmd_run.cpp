@@ -32,6 +32,7 @@ struct RunOptions {
   std::string scene, mode = "auto", record, size, mirror = "left", stats, swapchain = "srgb";
   std::uint32_t frames = 0;
   bool validation = false;
+  StreamFlags stream;  // --stream: the live modes stream through the RAM cache as replay does
 };
 
 double srgbEncode(double v) {
@@ -205,6 +206,18 @@ int report(const RunOptions& o, const std::string& mode, const FrameLoopResult& 
               meanOf(rows, [](const FrameRow& x) { return double(x.uploads); }), changed,
               meanOf(rows, [](const FrameRow& x) { return x.gpu_frame_ms; }),
               p95Of(rows, [](const FrameRow& x) { return x.gpu_frame_ms; }), invalid);
+  if (o.stream.mode != "off") {
+    std::size_t read = 0, miss_frames = 0;
+    double stall = 0.0;
+    for (const FrameRow& row : rows) {
+      read += row.bricks_read;
+      miss_frames += row.misses > 0;
+      stall = std::max(stall, row.stall_ms);
+    }
+    std::printf("%s: stream %s: %zu bricks read by the loader, a split refused (child not in RAM) in %zu of %zu frames, "
+                "longest stall on the cache %.3f ms\n",
+                mode.c_str(), o.stream.mode.c_str(), read, miss_frames, rows.size(), stall);
+  }
   if (g_interrupted.load()) std::printf("%s: interrupted, stopped cleanly\n", mode.c_str());
   if (rec.get()) {
     if (auto s = rec.get()->close(); !s) return fail(s.error().message);
@@ -248,7 +261,7 @@ int runXr(const RunOptions& o, bool& unavailable) {
       .create_instance = [&xr](const VkInstanceCreateInfo& i) { return xr.createVulkanInstance(i); },
       .physical_device = [&xr](VkInstance i) { return xr.vulkanPhysicalDevice(i); },
       .create_device = [&xr](VkPhysicalDevice p, const VkDeviceCreateInfo& i) { return xr.createVulkanDevice(p, i); }};
-  auto opened = openScene({.scene = o.scene, .size = o.size, .validation = o.validation, .vulkan = hooks});
+  auto opened = openScene({.scene = o.scene, .size = o.size, .validation = o.validation, .vulkan = hooks, .stream = o.stream});
   if (!opened) return fail(opened.error().message);
   setup = std::move(opened).value();
   const Context& ctx = *setup->ctx;
@@ -291,7 +304,7 @@ int runDesktop(const RunOptions& o, bool& unavailable) {
   auto window = xr::DesktopWindow::create("volroam " + o.scene, o.mirror == "both" ? 2 * w0 : w0, h0);
   if (!window) return fail("desktop: " + window.error().message);
   unavailable = false;
-  auto setup = openScene({.scene = o.scene, .size = o.size, .validation = o.validation});
+  auto setup = openScene({.scene = o.scene, .size = o.size, .validation = o.validation, .stream = o.stream});
   if (!setup) return fail(setup.error().message);
   Recorder rec;
   if (auto s = rec.open(o, "desktop"); !s) return fail(s.error().message);
@@ -310,7 +323,7 @@ int runDesktop(const RunOptions& o, bool& unavailable) {
 }
 
 int runHeadless(const RunOptions& o) {
-  auto setup = openScene({.scene = o.scene, .size = o.size, .validation = o.validation});
+  auto setup = openScene({.scene = o.scene, .size = o.size, .validation = o.validation, .stream = o.stream});
   if (!setup) return fail(setup.error().message);
   const Scene& scene = (*setup)->scene;
   if (!scene.head_path) return fail(o.scene + ": no head_path in the scene to replay headless");
@@ -370,6 +383,7 @@ const CommandRegistrar reg("run", [](CLI::App& root, int& exit_code) {
       ->check(CLI::IsMember({"srgb", "unorm"}))
       ->capture_default_str();
   cmd->add_option("--stats", o->stats, "Write one stats row per frame to this CSV file");
+  addStreamFlags(*cmd, o->stream);
   cmd->add_flag("--validation", o->validation, "Enable the Vulkan validation layer (errors fail the command)");
   cmd->callback([o, &exit_code] {
     try {

@@ -6,6 +6,7 @@ void addStreamFlags(CLI::App& cmd, StreamFlags& flags) {
   cmd.add_option("--stream", flags.mode,
                  "Stream bricks through a RAM cache filled by a loader thread: extended (the extended cut), lru "
                  "(demand paging), off (read bricks from the store when uploading)")
+      ->check(CLI::IsMember({"extended", "lru", "off"}))
       ->capture_default_str();
   cmd.add_option("--ram-bricks", flags.ram_bricks, "N+: bricks the RAM cache holds (0: 4 N)")->capture_default_str();
   cmd.add_option("--stream-reads", flags.reads, "Bricks the loader reads per frame")->capture_default_str();

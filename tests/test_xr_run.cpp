@@ -6,6 +6,7 @@
 // records a head path that replays. Tests that need a display or a runtime skip, saying why.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cstdlib>
 #include <fstream>
 #include <iterator>
@@ -106,6 +107,51 @@ TEST(RunCli, DesktopModeWithoutDisplayFailsInOneLine) {
   const auto r = runVolroam("run " + (dir / "s.json").string() + " --mode desktop");
   EXPECT_EQ(r.exit_code, 1) << r.output;
   EXPECT_NE(r.output.find("volroam: desktop: no desktop display"), std::string::npos) << r.output;
+}
+
+// The live modes stream as replay does: `run --stream` builds the RAM cache the atlas uploads
+// from (the loader's reads show in stats.csv and the summary line); a bad mode or budget fails in
+// one line before any session is tried.
+TEST(RunCli, StreamFlagsBuildTheRamCacheTheFrameLoopUses) {
+  ScratchDir dir("run-stream");
+  writeScene(dir);
+  const ScopedEnv runtime("XR_RUNTIME_JSON", (dir / "no-such-runtime.json").string());
+  const ScopedEnv display("DISPLAY", std::nullopt);
+  const ScopedEnv wayland("WAYLAND_DISPLAY", std::nullopt);
+  for (const std::string mode : {"extended", "lru"}) {
+    const auto stats = dir / (mode + ".csv");
+    const auto r = runVolroam("run " + (dir / "s.json").string() + " --stream " + mode +
+                              " --ram-bricks 40 --stream-reads 8 --stats " + stats.string());
+    ASSERT_EQ(r.exit_code, 0) << r.output;
+    EXPECT_NE(r.output.find("headless replay: stream " + mode + ": "), std::string::npos) << r.output;
+    std::ifstream csv(stats);
+    std::string header;
+    ASSERT_TRUE(std::getline(csv, header));
+    std::vector<std::string> names;
+    for (std::size_t at = 0; at <= header.size();) {
+      const std::size_t comma = std::min(header.find(',', at), header.size());
+      names.push_back(header.substr(at, comma - at));
+      at = comma + 1;
+    }
+    const auto column = std::find(names.begin(), names.end(), "bricks_read") - names.begin();
+    ASSERT_LT(std::size_t(column), names.size()) << header;
+    std::size_t read = 0, frames = 0;
+    for (std::string line; std::getline(csv, line); ++frames) {
+      std::size_t at = 0;
+      for (long c = 0; c < column; ++c) at = line.find(',', at) + 1;
+      read += std::stoul(line.substr(at));
+    }
+    EXPECT_EQ(frames, 6u);
+    EXPECT_GT(read, 0u) << "the loader read bricks for the frame loop";
+    EXPECT_NE(r.output.find(std::to_string(read) + " bricks read by the loader"), std::string::npos) << r.output;
+  }
+  auto r = runVolroam("run " + (dir / "s.json").string() + " --stream fifo");
+  EXPECT_NE(r.exit_code, 0);
+  EXPECT_NE(r.output.find("--stream"), std::string::npos) << r.output;
+  EXPECT_EQ(r.output.find("OpenXR"), std::string::npos) << "refused before any session:\n" << r.output;
+  r = runVolroam("run " + (dir / "s.json").string() + " --stream lru --ram-bricks 10");
+  EXPECT_NE(r.exit_code, 0);
+  EXPECT_NE(r.output.find("too small"), std::string::npos) << r.output;
 }
 
 TEST(DesktopWindow, ShowsScalesOnResizeAndCloses) {
