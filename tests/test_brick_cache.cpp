@@ -92,6 +92,25 @@ TEST(BrickStoreGroups, SiblingsAreOneContiguousRead) {
   EXPECT_GT(groups, 10u);
 }
 
+// The cache turns the kernel's readahead off on its store (its reads are exact); reads verify the
+// same either way.
+TEST(BrickStoreGroups, ReadaheadOffAndOnReadTheSameBricks) {
+  Fixture f;
+  const std::size_t n = f.store->brickSamples();
+  const OctreeNode& root = f.store->layout().node(0);
+  ASSERT_GT(root.child_count, 1u);
+  std::vector<Scalar> off(root.child_count * n), on(root.child_count * n);
+  ASSERT_TRUE(f.store->setReadahead(false).ok());
+  ASSERT_TRUE(f.store->readBricks(root.first_child, root.child_count, off.data()).ok());
+  ASSERT_TRUE(f.store->setReadahead(true).ok());
+  ASSERT_TRUE(f.store->readBricks(root.first_child, root.child_count, on.data()).ok());
+  EXPECT_EQ(off, on);
+  BrickCacheOptions o;
+  o.capacity = 80;
+  o.reads_per_frame = 16;
+  EXPECT_TRUE(BrickCache::create(f.store.get(), f.tree, o).ok());
+}
+
 TEST(CutHooks, RefusedSplitsAreSetAsideAndVetoedCollapsesKept) {
   Fixture f;
   CutTree tree = f.tree;

@@ -68,6 +68,7 @@ Expected<std::unique_ptr<BrickCache>> BrickCache::create(const BrickStore* store
                      std::to_string(minimum) + ")");
   if (store && store->layout().nodeCount() != tree.size())
     return makeError("brick cache: the cut tree does not match the brick store");
+  if (store) VR_TRY_STATUS(store->setReadahead(options.readahead));
   std::unique_ptr<BrickCache> c(new BrickCache(store, tree, options));
   VR_TRY_STATUS(c->loadRoot());
   if (options.policy == CachePolicy::ExtendedCut) {
@@ -292,6 +293,7 @@ void BrickCache::stepExtended(const Mailbox& m) {
   withdrawn_.clear();
   const CutDelta d = plus_->update(m.imp, {.max_bricks = static_cast<std::uint32_t>(bricks),
                                            .max_uploads = static_cast<std::uint32_t>(reads)});
+  plus_ops_.fetch_add(plus_->lastStats().splits + plus_->lastStats().collapses, std::memory_order_relaxed);
   auto settle = [&](std::uint32_t x) {
     const bool now = inSubtree(x);
     if (now == (member_[x] != 0)) return;
@@ -481,6 +483,7 @@ CacheTotals BrickCache::totals() const {
   t.faults = faults_.load();
   t.evictions = evictions_.load();
   t.loader_steps = steps_.load();
+  t.s_plus_operations = plus_ops_.load();
   t.read_seconds = double(read_ns_.load()) * 1e-9;
   t.update_seconds = double(update_ns_.load()) * 1e-9;
   t.max_update_ms = double(max_update_ns_.load()) * 1e-6;

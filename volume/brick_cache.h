@@ -50,6 +50,10 @@ struct BrickCacheOptions {
   std::uint32_t capacity = 4096;       // N+: bricks held in RAM (the root included)
   std::uint32_t reads_per_frame = 32;  // the disk budget: bricks read per render frame
   bool grouped_reads = true;           // one read per sibling group (false: one per brick)
+  // The kernel's readahead on the store's file. Off by default: the loader reads exactly the bricks
+  // it wants, and readahead would read bricks past them (docs/BENCHMARKS.md measured 12% more disk
+  // bytes with grouped reads and 3x with single-brick reads along the default path).
+  bool readahead = false;
   CutUpdateOptions cut;                // the extended cut's update options (the GPU cut's priorities)
   // Extended: S+ also zeroes the importance outside the eyes' frusta, as the GPU cut does. Off by
   // default, so S+ keeps the surroundings of the PI for head turns.
@@ -70,6 +74,7 @@ struct CacheFrameStats {
 struct CacheTotals {
   std::uint64_t bricks_read = 0, read_calls = 0, bytes_read = 0, faults = 0, evictions = 0;
   std::uint64_t loader_steps = 0;
+  std::uint64_t s_plus_operations = 0;  // extended: splits + collapses of S+ over all steps
   double read_seconds = 0.0;    // loader thread inside reads
   double update_seconds = 0.0;  // loader thread in the cache update (everything but reads)
   double max_update_ms = 0.0;
@@ -185,7 +190,7 @@ class BrickCache : public BrickSource {
 
   // Totals (written by the loader, read anywhere).
   std::atomic<std::uint64_t> bricks_read_{0}, read_calls_{0}, bytes_read_{0}, faults_{0}, evictions_{0},
-      steps_{0}, read_ns_{0}, update_ns_{0}, max_update_ns_{0};
+      steps_{0}, plus_ops_{0}, read_ns_{0}, update_ns_{0}, max_update_ns_{0};
   std::atomic<std::uint32_t> resident_{0};
 };
 

@@ -148,6 +148,12 @@ Status BrickStore::readBricks(std::uint32_t first, std::uint32_t count, Scalar* 
   return Ok{};
 }
 
+Status BrickStore::setReadahead(bool on) const {
+  const int err = ::posix_fadvise(fd_, 0, 0, on ? POSIX_FADV_NORMAL : POSIX_FADV_RANDOM);
+  if (err != 0) return makeError(path_.string() + ": posix_fadvise: " + std::strerror(err));
+  return Ok{};
+}
+
 Status BrickStore::checkUnchanged() const {
   struct stat open_st {}, path_st {};
   if (::fstat(fd_, &open_st) != 0)

@@ -88,6 +88,9 @@ class BrickStore {
   Status readBrick(std::uint32_t id, Scalar* out) const;
   // Reads `count` consecutive bricks (a sibling group) in one read and verifies each.
   Status readBricks(std::uint32_t first, std::uint32_t count, Scalar* out) const;
+  // Kernel readahead on this store's open file: on (the OS default) or off (POSIX_FADV_RANDOM:
+  // every read brings exactly the bytes asked for). The reads benchmark measures both.
+  Status setReadahead(bool on) const;
   // The file is still the one opened, at its full size: an error when it was truncated, removed
   // or replaced since open() (a long session streams from it). Two system calls; thread safe.
   Status checkUnchanged() const;
