@@ -1,11 +1,14 @@
 // `volroam bench stream [--json FILE]`: out-of-core streaming (issue 7) without the GPU. A
 // procedural volume larger than the RAM cache (generated once into out/cache) is replayed along
 // head paths with CutSession's logic and a BrickCache (the GPU side only copies each frame's
-// uploads out of RAM), paced at the path's frame times; for the extended cut and for LRU at the
-// same capacity it reports the share of frames where the cut wanted a brick not in RAM, bricks
-// read per frame, mean and p95 E(cut), and the render thread's longest stall. Then single-brick
-// against grouped reads (MB/s, page cache dropped when allowed), and the cache update's CPU cost
-// against the volume size on virtual trees (SYNTHETIC D). A gnuplot chart of E(cut) per frame.
+// uploads out of RAM), paced at the path's frame times, every configuration --repeats times
+// (interleaved; medians); for the extended cut and for LRU at the same capacity and read budget
+// it reports the share of frames where the cut wanted a brick not in RAM (whole path and each
+// half: the first half holds the cold start), bricks read per frame, mean and p95 E(cut), the
+// render thread's longest stall and the disk bytes the kernel brought in. Then single-brick
+// against grouped reads of sibling groups in the cache's order (MB/s, page cache dropped, rounds
+// with the modes rotated), and the cache update's CPU cost against the volume size on virtual
+// trees (SYNTHETIC D; sizes interleaved, repeated, medians). A gnuplot chart of E(cut) per frame.
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -14,6 +17,9 @@
 #include <random>
 #include <sstream>
 #include <thread>
+#include <fcntl.h>
+#include <sys/mman.h>
+#include <sys/stat.h>
 #include <unistd.h>
 
 #include <glm/gtc/quaternion.hpp>
@@ -40,9 +46,13 @@ struct StreamOptions {
   std::string out_dir = "out/bench-stream";
   std::uint32_t ram_bricks = 4096, reads = 32, bricks = 1024, uploads = 32;
   std::uint32_t frames = 0;  // 0: whole paths
-  std::uint32_t read_groups = 400;
+  std::uint32_t read_groups = 400, read_rounds = 3, cost_repeats = 5, repeats = 3, cost_flush_mib = 64;
   std::vector<double> cost_gib = {1, 8, 64};
+  std::vector<std::string> paths = {"default", "fast-roam"};
+  std::vector<std::string> parts = {"paths", "reads", "cost"};
+  std::vector<std::string> policies = {"extended", "extended+view", "lru", "extended-single"};
   bool drop_caches = true;
+  bool readahead = false;  // BrickCacheOptions::readahead
 };
 
 double msSince(Clock::time_point t0) { return std::chrono::duration<double, std::milli>(Clock::now() - t0).count(); }
@@ -103,6 +113,27 @@ xr::HeadPath fastRoam(std::size_t frames, double fps) {
   return path;
 }
 
+// Bytes of `path` in the page cache now (mincore over a read-only mapping); -1 when unknown.
+double pageCacheBytes(const std::filesystem::path& path) {
+  const int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
+  if (fd < 0) return -1.0;
+  struct stat st {};
+  double bytes = -1.0;
+  if (::fstat(fd, &st) == 0 && st.st_size > 0) {
+    const auto size = static_cast<std::size_t>(st.st_size);
+    void* map = ::mmap(nullptr, size, PROT_READ, MAP_SHARED, fd, 0);
+    if (map != MAP_FAILED) {
+      const std::size_t page = static_cast<std::size_t>(::sysconf(_SC_PAGESIZE));
+      std::vector<unsigned char> in_core((size + page - 1) / page);
+      if (::mincore(map, size, in_core.data()) == 0)
+        bytes = double(page) * double(std::count_if(in_core.begin(), in_core.end(), [](unsigned char c) { return c & 1; }));
+      ::munmap(map, size);
+    }
+  }
+  ::close(fd);
+  return bytes;
+}
+
 struct PathRun {
   std::string path, policy, reads;
   std::size_t frames = 0, miss_frames = 0, misses = 0, uploads = 0, deferred = 0;
@@ -110,6 +141,7 @@ struct PathRun {
   std::vector<std::uint32_t> miss_per_frame;
   CacheTotals totals;
   double seconds = 0, rss_mib = 0;
+  double page_cache_mb = -1;  // the store's bytes in the page cache at the end (dropped at the start)
 };
 
 Expected<PathRun> replayPath(const BrickStore& store, const TransferFunction& tf, const xr::HeadPath& path,
@@ -123,6 +155,7 @@ Expected<PathRun> replayPath(const BrickStore& store, const TransferFunction& tf
   co.capacity = o.ram_bricks;
   co.reads_per_frame = o.reads;
   co.grouped_reads = grouped;
+  co.readahead = o.readahead;
   co.view_restricted = view_restricted;
   VR_TRY(auto cache, BrickCache::create(&store, session.tree(), co));
   session.attachCache(cache.get());
@@ -170,13 +203,23 @@ Expected<PathRun> replayPath(const BrickStore& store, const TransferFunction& tf
   run.seconds = std::chrono::duration<double>(Clock::now() - start).count();
   run.totals = cache->totals();
   run.rss_mib = rssMiB();
+  const double cached = pageCacheBytes(store.path());
+  run.page_cache_mb = cached >= 0 ? cached / 1e6 : -1.0;
   return run;
 }
 
 json runJson(const PathRun& r) {
   const double frames = double(std::max<std::size_t>(r.frames, 1));
   const CacheTotals& t = r.totals;
+  const std::size_t half = r.miss_per_frame.size() / 2;
+  auto share = [&](std::size_t from, std::size_t to) {
+    std::size_t n = 0;
+    for (std::size_t i = from; i < to; ++i) n += r.miss_per_frame[i] > 0;
+    return to > from ? double(n) / double(to - from) : 0.0;
+  };
   return {{"path", r.path}, {"policy", r.policy}, {"reads", r.reads}, {"frames", r.frames},
+          {"miss_frame_share_first_half", share(0, half)},
+          {"miss_frame_share_second_half", share(half, r.miss_per_frame.size())},
           {"miss_frame_share", double(r.miss_frames) / frames}, {"misses_per_frame", double(r.misses) / frames},
           {"bricks_read_per_frame", double(t.bricks_read) / frames}, {"read_calls", t.read_calls},
           {"read_mb_per_s", t.read_seconds > 0 ? double(t.bytes_read) / 1e6 / t.read_seconds : 0.0},
@@ -185,86 +228,207 @@ json runJson(const PathRun& r) {
           {"stall_ms_mean", mean(r.stall)}, {"deferred_handovers", r.deferred}, {"render_step_ms_p50", percentile(r.step_ms, 0.5)},
           {"render_step_ms_max", percentile(r.step_ms, 1.0)},
           {"cache_update_ms_mean", t.loader_steps ? 1e3 * t.update_seconds / double(t.loader_steps) : 0.0},
-          {"cache_update_ms_max", t.max_update_ms}, {"loader_steps", t.loader_steps}, {"faults", t.faults},
-          {"resident_at_end", t.resident}, {"evictions", t.evictions}, {"rss_mib_at_end", r.rss_mib}};
+          {"cache_update_ms_max", t.max_update_ms},
+          {"s_plus_operations_per_step", t.loader_steps ? double(t.s_plus_operations) / double(t.loader_steps) : 0.0},
+          {"loader_steps", t.loader_steps}, {"faults", t.faults},
+          {"resident_at_end", t.resident}, {"evictions", t.evictions}, {"rss_mib_at_end", r.rss_mib},
+          {"page_cache_mb_at_end", r.page_cache_mb}, {"mb_read", double(t.bytes_read) / 1e6}};
 }
 
-// Random single bricks against random sibling groups of 8, the same bytes each way.
-json measureReads(const BrickStore& store, std::uint32_t groups, bool drop) {
+// Single-brick against grouped reads of the bricks the cache asks for: random sibling groups of
+// 8, each group's bricks in id order (BrickCache::readNodes' order), either one read per brick
+// (with the kernel's readahead on, the OS default, or off as the cache has it) or one read per
+// group (readahead off; a random 512 KiB read is read as is either way). Every pass
+// starts from a dropped page cache and reads its own groups: the virtual disk's host serves a
+// second read of the same blocks faster (dd iflag=direct: 324 then 695 MB/s), so reading the
+// same bricks twice would favour whichever pass went second. The mode order rotates per round;
+// the page cache's growth during a pass shows what the kernel read besides the bricks asked for.
+json measureReads(const BrickStore& store, std::uint32_t groups, std::uint32_t rounds, bool drop) {
   const OctreeLayout& layout = store.layout();
   std::vector<std::uint32_t> parents;
   for (std::uint32_t id = 0; id < layout.nodeCount(); ++id)
     if (layout.node(id).child_count == 8) parents.push_back(id);
   std::mt19937_64 rng(7);
+  std::shuffle(parents.begin(), parents.end(), rng);
+  struct Mode {
+    const char* name;
+    bool grouped, readahead;
+  };
+  const Mode modes[] = {{"single, readahead on (OS default)", false, true},
+                        {"single, readahead off", false, false},
+                        {"grouped (8 siblings, one read)", true, false}};
   std::vector<Scalar> buf(8 * store.brickSamples());
-  json out = json::array();
-  for (bool grouped : {false, true}) {
-    const bool dropped = drop && dropPageCache();
-    std::uint64_t bytes = 0;
-    const auto t0 = Clock::now();
-    for (std::uint32_t g = 0; g < groups; ++g) {
-      if (grouped) {
-        const std::uint32_t p = parents[rng() % parents.size()];
-        if (!store.readBricks(layout.node(p).first_child, 8, buf.data())) continue;
-        bytes += 8 * store.brickBytes();
-      } else {
-        for (int k = 0; k < 8; ++k) {
-          const auto id = static_cast<std::uint32_t>(rng() % layout.nodeCount());
-          if (!store.readBrick(id, buf.data())) continue;
-          bytes += store.brickBytes();
+  std::size_t next = 0;
+  json passes = json::array();
+  for (std::uint32_t round = 0; round < rounds; ++round)
+    for (std::size_t k = 0; k < std::size(modes); ++k) {
+      const Mode& m = modes[(k + round) % std::size(modes)];
+      if (next + groups > parents.size()) next = 0;  // more passes than disjoint groups: reuse
+      (void)store.setReadahead(m.readahead);
+      const bool dropped = drop && dropPageCache();
+      const double cached_before = pageCacheBytes(store.path());
+      std::uint64_t bytes = 0, calls = 0;
+      const auto t0 = Clock::now();
+      for (std::uint32_t g = 0; g < groups; ++g) {
+        const std::uint32_t first = layout.node(parents[next + g]).first_child;
+        if (m.grouped) {
+          calls += 1;
+          if (store.readBricks(first, 8, buf.data())) bytes += 8 * store.brickBytes();
+        } else {
+          for (std::uint32_t c = 0; c < 8; ++c, ++calls)
+            if (store.readBrick(first + c, buf.data() + c * store.brickSamples())) bytes += store.brickBytes();
         }
       }
+      const double sec = std::chrono::duration<double>(Clock::now() - t0).count();
+      const double cached_after = pageCacheBytes(store.path());
+      next += groups;
+      passes.push_back({{"round", round}, {"reads", m.name}, {"grouped", m.grouped}, {"readahead", m.readahead},
+                        {"read_calls", calls}, {"bytes_per_read", (m.grouped ? 8 : 1) * store.brickBytes()},
+                        {"mb", double(bytes) / 1e6}, {"seconds", sec}, {"mb_per_s", double(bytes) / 1e6 / sec},
+                        {"page_cache_mb_added", cached_before >= 0 && cached_after >= 0 ? (cached_after - cached_before) / 1e6 : -1.0},
+                        {"page_cache_dropped", dropped}});
     }
-    const double s = std::chrono::duration<double>(Clock::now() - t0).count();
-    out.push_back({{"reads", grouped ? "grouped (8 siblings, one read)" : "single (random bricks)"},
-                   {"bytes_per_read", (grouped ? 8 : 1) * store.brickBytes()}, {"mb", double(bytes) / 1e6},
-                   {"seconds", s}, {"mb_per_s", double(bytes) / 1e6 / s}, {"page_cache_dropped", dropped}});
+  (void)store.setReadahead(false);
+  json summary = json::array();
+  for (const Mode& m : modes) {
+    std::vector<double> rate, added;
+    for (const json& p : passes)
+      if (p["reads"] == m.name) rate.push_back(p["mb_per_s"].get<double>()), added.push_back(p["page_cache_mb_added"].get<double>());
+    summary.push_back({{"reads", m.name}, {"mb_per_s_median", percentile(rate, 0.5)}, {"mb_per_s_min", percentile(rate, 0.0)},
+                       {"mb_per_s_max", percentile(rate, 1.0)}, {"page_cache_mb_added_median", percentile(added, 0.5)},
+                       {"mb_asked_per_pass", double(groups) * 8.0 * double(store.brickBytes()) / 1e6}});
   }
-  return out;
+  // Side by side: grouped over each single mode within the same round, then the median.
+  json ratios = json::object();
+  for (const Mode& single : {modes[0], modes[1]}) {
+    std::vector<double> r;
+    for (std::uint32_t round = 0; round < rounds; ++round) {
+      double g = 0, s1 = 0;
+      for (const json& p : passes)
+        if (p["round"] == round) {
+          if (p["reads"] == modes[2].name) g = p["mb_per_s"].get<double>();
+          if (p["reads"] == single.name) s1 = p["mb_per_s"].get<double>();
+        }
+      if (s1 > 0) r.push_back(g / s1);
+    }
+    ratios[single.readahead ? "grouped_over_single_readahead_on" : "grouped_over_single_readahead_off"] = percentile(r, 0.5);
+  }
+  return {{"passes", passes}, {"summary", summary}, {"ratio_median", ratios}, {"groups_per_pass", groups}, {"rounds", rounds}};
 }
 
-// The cache update's CPU time per frame on a virtual tree of `gib` GiB of 16-bit voxels.
-json measureCost(double gib, const xr::HeadPath& path, CachePolicy policy, const StreamOptions& o) {
-  const auto edge = static_cast<std::uint32_t>(std::cbrt(gib * double(1ull << 30) / 2.0));
-  auto layout = OctreeLayout::create({edge, edge, edge}, 32);
+// A virtual volume of `gib` GiB of 16-bit voxels: layout and tree with SYNTHETIC D.
+struct VirtualTree {
+  double gib = 0;
+  std::uint32_t edge = 0;
+  OctreeLayout layout;
+  CutTree tree;
+};
+
+VirtualTree virtualTree(double gib) {
+  VirtualTree v;
+  v.gib = gib;
+  v.edge = static_cast<std::uint32_t>(std::cbrt(gib * double(1ull << 30) / 2.0));
+  auto layout = OctreeLayout::create({v.edge, v.edge, v.edge}, 32);
   VR_CHECK(layout.ok(), "virtual layout");
-  SyntheticField field = syntheticField(*layout, 11);
-  CutTree tree = CutTree::fromLayout(*layout, std::move(field.distortion), std::move(field.transparent));
-  tree.setTotalVoxels(layout->voxelCount());
+  v.layout = std::move(layout).value();
+  SyntheticField field = syntheticField(v.layout, 11);
+  v.tree = CutTree::fromLayout(v.layout, std::move(field.distortion), std::move(field.transparent));
+  v.tree.setTotalVoxels(v.layout.voxelCount());
+  return v;
+}
+
+struct CostRun {
+  std::vector<double> update_ms, gpu_ms;
+  double ops_per_step = 0;
+  std::size_t s_plus_bricks = 0;  // at the end
+};
+
+// One replay of `path` on a virtual tree: the cache update's CPU time per loader step (lockstep,
+// so each step is timed alone) and the GPU cut's update time per frame.
+// `flush` > 0: before each frame the render thread writes that many bytes, evicting the CPU caches
+// (a control: a small tree's step with cold caches against a large tree's).
+CostRun measureCost(const VirtualTree& v, const xr::HeadPath& path, CachePolicy policy, const StreamOptions& o,
+                    std::vector<std::uint8_t>* flush = nullptr) {
   BrickCacheOptions co;
   co.policy = policy;
   co.capacity = o.ram_bricks;
   co.reads_per_frame = o.reads;
-  co.lockstep = true;  // each frame's step runs to completion, timed on its own
+  co.lockstep = true;
   co.cut.check_every_frame = false;
-  auto cache = BrickCache::create(nullptr, tree, co);
+  auto cache = BrickCache::create(nullptr, v.tree, co);
   VR_CHECK(cache.ok(), "virtual cache");
-  CutTree gpu_tree = tree;
+  CutTree gpu_tree = v.tree;
   CutUpdateOptions uo;
   uo.check_every_frame = false;
   CutUpdater gpu(gpu_tree, uo);
   gpu.setHooks((*cache)->renderHooks());
   VolumeInfo info;
-  info.dims = layout->dims();
-  std::vector<double> gpu_ms;
+  info.dims = v.layout.dims();
+  CostRun run;
   std::uint64_t steps_before = 0;
   double update_before = 0;
-  std::vector<double> update_ms;
   for (const xr::HeadPathFrame& f : path.frames) {
     const Importance imp{pointOfInterest({f.head.position, f.head.orientation}, info), 1.0, {}};
+    if (flush)
+      for (std::size_t i = 0; i < flush->size(); i += 64) ++(*flush)[i];
     const auto t0 = Clock::now();
     (*cache)->beginFrame(imp);
     const CutDelta d = gpu.update(imp, {o.bricks, o.uploads});
-    gpu_ms.push_back(msSince(t0));
+    run.gpu_ms.push_back(msSince(t0));
     (*cache)->endFrame(gpu, d);
     const CacheTotals t = (*cache)->totals();
-    if (t.loader_steps > steps_before) update_ms.push_back(1e3 * (t.update_seconds - update_before));
+    if (t.loader_steps > steps_before) run.update_ms.push_back(1e3 * (t.update_seconds - update_before));
     steps_before = t.loader_steps;
     update_before = t.update_seconds;
   }
-  return {{"volume_gib", gib}, {"edge", edge}, {"nodes", layout->nodeCount()}, {"policy", cachePolicyName(policy)},
-          {"cache_update_ms_mean", mean(update_ms)}, {"cache_update_ms_p95", percentile(update_ms, 0.95)},
-          {"gpu_cut_update_ms_mean", mean(gpu_ms)}, {"frames", update_ms.size()}};
+  const CacheTotals t = (*cache)->totals();
+  run.ops_per_step = t.loader_steps ? double(t.s_plus_operations) / double(t.loader_steps) : 0.0;
+  run.s_plus_bricks = (*cache)->extendedCut().size();
+  return run;
+}
+
+// The cost curve: the sizes interleaved (1, 8, 64, 1, 8, 64, ...) so that load changes on the
+// shared machine spread over all sizes, `repeats` times; per size the median over the repeats of
+// each replay's median and mean step time.
+json measureCostCurve(const xr::HeadPath& path, const StreamOptions& o) {
+  std::vector<VirtualTree> trees;
+  for (double gib : o.cost_gib) trees.push_back(virtualTree(gib));
+  std::vector<std::uint8_t> flush(std::size_t(o.cost_flush_mib) << 20);
+  struct Variant {
+    CachePolicy policy;
+    bool flushed;
+  };
+  std::vector<Variant> variants = {{CachePolicy::ExtendedCut, false}, {CachePolicy::Lru, false}};
+  if (!flush.empty()) variants.push_back({CachePolicy::ExtendedCut, true});
+  std::vector<std::vector<CostRun>> runs(trees.size() * variants.size());
+  for (std::uint32_t r = 0; r < o.cost_repeats; ++r)
+    for (std::size_t t = 0; t < trees.size(); ++t)
+      for (std::size_t k = 0; k < variants.size(); ++k)
+        runs[t * variants.size() + k].push_back(
+            measureCost(trees[t], path, variants[k].policy, o, variants[k].flushed ? &flush : nullptr));
+  json out = json::array();
+  for (std::size_t t = 0; t < trees.size(); ++t)
+    for (std::size_t k = 0; k < variants.size(); ++k) {
+      std::vector<double> medians, means, p95s, gpu, ops, s_plus;
+      for (const CostRun& c : runs[t * variants.size() + k]) {
+        s_plus.push_back(double(c.s_plus_bricks));
+        medians.push_back(percentile(c.update_ms, 0.5));
+        means.push_back(mean(c.update_ms));
+        p95s.push_back(percentile(c.update_ms, 0.95));
+        gpu.push_back(percentile(c.gpu_ms, 0.5));
+        ops.push_back(c.ops_per_step);
+      }
+      const std::string policy = std::string(cachePolicyName(variants[k].policy)) + (variants[k].flushed ? "+flushed" : "");
+      out.push_back({{"volume_gib", trees[t].gib}, {"edge", trees[t].edge}, {"nodes", trees[t].layout.nodeCount()},
+                     {"levels", trees[t].layout.levelCount()}, {"policy", policy},
+                     {"cpu_caches_flushed_mib", variants[k].flushed ? o.cost_flush_mib : 0u},
+                     {"repeats", o.cost_repeats}, {"cache_update_ms_median", percentile(medians, 0.5)},
+                     {"cache_update_ms_mean", percentile(means, 0.5)}, {"cache_update_ms_p95", percentile(p95s, 0.5)},
+                     {"cache_update_ms_median_per_repeat", medians}, {"s_plus_operations_per_step", percentile(ops, 0.5)},
+                     {"s_plus_bricks_at_end", percentile(s_plus, 0.5)},
+                     {"gpu_cut_update_ms_median", percentile(gpu, 0.5)}, {"frames", path.frames.size()}});
+    }
+  return out;
 }
 
 void writeChart(const std::filesystem::path& dat, const std::string& png, const std::vector<std::string>& titles) {
@@ -309,52 +473,104 @@ int runBench(const StreamOptions& o) {
 
   json runs = json::array();
   std::vector<PathRun> chart_runs;
-  std::printf("\n%-10s %-14s %-8s %6s %10s %10s %10s %12s %12s %10s %10s %10s\n", "path", "policy", "reads", "frames",
-              "miss share", "misses/fr", "reads/fr", "E mean", "E p95", "step max", "upd ms", "read MB/s");
+  std::printf("\n%-10s %-14s %-8s %6s %10s %10s %10s %12s %12s %10s %10s %10s  %s\n", "path", "policy", "reads", "frames",
+              "miss share", "misses/fr", "reads/fr", "E mean", "E p95", "step max", "upd ms", "read MB/s", "miss 1st/2nd half, MB read/page cache");
   struct Config {
     const xr::HeadPath* path;
     CachePolicy policy;
     bool grouped, view;
+    const char* name;  // for --policies
   };
-  const std::vector<Config> configs = {
-      {&*def, CachePolicy::ExtendedCut, true, false}, {&*def, CachePolicy::ExtendedCut, true, true},
-      {&*def, CachePolicy::Lru, true, false},         {&fast, CachePolicy::ExtendedCut, true, false},
-      {&fast, CachePolicy::ExtendedCut, true, true},  {&fast, CachePolicy::Lru, true, false},
-      {&*def, CachePolicy::ExtendedCut, false, false}};
-  for (const Config& c : configs) {
-    const bool dropped = o.drop_caches && dropPageCache();
-    auto r = replayPath(st, *tf, *c.path, c.policy, c.grouped, c.view, o);
-    if (!r) return fail(r.error().message);
-    json j = runJson(*r);
-    j["page_cache_dropped"] = dropped;
-    std::printf("%-10s %-14s %-8s %6zu %10.3f %10.2f %10.2f %12.6g %12.6g %10.3f %10.3f %10.1f\n", r->path.c_str(),
-                r->policy.c_str(), r->reads.c_str(), r->frames, j["miss_frame_share"].get<double>(),
-                j["misses_per_frame"].get<double>(), j["bricks_read_per_frame"].get<double>(),
-                j["e_cut_mean"].get<double>(), j["e_cut_p95"].get<double>(), j["render_step_ms_max"].get<double>(),
-                j["cache_update_ms_mean"].get<double>(), j["read_mb_per_s"].get<double>());
-    std::fflush(stdout);
-    runs.push_back(j);
-    if (c.grouped) chart_runs.push_back(std::move(r).value());
+  auto part = [&](const char* name) { return std::find(o.parts.begin(), o.parts.end(), name) != o.parts.end(); };
+  std::vector<Config> configs;
+  for (const xr::HeadPath* p : {&*def, &fast}) {
+    if (!part("paths")) break;
+    if (std::find(o.paths.begin(), o.paths.end(), p->name) == o.paths.end()) continue;
+    for (const Config& c : {Config{p, CachePolicy::ExtendedCut, true, false, "extended"},
+                            Config{p, CachePolicy::ExtendedCut, true, true, "extended+view"},
+                            Config{p, CachePolicy::Lru, true, false, "lru"},
+                            Config{p, CachePolicy::ExtendedCut, false, false, "extended-single"}})
+      if (std::find(o.policies.begin(), o.policies.end(), c.name) != o.policies.end() &&
+          (c.grouped || p == &*def || o.policies.size() == 1))
+        configs.push_back(c);
+  }
+  // Repeats interleaved (every configuration once, then again), so load changes on the shared
+  // machine spread over all of them; the summary takes medians per configuration.
+  std::vector<std::vector<json>> per_config(configs.size());
+  for (std::uint32_t rep = 0; rep < o.repeats; ++rep)
+    for (std::size_t k = 0; k < configs.size(); ++k) {
+      const Config& c = configs[k];
+      const bool dropped = o.drop_caches && dropPageCache();
+      auto r = replayPath(st, *tf, *c.path, c.policy, c.grouped, c.view, o);
+      if (!r) return fail(r.error().message);
+      json j = runJson(*r);
+      j["page_cache_dropped"] = dropped;
+      j["repeat"] = rep;
+      std::printf("%-10s %-14s %-8s %6zu %10.3f %10.2f %10.2f %12.6g %12.6g %10.3f %10.3f %10.1f  %.3f/%.3f %.0f/%.0f\n",
+                  r->path.c_str(), r->policy.c_str(), r->reads.c_str(), r->frames, j["miss_frame_share"].get<double>(),
+                  j["misses_per_frame"].get<double>(), j["bricks_read_per_frame"].get<double>(),
+                  j["e_cut_mean"].get<double>(), j["e_cut_p95"].get<double>(), j["render_step_ms_max"].get<double>(),
+                  j["cache_update_ms_mean"].get<double>(), j["read_mb_per_s"].get<double>(),
+                  j["miss_frame_share_first_half"].get<double>(), j["miss_frame_share_second_half"].get<double>(),
+                  j["mb_read"].get<double>(), j["page_cache_mb_at_end"].get<double>());
+      std::fflush(stdout);
+      runs.push_back(j);
+      per_config[k].push_back(j);
+      if (c.grouped && rep == 0) chart_runs.push_back(std::move(r).value());
+    }
+  json medians = json::array();
+  if (!configs.empty()) std::printf("\nmedians over %u repeats:\n", o.repeats);
+  for (std::size_t k = 0; k < configs.size(); ++k) {
+    json m = {{"path", per_config[k][0]["path"]}, {"policy", per_config[k][0]["policy"]},
+              {"reads", per_config[k][0]["reads"]}, {"repeats", o.repeats}};
+    for (const char* key : {"miss_frame_share", "miss_frame_share_first_half", "miss_frame_share_second_half",
+                            "misses_per_frame", "bricks_read_per_frame", "e_cut_mean", "e_cut_p95", "stall_ms_max",
+                            "render_step_ms_max", "cache_update_ms_mean", "read_mb_per_s", "mb_read",
+                            "page_cache_mb_at_end", "rss_mib_at_end"}) {
+      std::vector<double> v;
+      for (const json& j : per_config[k]) v.push_back(j[key].get<double>());
+      m[key] = percentile(v, 0.5);
+    }
+    std::printf("%-10s %-14s %-8s miss share %.3f (first half %.3f, second %.3f), misses/fr %.2f, reads/fr %.2f, "
+                "E mean %.6g p95 %.6g, stall max %.3f ms, read %.0f MB, page cache %.0f MB\n",
+                m["path"].get<std::string>().c_str(), m["policy"].get<std::string>().c_str(),
+                m["reads"].get<std::string>().c_str(), m["miss_frame_share"].get<double>(),
+                m["miss_frame_share_first_half"].get<double>(), m["miss_frame_share_second_half"].get<double>(),
+                m["misses_per_frame"].get<double>(), m["bricks_read_per_frame"].get<double>(), m["e_cut_mean"].get<double>(),
+                m["e_cut_p95"].get<double>(), m["stall_ms_max"].get<double>(), m["mb_read"].get<double>(),
+                m["page_cache_mb_at_end"].get<double>());
+    medians.push_back(m);
   }
 
-  std::printf("\nreads, %u x 8 bricks each way:\n", o.read_groups);
-  const json reads = measureReads(st, o.read_groups, o.drop_caches);
-  for (const json& r : reads)
-    std::printf("  %-32s %8.1f MB in %7.3f s: %8.1f MB/s%s\n", r["reads"].get<std::string>().c_str(),
-                r["mb"].get<double>(), r["seconds"].get<double>(), r["mb_per_s"].get<double>(),
-                r["page_cache_dropped"].get<bool>() ? "" : " (page cache NOT dropped)");
+  std::printf("\nreads: %u random sibling groups (8 x %zu KiB) per pass, %u rounds, page cache dropped before each pass:\n",
+              o.read_groups, st.brickBytes() / 1024, o.read_rounds);
+  const json reads = part("reads") ? measureReads(st, o.read_groups, o.read_rounds, o.drop_caches)
+                                    : json{{"passes", json::array()}, {"summary", json::array()},
+                                           {"ratio_median", {{"grouped_over_single_readahead_on", 0.0},
+                                                             {"grouped_over_single_readahead_off", 0.0}}}};
+  for (const json& p : reads["passes"])
+    std::printf("  round %d %-36s %6llu reads %8.1f MB in %7.3f s: %8.1f MB/s; page cache +%.1f MB%s\n", p["round"].get<int>(),
+                p["reads"].get<std::string>().c_str(), static_cast<unsigned long long>(p["read_calls"].get<std::uint64_t>()),
+                p["mb"].get<double>(), p["seconds"].get<double>(), p["mb_per_s"].get<double>(),
+                p["page_cache_mb_added"].get<double>(), p["page_cache_dropped"].get<bool>() ? "" : " (page cache NOT dropped)");
+  for (const json& m : reads["summary"])
+    std::printf("  median %-36s %8.1f MB/s (min %.1f, max %.1f); page cache +%.1f MB for %.1f MB asked\n",
+                m["reads"].get<std::string>().c_str(), m["mb_per_s_median"].get<double>(), m["mb_per_s_min"].get<double>(),
+                m["mb_per_s_max"].get<double>(), m["page_cache_mb_added_median"].get<double>(), m["mb_asked_per_pass"].get<double>());
+  std::printf("  grouped / single, median of the per-round ratios: %.2fx (readahead on), %.2fx (readahead off)\n",
+              reads["ratio_median"]["grouped_over_single_readahead_on"].get<double>(),
+              reads["ratio_median"]["grouped_over_single_readahead_off"].get<double>());
 
   std::printf("\ncache update CPU cost per frame against volume size (virtual trees, SYNTHETIC D, default path):\n");
-  json cost = json::array();
-  for (double gib : o.cost_gib)
-    for (CachePolicy p : {CachePolicy::ExtendedCut, CachePolicy::Lru}) {
-      const json c = measureCost(gib, *def, p, o);
-      std::printf("  %6.2f GiB (%5u^3, %8zu nodes) %-8s cache update ms mean %.3f p95 %.3f; GPU cut update ms %.3f\n", gib,
-                  c["edge"].get<std::uint32_t>(), c["nodes"].get<std::size_t>(), c["policy"].get<std::string>().c_str(),
-                  c["cache_update_ms_mean"].get<double>(), c["cache_update_ms_p95"].get<double>(),
-                  c["gpu_cut_update_ms_mean"].get<double>());
-      cost.push_back(c);
-    }
+  const json cost = part("cost") ? measureCostCurve(*def, o) : json::array();
+  for (const json& c : cost)
+    std::printf("  %6.2f GiB (%5u^3, %8zu nodes, %d levels) %-16s cache update ms median %.3f mean %.3f p95 %.3f; "
+                "S+ operations per step %.1f, S+ %.0f bricks; GPU cut update ms median %.3f\n",
+                c["volume_gib"].get<double>(), c["edge"].get<std::uint32_t>(), c["nodes"].get<std::size_t>(),
+                c["levels"].get<int>(), c["policy"].get<std::string>().c_str(), c["cache_update_ms_median"].get<double>(),
+                c["cache_update_ms_mean"].get<double>(), c["cache_update_ms_p95"].get<double>(),
+                c["s_plus_operations_per_step"].get<double>(), c["s_plus_bricks_at_end"].get<double>(),
+                c["gpu_cut_update_ms_median"].get<double>());
 
   // E(cut) and misses per frame of the grouped runs, for the chart.
   const std::filesystem::path dat = std::filesystem::path(o.out_dir) / "stream.dat";
@@ -379,7 +595,7 @@ int runBench(const StreamOptions& o) {
                     {"generator", o.generator}, {"store_gib", store_gib}, {"nodes", st.layout().nodeCount()},
                     {"brick_bytes", st.brickBytes()}, {"budget_bricks", o.bricks}, {"budget_uploads", o.uploads},
                     {"ram_bricks", o.ram_bricks}, {"ram_cache_gib", cache_gib}, {"reads_per_frame", o.reads},
-                    {"runs", runs}, {"read_throughput", reads}, {"cache_update_cost", cost}};
+                    {"runs", runs}, {"run_medians", medians}, {"readahead", o.readahead}, {"read_throughput", reads}, {"cache_update_cost", cost}};
     if (auto s = writeJsonAtomically(o.json_path, j); !s) return fail(s.error().message);
     std::printf("wrote %s\n", o.json_path.c_str());
   }
@@ -398,9 +614,25 @@ const BenchRegistrar reg("stream", [](CLI::App& bench, int& exit_code) {
   cmd->add_option("--reads", o->reads, "Bricks read per frame (disk budget)")->capture_default_str();
   cmd->add_option("--bricks", o->bricks, "N: bricks of the GPU cut")->capture_default_str();
   cmd->add_option("--uploads", o->uploads, "M: uploads per frame")->capture_default_str();
+  cmd->add_option("--parts", o->parts, "What to measure: paths, reads, cost")->delimiter(',')->capture_default_str();
+  cmd->add_option("--paths", o->paths, "Head paths to replay: default, fast-roam")->delimiter(',')->capture_default_str();
+  cmd->add_option("--policies", o->policies,
+                  "Runs per path: extended, extended+view, lru, extended-single (single-brick reads; default path only "
+                  "unless it is the only one)")
+      ->delimiter(',')
+      ->capture_default_str();
   cmd->add_option("--frames", o->frames, "Replay at most this many frames per path (0: all)")->capture_default_str();
-  cmd->add_option("--read-groups", o->read_groups, "Sibling groups read in the read-throughput test")->capture_default_str();
+  cmd->add_option("--read-groups", o->read_groups, "Sibling groups read per pass of the read-throughput test")->capture_default_str();
+  cmd->add_option("--repeats", o->repeats, "Replays of every path and policy (interleaved; the summary takes medians)")->capture_default_str();
+  cmd->add_option("--cost-repeats", o->cost_repeats, "Replays per volume size of the cost curve (sizes interleaved)")->capture_default_str();
+  cmd->add_option("--cost-flush-mib", o->cost_flush_mib,
+                  "Cost curve: also time the extended cut with this many MiB written before each frame (CPU caches "
+                  "cold; 0: not)")
+      ->capture_default_str();
+  cmd->add_option("--read-rounds", o->read_rounds, "Rounds of the read-throughput test (each reads every mode once)")->capture_default_str();
   cmd->add_option("--cost-gib", o->cost_gib, "Virtual volume sizes (GiB of 16-bit voxels) for the cost curve")->delimiter(',')->capture_default_str();
+  cmd->add_flag("--readahead", o->readahead,
+                "Replay with the kernel's readahead on the store (the OS default; the cache turns it off)");
   cmd->add_flag("!--no-drop-caches", o->drop_caches, "Do not drop the page cache before each run");
   cmd->callback([o, &exit_code] { exit_code = runBench(*o); });
 });
