@@ -168,10 +168,12 @@ int runRender(const RenderOptions& o) {
   std::printf("device: %s\n", s.ctx->deviceDescription().c_str());
   std::printf("cut: %zu bricks (N = %u, M = %u) after %u frames, cut error %.6g\n", session.cut().size(),
               budgets.bricks, budgets.uploads, frames, session.updater().lastStats().output_error);
-  std::printf("frame: %ux%u per eye, %s, %s, ERT %.3g; GPU upload %.3f ms, ray cast %.3f ms, frame %.3f ms; %llu samples\n",
+  std::printf("frame: %ux%u per eye, %s, %s, ERT %.3g; GPU upload %.3f ms, ray cast %.3f ms, frame %.3f ms; %llu samples, "
+              "%.0f%% of the SIMD lanes busy\n",
               width, height, samplingModeName(settings.sampling), preint ? "pre-integrated" : "post-classified",
               static_cast<double>(settings.ert_threshold), st.upload_ms, st.raycast_ms, st.frame_ms,
-              static_cast<unsigned long long>(st.samples));
+              static_cast<unsigned long long>(st.samples),
+              st.simd_passes ? 100.0 * double(st.lane_passes) / (double(st.simd_passes) * st.subgroup_size) : 0.0);
   std::printf("colour: OpenColorIO %s, display %s / %s\n", s.ocio_config.c_str(), s.display.display.c_str(),
               s.display.view.c_str());
   if (from_scene) {
@@ -223,7 +225,8 @@ const CommandRegistrar reg("render", [](CLI::App& root, int& exit_code) {
   cmd->add_option("--max-frames", o->max_frames, "Frames allowed for the cut to converge")->capture_default_str();
   cmd->add_option("--lod-transition", o->transition,
                   "Finer bricks next to coarser ones: none | narrow (blend within half a coarse sample) | "
-                  "zone (blend across --transition-zone bricks)")->capture_default_str();
+                  "zone (blend towards the coarser level across --transition-zone bricks; "
+                  "C0 at a one-level border)")->capture_default_str();
   cmd->add_option("--transition-zone", o->zone, "Width of the LOD transition zone in bricks of the finer level")
       ->capture_default_str()->check(CLI::Range(0.01f, 1.0f));
   cmd->add_flag("--compare-reference", o->compare, "Print dE against the reference renderer");

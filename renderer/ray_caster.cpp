@@ -1,6 +1,7 @@
 #include "renderer/ray_caster.h"
 
 #include <algorithm>
+#include <bit>
 #include <cmath>
 #include <cstring>
 
@@ -108,6 +109,15 @@ Expected<std::unique_ptr<Renderer>> Renderer::create(const Context& ctx, const B
     if (ctx.queueFamily() >= count || !(families[ctx.queueFamily()].queueFlags & VK_QUEUE_GRAPHICS_BIT))
       return makeError("renderer: the compute queue has no graphics support (context geometry needs it)");
   }
+  {  // the shader sums its counters per subgroup
+    VkPhysicalDeviceSubgroupProperties subgroup{.sType = VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_SUBGROUP_PROPERTIES};
+    VkPhysicalDeviceProperties2 props{.sType = VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_PROPERTIES_2, .pNext = &subgroup};
+    vkGetPhysicalDeviceProperties2(ctx.physicalDevice(), &props);
+    const VkSubgroupFeatureFlags needed =
+        VK_SUBGROUP_FEATURE_BASIC_BIT | VK_SUBGROUP_FEATURE_ARITHMETIC_BIT;
+    if (!(subgroup.supportedStages & VK_SHADER_STAGE_COMPUTE_BIT) || (subgroup.supportedOperations & needed) != needed)
+      return makeError("renderer: the device has no subgroup arithmetic in compute shaders (the ray caster needs it)");
+  }
   std::unique_ptr<Renderer> r(new Renderer(ctx, store, options));
   try {
     r->atlas_ = std::make_unique<BrickAtlas>(ctx, store, options.atlas);
@@ -115,6 +125,10 @@ Expected<std::unique_ptr<Renderer>> Renderer::create(const Context& ctx, const B
     r->createPipelineLayout();
     r->meshes_ = std::make_unique<MeshPass>(ctx, options.width, options.height, kFramesInFlight);
     r->createFrameSlots();
+    VkPhysicalDeviceSubgroupProperties subgroup{.sType = VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_SUBGROUP_PROPERTIES};
+    VkPhysicalDeviceProperties2 props{.sType = VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_PROPERTIES_2, .pNext = &subgroup};
+    vkGetPhysicalDeviceProperties2(ctx.physicalDevice(), &props);
+    r->subgroup_size_ = subgroup.subgroupSize;
   } catch (const VulkanError& e) {
     return makeError(std::string("renderer: ") + e.what());
   }
@@ -309,7 +323,7 @@ void Renderer::createFrameSlots() {
                               MemoryIntent::Upload, prefix + "page-table/grid");
     slot->nodes = createBuffer(ctx_, std::max<VkDeviceSize>(options_.atlas.max_bricks, 1) * sizeof(gpu::GpuNode),
                                VK_BUFFER_USAGE_STORAGE_BUFFER_BIT, MemoryIntent::Upload, prefix + "page-table/nodes");
-    slot->counter = createBuffer(ctx_, sizeof(std::uint32_t), VK_BUFFER_USAGE_STORAGE_BUFFER_BIT,
+    slot->counter = createBuffer(ctx_, sizeof(gpu::GpuCounters), VK_BUFFER_USAGE_STORAGE_BUFFER_BIT,
                                  MemoryIntent::Readback, prefix + "sample-counter");
     slot->readback = createBuffer(ctx_, pixels * (16 + 4), VK_BUFFER_USAGE_TRANSFER_DST_BIT, MemoryIntent::Readback,
                                   prefix + "readback");
@@ -398,7 +412,10 @@ void Renderer::writeUniforms(FrameSlot& slot, const FrameRequest& request) const
 
 // The page table: GpuNode per cut node (slot, level, box) and the finest-brick grid, each cell
 // naming the cut node that covers it. A level-L node covers an aligned block of 2^(finest-L)
-// finest bricks per axis (all levels share the interior C), so the grid is exact.
+// finest bricks per axis (all levels share the interior C), so the grid is exact. Then each
+// node's coarser neighbours: nodes are aligned to their own size, so a coarser node that reaches
+// into one of the 26 regions beside a box (each as large as the box) holds all of it, and one
+// grid lookup just outside the box finds it.
 void Renderer::writePageTable(FrameSlot& slot, std::span<const std::uint32_t> cut) const {
   const OctreeLayout& layout = store_.layout();
   const glm::u32vec3 grid = layout.levelBricks(layout.finest());
@@ -412,7 +429,8 @@ void Renderer::writePageTable(FrameSlot& slot, std::span<const std::uint32_t> cu
     const glm::vec3 texel = glm::vec3(atlas_->slotTexel(atlas_->slotOf(cut[i]))) + 1.0f;
     nodes[i] = {.slot_origin = glm::vec4(texel, 1.0f / scale),
                 .box_lo = glm::vec4(glm::vec3(n.voxel_lo), static_cast<float>(n.level)),
-                .box_hi = glm::vec4(glm::vec3(n.voxel_hi), scale)};
+                .box_hi = glm::vec4(glm::vec3(n.voxel_hi), scale),
+                .transition = glm::uvec4(0u)};
     const glm::u32vec3 lo = n.voxel_lo / c, hi = (n.voxel_hi + c - 1u) / c;
     for (std::uint32_t z = lo.z; z < hi.z; ++z)
       for (std::uint32_t y = lo.y; y < hi.y; ++y)
@@ -421,6 +439,26 @@ void Renderer::writePageTable(FrameSlot& slot, std::span<const std::uint32_t> cu
           VR_CHECK(cell == gpu::kEmptyCell, "two cut nodes cover one finest brick: not a cut");
           cell = i;
         }
+  }
+  const glm::dvec3 dims(layout.dims());
+  for (std::uint32_t i = 0; i < cut.size(); ++i) {
+    const OctreeNode& n = layout.node(cut[i]);
+    std::uint32_t mask = 0;
+    float narrow = 0.0f;
+    for (std::uint32_t r = 0; r < gpu::kNeighbourRegions; ++r) {
+      const glm::ivec3 dir = glm::ivec3(int(r % 3), int(r / 3 % 3), int(r / 9)) - 1;
+      if (dir == glm::ivec3(0)) continue;
+      glm::dvec3 q;
+      for (int a = 0; a < 3; ++a)
+        q[a] = dir[a] < 0 ? n.voxel_lo[a] - 0.5 : dir[a] > 0 ? n.voxel_hi[a] + 0.5 : 0.5 * (n.voxel_lo[a] + n.voxel_hi[a]);
+      if (glm::any(glm::lessThan(q, glm::dvec3(0.0))) || glm::any(glm::greaterThanEqual(q, dims))) continue;
+      const glm::u32vec3 g = glm::min(glm::u32vec3(q / double(c)), grid - 1u);
+      const std::uint32_t j = cells[(std::size_t(g.z) * grid.y + g.y) * grid.x + g.x];
+      if (j == gpu::kEmptyCell || layout.node(cut[j]).level >= n.level) continue;
+      mask |= 1u << r;
+      narrow = std::max(narrow, 0.5f * static_cast<float>(layout.scale(layout.node(cut[j]).level)));
+    }
+    nodes[i].transition = glm::uvec4(mask, std::bit_cast<std::uint32_t>(narrow), 0u, 0u);
   }
 }
 
@@ -518,7 +556,12 @@ void Renderer::collect(FrameSlot& slot) {
   st = FrameStats{};
   st.frame = slot.frame;
   st.uploads = slot.uploads;
-  st.samples = *static_cast<const std::uint32_t*>(slot.counter.mapped);
+  gpu::GpuCounters counters;
+  std::memcpy(&counters, slot.counter.mapped, sizeof(counters));
+  st.samples = counters.samples_taken;
+  st.lane_passes = counters.lane_passes;
+  st.simd_passes = counters.simd_passes;
+  st.subgroup_size = subgroup_size_;
   if (ctx_.timestampPeriodNs() > 0.0) {
     std::uint64_t ticks[kQueriesPerFrame];
     VK_CHECK(vkGetQueryPoolResults(ctx_.device(), queries_.get(), slot.index * kQueriesPerFrame,
@@ -581,7 +624,8 @@ Expected<std::uint64_t> Renderer::submit(const FrameRequest& request) {
     writePageTable(slot, request.cut);
   }
   writeUniforms(slot, request);
-  *static_cast<std::uint32_t*>(slot.counter.mapped) = 0;
+  const gpu::GpuCounters zero{};
+  std::memcpy(slot.counter.mapped, &zero, sizeof(zero));
   writeDescriptors(slot, request.plain);
   record(slot, request);
   VkFence fence = slot.fence.get();

@@ -7,7 +7,9 @@
 // LOD borders (RayCastSettings::lod_transition, ALGORITHMS.md section 7): a finer brick next to a
 // coarser one (face, edge or corner) blends towards it, either only within half a coarse sample
 // (as far as the coarse brick's apron reaches) or across a transition zone of up to one brick
-// (gpu_shared.h, kTransitionZone), which needs no second level resident.
+// towards the next coarser level rebuilt from the finer brick's own samples (gpu_shared.h,
+// kTransitionZone), which needs no second level resident. The page table flags, per node, which
+// of its 26 neighbour regions a coarser node holds, so bricks without one pay nothing.
 // Context geometry (setContextMeshes, mesh_pass.h) is drawn per eye before the dispatch; rays stop
 // at its depth and the volume composites front to back over its colour.
 // Depth: every frame also has a window depth per eye (what an XR depth layer carries): where the
@@ -126,6 +128,11 @@ struct FrameStats {
   std::uint64_t frame = 0;
   std::uint32_t uploads = 0;
   std::uint64_t samples = 0;   // volume samples taken by the ray caster
+  // The march loop's passes (a sample, a brick entry or an empty grid cell skipped), summed over
+  // rays, and summed over subgroups of each subgroup's longest ray: a subgroup's lanes run in
+  // lock-step, so simd_passes * subgroup_size lane-passes are paid for lane_passes of work.
+  std::uint64_t lane_passes = 0, simd_passes = 0;
+  std::uint32_t subgroup_size = 0;
   bool timestamps = false;     // false when the queue has no timestamps
   // GPU time; raycast_ms includes the context geometry pass.
   double upload_ms = 0.0, raycast_ms = 0.0, frame_ms = 0.0;
@@ -192,6 +199,7 @@ class Renderer {
   std::map<std::tuple<bool, SamplingMode, bool, LodTransition>, PipelineOwner> pipelines_;
   std::vector<std::unique_ptr<FrameSlot>> slots_;
   std::uint64_t next_frame_ = 0;
+  std::uint32_t subgroup_size_ = 0;
 };
 
 }  // namespace volroam

@@ -1,6 +1,7 @@
 // The one place where the ray caster's GPU constants and buffer layouts are written: included by
 // the C++ renderer (which static_asserts the sizes) and by the GLSL compute shader. Every member
-// is 16 bytes (vec4 / ivec4 / uvec4 / mat4), so std140, std430 and C++ agree without padding rules.
+// is 16 bytes (vec4 / ivec4 / uvec4 / mat4) or, in GpuCounters, four uints, so std140, std430 and C++
+// agree without padding rules.
 #ifndef VOLROAM_GPU_SHARED_H
 #define VOLROAM_GPU_SHARED_H
 
@@ -61,13 +62,16 @@ VR_CONST uint kTransitionNone = 0u;
 // reconstructs), blend towards its value: continuous, but the whole jump happens in that sliver.
 VR_CONST uint kTransitionNarrow = 1u;
 // The transition zone: within FrameUniforms.lod.x bricks of the nearest coarser neighbour, blend
-// (smoothstep weight, 0 at the zone's inner edge, 1 at the border) towards a smoothed fine value,
-// itself blended into the coarse neighbour's value over the narrow sliver at the border. The
-// smoothed value (a 2x2x2 box of the brick's own field, half a sample either side) is what the
-// next coarser level holds at its sample centres, and it is continuous across bricks of one level.
+// (smoothstep weight, 0 at the zone's inner edge, 1 at the border) towards the next coarser
+// level's field, rebuilt from the finer brick's own samples (8 linear fetches at that level's
+// sample centres), which goes into the coarser neighbour's own value over the narrow sliver. For
+// a neighbour one level coarser the field is then C0 at the border and the step in it is spread
+// over the zone on the finer side.
 VR_CONST uint kTransitionZone = 2u;
-// Coarser neighbours a brick can have: its 26 face, edge and corner neighbour regions.
-VR_CONST uint kMaxCoarseNeighbours = 26u;
+// The neighbour regions of a node box: index i in 0..26 is the direction
+// (i % 3, (i / 3) % 3, i / 9) - 1 (13 is the box itself); GpuNode::transition.x has bit i set
+// when a coarser cut node holds region i (a region as large as the box, beside it).
+VR_CONST uint kNeighbourRegions = 27u;
 
 VR_CONST uint kSamplingConstant = 0u;
 VR_CONST uint kSamplingLod = 1u;      // h doubles per level coarser than the finest, capped
@@ -101,6 +105,20 @@ struct GpuNode {
   vec4 slot_origin;
   vec4 box_lo;  // covered finest voxels [box_lo, box_hi), w: level
   vec4 box_hi;  // w: 2^(finest - level), the finest voxels per level sample
+  // x: bit i set when a coarser node holds neighbour region i (kNeighbourRegions); y: the bits of
+  // a float, half the sample (in finest voxels) of the coarsest such node, 0 without; zw unused.
+  uvec4 transition;
+};
+
+// What the ray caster counts per frame (one atomic per subgroup): the volume samples taken, the
+// march loop's passes summed over rays, and summed over subgroups of each subgroup's longest ray
+// (the passes its lanes ran in lock-step). lane_passes / (simd_passes * subgroup size) is the
+// fraction of the SIMD lanes that did work.
+struct GpuCounters {
+  uint samples_taken;
+  uint lane_passes;
+  uint simd_passes;
+  uint unused;
 };
 
 // The mesh pass (mesh_pass.cpp, mesh.frag): its per-draw descriptor set, the alpha-mode
@@ -132,7 +150,8 @@ VR_CONST uint kPresentDecodeSrgb = 2u;  // sRGB-encoded (display-referred) value
 static_assert(sizeof(GpuEye) == 144);
 static_assert(sizeof(MeshMaterial) == 32);
 static_assert(sizeof(FrameUniforms) == 2 * 144 + 10 * 16);
-static_assert(sizeof(GpuNode) == 48);
+static_assert(sizeof(GpuNode) == 64);
+static_assert(sizeof(GpuCounters) == 16);
 }  // namespace volroam::gpu
 #endif
 

@@ -2,8 +2,10 @@
 // The stereo ray caster: one invocation per pixel per eye (z = eye layer), front-to-back
 // compositing over the cut's bricks, each sampled at its own level, segments clipped at brick
 // boundaries. Variants by specialization constant (gpu_shared.h): bricks or one plain texture,
-// the sampling mode, and post-classification or pre-integration.
+// the sampling mode, post-classification or pre-integration, and the LOD transition.
 #extension GL_GOOGLE_include_directive : require
+#extension GL_KHR_shader_subgroup_arithmetic : require
+#extension GL_KHR_shader_subgroup_basic : require
 #include "gpu_shared.h"
 
 layout(local_size_x = kLocalSize, local_size_y = kLocalSize, local_size_z = 1) in;
@@ -20,7 +22,7 @@ layout(set = 0, binding = kBindingPreint) uniform sampler3D preintTex;
 layout(set = 0, binding = kBindingGrid, std430) readonly buffer GridBlock { uint cells[]; };
 layout(set = 0, binding = kBindingNodes, std430) readonly buffer NodeBlock { GpuNode nodes[]; };
 layout(set = 0, binding = kBindingOutput, rgba32f) uniform writeonly image2DArray outImage;
-layout(set = 0, binding = kBindingCounters, std430) buffer CounterBlock { uint samples_taken; };
+layout(set = 0, binding = kBindingCounters, std430) buffer CounterBlock { GpuCounters counters; };
 layout(set = 0, binding = kBindingMeshColour, rgba32f) uniform readonly image2DArray meshColour;
 layout(set = 0, binding = kBindingMeshDepth, r32f) uniform readonly image2DArray meshDepth;
 layout(set = 0, binding = kBindingDisplayLut) uniform sampler3D displayLut;
@@ -47,8 +49,8 @@ struct Segment {
   vec3 box_lo;
   float level_factor;  // finest voxels per sample of the segment's level
   vec3 box_hi;
-  uint coarse_count;   // coarser neighbour nodes (kTransition*), distinct, in coarse[0..count)
-  uint coarse[kMaxCoarseNeighbours];
+  uint coarse_mask;    // GpuNode::transition.x: neighbour regions held by coarser nodes
+  float narrow_max;    // GpuNode::transition.y: half the largest coarser neighbour's sample
 };
 
 float sampleAt(vec3 tex_origin, float tex_scale, vec3 box_lo, vec3 p) {
@@ -61,51 +63,6 @@ float sampleNode(uint n, vec3 p) {
   return sampleAt(c.slot_origin.xyz, c.slot_origin.w, c.box_lo.xyz, p);
 }
 
-// Distance from p to a node's box (0 inside).
-float boxDistance(uint n, vec3 p) {
-  vec3 outside = max(max(nodes[n].box_lo.xyz - p, p - nodes[n].box_hi.xyz), vec3(0.0));
-  return length(outside);
-}
-
-// The brick's own field averaged over a box of one sample, half a sample either side of p (8
-// fetches, all inside the brick's apron for p in its box). At the next coarser level's sample
-// centres this is exactly that level's sample; it is the same function in every brick of a level.
-float sampleSmoothed(Segment s, vec3 p) {
-  float r = 0.5 * s.level_factor;
-  float sum = 0.0;
-  for (int i = 0; i < 8; ++i) {
-    vec3 o = vec3((i & 1) != 0 ? r : -r, (i & 2) != 0 ? r : -r, (i & 4) != 0 ? r : -r);
-    sum += sampleAt(s.tex_origin, s.tex_scale, s.box_lo, p + o);
-  }
-  return 0.125 * sum;
-}
-
-float sampleValue(Segment s, vec3 p) {
-  float v = sampleAt(s.tex_origin, s.tex_scale, s.box_lo, p);
-  if (kTransition == kTransitionNone || !kBricked || s.coarse_count == 0u) return v;
-  // The nearest coarser node: the blend weight is a function of the distance to the union of
-  // coarser nodes, so bricks of one level agree on it where they meet.
-  float best = 1e30;
-  uint nb = kEmptyCell;
-  for (uint i = 0u; i < s.coarse_count; ++i) {
-    float d = boxDistance(s.coarse[i], p);
-    if (d < best) {
-      best = d;
-      nb = s.coarse[i];
-    }
-  }
-  float narrow = 0.5 * nodes[nb].box_hi.w;  // the coarse brick's apron reaches this far
-  if (kTransition == kTransitionNarrow) {
-    if (best >= narrow) return v;
-    return mix(sampleNode(nb, p), v, best / narrow);
-  }
-  float zone = max(u.lod.x * float(u.grid_dims.w) * s.level_factor, narrow);
-  if (best >= zone) return v;
-  float target = sampleSmoothed(s, p);
-  if (best < narrow) target = mix(sampleNode(nb, p), target, best / narrow);
-  return mix(v, target, smoothstep(0.0, 1.0, 1.0 - best / zone));
-}
-
 uint cellNode(vec3 p) {
   float cell_size = float(u.grid_dims.w);
   if (any(lessThan(p, vec3(0.0))) || any(greaterThanEqual(p, u.volume_dims.xyz))) return kEmptyCell;
@@ -114,23 +71,81 @@ uint cellNode(vec3 p) {
   return cells[(cell.z * grid.y + cell.y) * grid.x + cell.x];
 }
 
-// Coarser neighbours of a node among its 26 neighbour regions (each as large as the node's box).
-// Nodes are aligned to their own size, so a coarser node that touches a region covers all of it
-// and one lookup just outside the box finds it; a zone of at most one brick reaches no further.
-void findCoarseNeighbours(inout Segment s, float level) {
-  s.coarse_count = 0u;
-  if (kTransition == kTransitionNone) return;
-  vec3 centre = 0.5 * (s.box_lo + s.box_hi);
-  vec3 half_extent = 0.5 * (s.box_hi - s.box_lo) + 0.5;
-  for (int i = 0; i < 27; ++i) {
-    ivec3 dir = ivec3(i % 3, (i / 3) % 3, i / 9) - 1;
-    if (dir == ivec3(0)) continue;
-    uint n = cellNode(centre + vec3(dir) * half_extent);
-    if (n == kEmptyCell || nodes[n].box_lo.w >= level) continue;
-    bool seen = false;
-    for (uint j = 0u; j < s.coarse_count; ++j) seen = seen || s.coarse[j] == n;
-    if (!seen) s.coarse[s.coarse_count++] = n;
+ivec3 regionDirection(int i) { return ivec3(i % 3, (i / 3) % 3, i / 9) - 1; }
+
+// The next coarser level's field, rebuilt from the segment's own brick: that level's sample at a
+// centre c is the 2x2x2 box of this level's samples around it (brick_builder.cpp), which one
+// linear fetch at c (a corner of this level's texels) returns; 8 of them interpolated trilinearly
+// are that level's reconstruction. Centres beyond the box are clamped to it (the apron reaches
+// half a sample): exact wherever p is at least one sample of this level inside the box.
+float sampleCoarser(Segment s, vec3 p) {
+  float g = 2.0 * s.level_factor;
+  vec3 q = p / g - 0.5;
+  vec3 i0 = floor(q);
+  vec3 f = q - i0;
+  float sum = 0.0;
+  for (int i = 0; i < 8; ++i) {
+    vec3 corner = vec3(float(i & 1), float((i >> 1) & 1), float((i >> 2) & 1));
+    vec3 c = clamp((i0 + corner + 0.5) * g, s.box_lo, s.box_hi);
+    vec3 w = mix(1.0 - f, f, corner);
+    sum += w.x * w.y * w.z * sampleAt(s.tex_origin, s.tex_scale, s.box_lo, c);
   }
+  return sum;
+}
+
+// The segment's own value v at p, blended near coarser neighbours (kTransition*), for p within
+// `reach` of a face of its box. The distance to the nearest region held by a coarser node (the
+// page table's per-node mask) is a function of position, so bricks of one level agree on it where
+// they meet; at distance 0 every blend gives the coarser node's own value (C0 there).
+float blendTowardsCoarser(Segment s, vec3 p, float v, float reach) {
+  vec3 dlo = p - s.box_lo;
+  vec3 dhi = s.box_hi - p;
+  float best2 = 1e30;
+  int nearest = 13;
+  for (uint m = s.coarse_mask; m != 0u; m &= m - 1u) {
+    int i = findLSB(m);
+    ivec3 dir = regionDirection(i);
+    vec3 dd = mix(vec3(0.0), dlo, equal(dir, ivec3(-1))) + mix(vec3(0.0), dhi, equal(dir, ivec3(1)));
+    float d2 = dot(dd, dd);
+    if (d2 < best2) {
+      best2 = d2;
+      nearest = i;
+    }
+  }
+  float best = sqrt(best2);
+  if (best >= reach) return v;
+  // Within half a coarse sample: the coarser node itself (its apron reaches that far).
+  uint nb = kEmptyCell;
+  float narrow = 0.0;
+  if (best < s.narrow_max) {
+    ivec3 dir = regionDirection(nearest);
+    vec3 q = mix(mix(p, s.box_lo - 0.5, equal(dir, ivec3(-1))), s.box_hi + 0.5, equal(dir, ivec3(1)));
+    nb = cellNode(q);
+    if (nb != kEmptyCell) narrow = 0.5 * nodes[nb].box_hi.w;
+  }
+  if (kTransition == kTransitionNarrow) {
+    if (best >= narrow) return v;
+    return mix(sampleNode(nb, p), v, best / narrow);
+  }
+  float coarse = sampleCoarser(s, p);
+  if (best < narrow) coarse = mix(sampleNode(nb, p), coarse, best / narrow);
+  return mix(v, coarse, smoothstep(0.0, 1.0, 1.0 - best / reach));
+}
+
+float sampleValue(Segment s, vec3 p) {
+  float v = sampleAt(s.tex_origin, s.tex_scale, s.box_lo, p);
+  if (kTransition == kTransitionNone || !kBricked) return v;
+  float reach = s.narrow_max;
+  if (kTransition == kTransitionZone)
+    reach = max(u.lod.x * float(u.grid_dims.w) * s.level_factor, s.narrow_max);
+  vec3 dlo = p - s.box_lo;
+  vec3 dhi = s.box_hi - p;
+  float to_face = min(min(min(dlo.x, dlo.y), dlo.z), min(min(dhi.x, dhi.y), dhi.z));
+  // On a GPU a warp whose rays are all far from coarser neighbours skips the blend; lavapipe
+  // (Mesa's gallivm) runs both sides of every branch with the lanes masked, so there every sample
+  // pays for the blend's code (docs/BENCHMARKS.md).
+  if (s.coarse_mask == 0u || to_face >= reach) return v;
+  return blendTowardsCoarser(s, p, v, reach);
 }
 
 // Normalised internal value -> TF domain coordinate in [0, 1].
@@ -181,33 +196,6 @@ float stepFor(float level_factor, float alpha) {
   return h;
 }
 
-// Composites [ta, tb] of the ray o + t d inside one segment; steps are shortened so that a whole
-// number of them ends exactly on the segment's boundary.
-void marchSegment(Segment s, vec3 o, vec3 d, float ta, float tb, inout vec4 acc, inout uint count) {
-  float ert = u.tf_range.z;
-  float t = ta;
-  float s_front = kPreint ? sampleValue(s, o + d * ta) : 0.0;
-  if (kPreint) count += 1u;
-  while (t < tb - 1e-4 && acc.a < ert) {
-    float h = stepFor(s.level_factor, acc.a);
-    float remaining = tb - t;
-    float dt = remaining / max(ceil(remaining / h - 1e-3), 1.0);
-    vec4 c;
-    if (kPreint) {
-      float s_back = sampleValue(s, o + d * (t + dt));
-      c = classifyPreint(s_front, s_back, dt);
-      s_front = s_back;
-    } else {
-      c = classifyPost(sampleValue(s, o + d * (t + 0.5 * dt)), dt);
-    }
-    count += 1u;
-    float before = acc.a;
-    acc += (1.0 - acc.a) * c;
-    if (g_depth_t < 0.0 && acc.a >= u.depth.x) noteDepthCrossing(before, c.a, t, dt);
-    t += dt;
-  }
-}
-
 // Exit distance of the ray from the box [lo, hi] (inv_d: 1 / d with zeros made tiny).
 float boxExit(vec3 o, vec3 inv_d, vec3 lo, vec3 hi) {
   vec3 a = (lo - o) * inv_d;
@@ -232,52 +220,108 @@ vec3 displayTransform(vec3 scene_linear) {
   return texture(displayLut, unit * ((n - 1.0) / n) + 0.5 / n).rgb;
 }
 
-// Composites the volume along [t0, t1] of the ray o + t d into acc.
-void marchRange(vec3 o, vec3 d, vec3 inv_d, float t0, float t1, inout vec4 acc, inout uint count) {
+// Constant and LOD-adaptive sampling keep one step per segment; opacity-adaptive sampling
+// recomputes it at every sample.
+const bool kFixedStep = kSampling == kSamplingConstant || kSampling == kSamplingLod;
+
+// Composites the volume along [t0, t1] of the ray o + t d into acc. One loop takes one sample
+// per pass and enters the next brick (or skips an empty grid cell) within the same loop, so a
+// SIMD group of rays in lock-step (8 invocations on lavapipe, 32 or 64 on GPUs) pays for its
+// longest ray's samples and brick entries, not, as a loop per brick with a sample loop inside
+// would, the sum over bricks of the group's longest segment. Each segment's steps are shortened
+// so that a whole number of them ends exactly on its exit. `passes` counts the loop's passes.
+void marchRange(vec3 o, vec3 d, vec3 inv_d, float t0, float t1, inout vec4 acc, inout uint count,
+                inout uint passes) {
+  if (!(t0 < t1)) return;
+  float ert = u.tf_range.z;
   vec3 dims = u.volume_dims.xyz;
-  if (t0 < t1) {
-    if (!kBricked) {
-      Segment whole;
-      whole.tex_origin = vec3(0.0);
-      whole.tex_scale = 1.0;
-      whole.box_lo = vec3(0.0);
-      whole.level_factor = 1.0;
-      whole.box_hi = dims;
-      whole.coarse_count = 0u;
-      marchSegment(whole, o, d, t0, t1, acc, count);
-    } else {
-      float cell_size = float(u.grid_dims.w);
-      ivec3 grid = u.grid_dims.xyz;
-      float t = t0;
-      // Each pass of the loop leaves one node box (or one empty grid cell), so a ray visits at
-      // most the grid's cells; the bound only guards against a malformed page table.
-      for (int guard = 0; guard < 4 * (grid.x + grid.y + grid.z) + 16 && t < t1 &&
-                          acc.a < u.tf_range.z; ++guard) {
+  float cell_size = float(u.grid_dims.w);
+  ivec3 grid = u.grid_dims.xyz;
+  // Each entry leaves one node box (or one empty grid cell), so a ray makes at most the grid's
+  // cells of them; the bound only guards against a malformed page table.
+  int entries_left = kBricked ? 4 * (grid.x + grid.y + grid.z) + 16 : 1;
+  Segment s;
+  float t = t0, t_end = t0, ta = t0, dt = 0.0, s_front = 0.0;
+  int steps = 0, k = 0;
+  bool in_segment = false, need_front = false;
+  while (acc.a < ert) {
+    passes += 1u;
+    if (!in_segment) {
+      t = t_end;
+      if (t >= t1 || entries_left == 0) break;
+      --entries_left;
+      if (!kBricked) {
+        s.tex_origin = vec3(0.0);
+        s.tex_scale = 1.0;
+        s.box_lo = vec3(0.0);
+        s.level_factor = 1.0;
+        s.box_hi = dims;
+        s.coarse_mask = 0u;
+        s.narrow_max = 0.0;
+        t_end = t1;
+      } else {
         vec3 p = o + d * (t + 1e-3);
         ivec3 cell = clamp(ivec3(floor(p / cell_size)), ivec3(0), grid - 1);
         uint index = cells[(cell.z * grid.y + cell.y) * grid.x + cell.x];
-        vec3 lo, hi;
-        if (index == kEmptyCell) {
-          lo = vec3(cell) * cell_size;
-          hi = min(lo + cell_size, dims);
-        } else {
-          lo = nodes[index].box_lo.xyz;
-          hi = nodes[index].box_hi.xyz;
-        }
-        float t_exit = max(min(boxExit(o, inv_d, lo, hi), t1), t + 1e-3);
+        vec3 lo = vec3(cell) * cell_size;
+        vec3 hi = min(lo + cell_size, dims);
         if (index != kEmptyCell) {
           GpuNode node = nodes[index];
-          Segment s;
+          lo = node.box_lo.xyz;
+          hi = node.box_hi.xyz;
           s.tex_origin = node.slot_origin.xyz;
           s.tex_scale = node.slot_origin.w;
-          s.box_lo = node.box_lo.xyz;
+          s.box_lo = lo;
           s.level_factor = node.box_hi.w;
-          s.box_hi = node.box_hi.xyz;
-          findCoarseNeighbours(s, node.box_lo.w);
-          marchSegment(s, o, d, t, t_exit, acc, count);
+          s.box_hi = hi;
+          s.coarse_mask = node.transition.x;
+          s.narrow_max = uintBitsToFloat(node.transition.y);
         }
-        t = t_exit;
+        t_end = max(min(boxExit(o, inv_d, lo, hi), t1), t + 1e-3);
+        if (index == kEmptyCell) continue;
       }
+      ta = t;
+      k = 0;
+      if (kFixedStep) {
+        float remaining = t_end - t;
+        steps = remaining > 1e-4 ? int(max(ceil(remaining / stepFor(s.level_factor, 0.0) - 1e-3), 1.0)) : 0;
+        dt = remaining / float(max(steps, 1));
+      }
+      // Pre-integration needs the scalar at the segment's front: the first pass takes it (one
+      // volume fetch per pass either way; gallivm would run a separate fetch here every pass).
+      need_front = kPreint;
+      in_segment = kFixedStep ? steps > 0 : t < t_end - 1e-4;
+      if (!in_segment && !kPreint) continue;
+    }
+    if (!kFixedStep) {
+      float remaining = t_end - t;
+      dt = remaining / max(ceil(remaining / stepFor(s.level_factor, acc.a) - 1e-3), 1.0);
+    }
+    vec4 c;
+    if (kPreint) {
+      float value = sampleValue(s, o + d * (need_front ? t : t + dt));
+      count += 1u;
+      if (need_front) {
+        s_front = value;
+        need_front = false;
+        continue;  // in_segment as set on entry
+      }
+      c = classifyPreint(s_front, value, dt);
+      s_front = value;
+    } else {
+      c = classifyPost(sampleValue(s, o + d * (t + 0.5 * dt)), dt);
+      count += 1u;
+    }
+    float before = acc.a;
+    acc += (1.0 - acc.a) * c;
+    if (g_depth_t < 0.0 && acc.a >= u.depth.x) noteDepthCrossing(before, c.a, t, dt);
+    if (kFixedStep) {
+      ++k;
+      t = ta + float(k) * dt;
+      in_segment = k < steps;
+    } else {
+      t += dt;
+      in_segment = t < t_end - 1e-4;
     }
   }
 }
@@ -310,18 +354,19 @@ void main() {
   }
   vec4 acc = vec4(0.0);
   uint count = 0u;
+  uint passes = 0u;
   // Blended geometry (one layer, its nearest depth; in front of the opaque geometry by the depth
   // test): the volume in front of it, then it, then the volume behind it down to t1.
   float blend_z = imageLoad(meshDepth, ivec3(gid.xy, int(eye + kMeshBlendLayer))).r;
   if (blend_z < 1.0) {
     vec4 blend_h = u.eye[eye].voxel_from_clip * vec4(ndc, blend_z, 1.0);
     float t_blend = length(blend_h.xyz / blend_h.w - o);
-    marchRange(o, d, inv_d, t0, min(t1, t_blend), acc, count);
+    marchRange(o, d, inv_d, t0, min(t1, t_blend), acc, count, passes);
     acc += (1.0 - acc.a) * imageLoad(meshColour, ivec3(gid.xy, int(eye + kMeshBlendLayer)));
     if (g_depth_t < 0.0 && acc.a >= u.depth.x) g_depth_t = t_blend;
-    marchRange(o, d, inv_d, max(t0, t_blend), t1, acc, count);
+    marchRange(o, d, inv_d, max(t0, t_blend), t1, acc, count, passes);
   } else {
-    marchRange(o, d, inv_d, t0, t1, acc, count);
+    marchRange(o, d, inv_d, t0, t1, acc, count, passes);
   }
   if (has_mesh) acc += (1.0 - acc.a) * imageLoad(meshColour, ivec3(gid.xy, int(eye)));
   // Depth: the opaque geometry's (1: none), or the ray's depth point when it is nearer.
@@ -334,5 +379,14 @@ void main() {
   // Everything above is scene-linear, composited over black; the display transform comes last.
   if (u.display.w > 0.0) acc.rgb = displayTransform(acc.rgb);
   imageStore(outImage, ivec3(gid.xy, int(eye)), acc);
-  atomicAdd(samples_taken, count);
+  // One atomic per subgroup. The subgroup's lanes run in lock-step, so its cost is its longest
+  // ray's loop passes: simd_passes sums those maxima, lane_passes every ray's own.
+  uint group_samples = subgroupAdd(count);
+  uint group_passes = subgroupAdd(passes);
+  uint group_longest = subgroupMax(passes);
+  if (subgroupElect()) {
+    atomicAdd(counters.samples_taken, group_samples);
+    atomicAdd(counters.lane_passes, group_passes);
+    atomicAdd(counters.simd_passes, group_longest);
+  }
 }

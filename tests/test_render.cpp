@@ -330,6 +330,47 @@ TEST_F(RenderTest, AdaptiveSamplingStaysWithinAStatedDeltaEOfConstant) {
   }
 }
 
+// The march keeps one step per segment for constant and LOD-adaptive sampling (the single loop
+// that enters bricks between samples); opacity-adaptive sampling with h_min = h_max re-divides
+// the rest of the segment at every sample, as the march did before for every mode. Same step,
+// so the same samples up to rounding: the same count and no visible difference. The loop's
+// counters are consistent: a subgroup pays its longest ray's passes for each of its lanes.
+TEST_F(RenderTest, FixedStepMarchMatchesThePerSampleStepAndCountsItsPasses) {
+  const RenderScene& s = scene("head:96", "head.json");
+  const Pose pose = frontPose(1.0);
+  const auto cut = convergedCut(s, 24, pose);
+  auto r = makeRenderer(s, 64, 24, 24);
+  struct Case {
+    SamplingMode fixed, per_sample;
+  };
+  for (const Case& c : {Case{SamplingMode::Constant, SamplingMode::Opacity}, Case{SamplingMode::Lod, SamplingMode::LodOpacity}}) {
+    for (bool plain : {false, true}) {
+      if (plain && c.fixed == SamplingMode::Lod) continue;  // one level: the same as constant
+      RayCastSettings a = constantStep(0.5f), b = constantStep(0.5f);
+      a.sampling = c.fixed;
+      b.sampling = c.per_sample;
+      b.h_min = b.h_max = 0.5f;
+      FrameStats sa, sb;
+      const StereoImage ia = plain ? drawPlain(*r, pose, a, &sa) : draw(*r, cut, pose, a, &sa);
+      const StereoImage ib = plain ? drawPlain(*r, pose, b, &sb) : draw(*r, cut, pose, b, &sb);
+      const ImageDifference d = compareImages(ia, ib);
+      const std::string what = std::string(samplingModeName(c.fixed)) + (plain ? " plain" : " bricked");
+      printDiff(what.c_str(), d);
+      EXPECT_GT(meanAlpha(ia), 0.05) << what;
+      EXPECT_EQ(sa.samples, sb.samples) << what;
+      EXPECT_LT(d.max, 0.05) << what;
+      ASSERT_GT(sa.subgroup_size, 0u);
+      std::printf("  samples %llu, lane passes %llu, SIMD passes %llu x %u lanes: %.0f%% of the lanes busy\n",
+                  static_cast<unsigned long long>(sa.samples), static_cast<unsigned long long>(sa.lane_passes),
+                  static_cast<unsigned long long>(sa.simd_passes), sa.subgroup_size,
+                  100.0 * static_cast<double>(sa.lane_passes) / (static_cast<double>(sa.simd_passes) * sa.subgroup_size));
+      EXPECT_GE(sa.lane_passes, sa.samples) << what;
+      EXPECT_GE(sa.lane_passes, sa.simd_passes) << what;
+      EXPECT_LE(sa.lane_passes, sa.simd_passes * sa.subgroup_size) << what;
+    }
+  }
+}
+
 // Where ray casters break: the eye inside the volume, exactly at a brick corner, on a brick face
 // (rays grazing it), and with the near plane cutting into the volume. The bricked finest level
 // must match the plain texture there too: a hole or a clipped corner is a blob of large dE.
@@ -430,8 +471,9 @@ RayCastSettings withTransition(RayCastSettings s, LodTransition t, float zone = 
 
 // The LOD border of a side-by-side cut and of a converged cut: dE against the reference near the
 // projected border and the seam (the step of the low-passed error field there), for no
-// transition, the narrow blend and the transition zone; a single-level cut is unchanged by
-// either blend (no seams inside a level).
+// transition, the narrow blend and the transition zone (towards the next coarser level rebuilt
+// from the finer brick, C0 at a one-level border); a single-level cut is unchanged by either
+// blend (no seams inside a level, and bricks without a coarser neighbour pay nothing).
 TEST_F(RenderTest, LodTransitionsAtTheBorder) {
   const RenderScene& s = scene("head:96", "head.json");
   const CutTree tree = treeOf(s);
@@ -439,6 +481,9 @@ TEST_F(RenderTest, LodTransitionsAtTheBorder) {
   auto r = makeRenderer(s, 64, 64, 64);
   const StereoView view = stereoView(pose, 1.0);
   const StereoImage reference = drawPlain(*r, pose, referenceSettings());
+  const double e_coarse =
+      compareImages(draw(*r, levelCut(s.store->layout(), tree, s.store->layout().finest() - 1), pose, constantStep(0.5f)),
+                    reference).mean;
   struct Cut {
     const char* name;
     std::vector<std::uint32_t> nodes;
@@ -447,28 +492,36 @@ TEST_F(RenderTest, LodTransitionsAtTheBorder) {
   for (const Cut& cut : cuts) {
     const auto mask = lodBorderMask(*s.store, cut.nodes, view, 64, 64);
     std::map<LodTransition, BorderDifference> at;
+    std::map<LodTransition, double> whole;
     for (LodTransition t : {LodTransition::None, LodTransition::Narrow, LodTransition::Zone}) {
       const StereoImage img = draw(*r, cut.nodes, pose, withTransition(constantStep(0.5f), t));
       at[t] = compareAtBorder(img, reference, mask);
+      whole[t] = compareImages(img, reference).mean;
       std::printf("%-16s %-7s border pixels %zu  dE mean %.3f  p95 %.3f  seam %.4f  (whole image %.3f)\n", cut.name,
-                  lodTransitionName(t), at[t].pixels, at[t].de_mean, at[t].de_p95, at[t].seam,
-                  compareImages(img, reference).mean);
+                  lodTransitionName(t), at[t].pixels, at[t].de_mean, at[t].de_p95, at[t].seam, whole[t]);
     }
     ASSERT_GT(at[LodTransition::None].pixels, 20u) << cut.name << ": the border must be in view";
-    // Blending towards coarser data can only add error against the finest-level reference.
+    // Blending towards coarser data can only add error against the finest-level reference, and
+    // no more than the coarser level everywhere would.
     EXPECT_GT(at[LodTransition::Zone].de_mean, at[LodTransition::None].de_mean) << cut.name;
-    // On the flat one-level border the zone spreads the step in the error out; on the converged
-    // cut (borders of two levels, edges and corners) it did not (docs/BENCHMARKS.md).
+    EXPECT_LT(whole[LodTransition::Zone], e_coarse + 0.01) << cut.name;
+    // On the flat one-level border the zone spreads the step in the error out (measured 0.388
+    // against 0.399); on the converged cut (borders of up to two levels, many seen face-on, where
+    // the error the blend adds is the detail it removes) it does not (docs/BENCHMARKS.md).
     if (&cut == &cuts[0]) {
       EXPECT_LT(at[LodTransition::Zone].seam, at[LodTransition::None].seam) << cut.name;
     }
   }
+  std::printf("uniform coarser level: dE mean %.3f\n", e_coarse);
   for (int level : {s.store->layout().finest(), s.store->layout().finest() - 1}) {
     const auto uniform = levelCut(s.store->layout(), tree, level);
-    const StereoImage plain = draw(*r, uniform, pose, constantStep(0.5f));
-    for (LodTransition t : {LodTransition::Narrow, LodTransition::Zone})
-      EXPECT_EQ(maxChannelDifference(draw(*r, uniform, pose, withTransition(constantStep(0.5f), t)), plain), 0.0)
+    FrameStats plain_stats, stats;
+    const StereoImage plain = draw(*r, uniform, pose, constantStep(0.5f), &plain_stats);
+    for (LodTransition t : {LodTransition::Narrow, LodTransition::Zone}) {
+      EXPECT_EQ(maxChannelDifference(draw(*r, uniform, pose, withTransition(constantStep(0.5f), t), &stats), plain), 0.0)
           << "level " << level << ", " << lodTransitionName(t);
+      EXPECT_EQ(stats.simd_passes, plain_stats.simd_passes) << "level " << level << ", " << lodTransitionName(t);
+    }
   }
 }
 
