@@ -9,8 +9,11 @@
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
+#include <cstdlib>
 #include <filesystem>
 #include <sstream>
+
+#include <sys/resource.h>
 
 #include "app/bench_util.h"
 #include "app/command.h"
@@ -47,7 +50,14 @@ struct Measured {
   // Best of the timed frames (other processes share the 2 cores: the minimum is the least
   // disturbed), with the median beside it.
   double frame_ms = 0, raycast_ms = 0, median_frame_ms = 0, fps = 0, samples_per_s = 0;
+  // CPU time of this process per frame (lavapipe's threads do the GPU work): less disturbed by
+  // other processes on the shared cores than the timestamps, which are wall-clock time.
+  double cpu_ms = 0;
   std::uint64_t samples = 0;
+  // The march loop's passes summed over subgroups of their longest ray (what lock-step SIMD
+  // lanes pay for), and the fraction of those lane-passes that did work.
+  std::uint64_t simd_passes = 0;
+  double lane_use = 0;
   ImageDifference de;
   BorderDifference border;
 };
@@ -68,7 +78,7 @@ std::vector<Config> configs(float step) {
   out.push_back({"plain-texture constant post", true,
                  {.base_step = step, .h_min = step, .h_max = step, .ert_threshold = kNoEarlyTermination}});
   // LOD transitions, constant sampling: on the converged cut and on the side-by-side cut, with
-  // the zone at one brick and (side by side) at a half and a quarter.
+  // the zone at one brick, a half and a quarter.
   struct Transition {
     LodTransition mode;
     float zone;
@@ -77,7 +87,6 @@ std::vector<Config> configs(float step) {
     for (const Transition& t : {Transition{LodTransition::None, 1.0f}, Transition{LodTransition::Narrow, 1.0f},
                                 Transition{LodTransition::Zone, 1.0f}, Transition{LodTransition::Zone, 0.5f},
                                 Transition{LodTransition::Zone, 0.25f}}) {
-      if (!side && t.zone < 1.0f) continue;
       RayCastSettings s{.base_step = step, .h_min = step, .h_max = step, .ert_threshold = kNoEarlyTermination,
                         .lod_transition = t.mode, .transition_zone = t.zone};
       std::string name = std::string(side ? "side-by-side" : "constant post") + " lod:" + lodTransitionName(t.mode);
@@ -93,6 +102,20 @@ double median(std::vector<double> v) {
 }
 
 double minimum(const std::vector<double>& v) { return v.empty() ? 0.0 : *std::min_element(v.begin(), v.end()); }
+
+// The 1-minute load average (2 shared cores: timings compare only within one run).
+double loadAverage() {
+  double l[1] = {0.0};
+  return getloadavg(l, 1) == 1 ? l[0] : -1.0;
+}
+
+// User + system CPU time of this process, all threads.
+double processCpuMs() {
+  rusage u{};
+  getrusage(RUSAGE_SELF, &u);
+  const auto ms = [](const timeval& t) { return static_cast<double>(t.tv_sec) * 1e3 + static_cast<double>(t.tv_usec) * 1e-3; };
+  return ms(u.ru_utime) + ms(u.ru_stime);
+}
 
 Expected<std::vector<Measured>> runPhantom(const Context& ctx, const BenchRenderOptions& o, const std::string& phantom,
                                            std::uint32_t width, std::uint32_t height) {
@@ -154,21 +177,24 @@ Expected<std::vector<Measured>> runPhantom(const Context& ctx, const BenchRender
   // one's GPU time kept), so load from other processes on the shared cores spreads over all of
   // them instead of hitting a few; the best round is reported, with the median beside it.
   const std::vector<Config> list = configs(o.step);
-  std::vector<std::vector<double>> frame_ms(list.size()), raycast_ms(list.size());
-  std::vector<std::uint64_t> samples(list.size(), 0);
+  std::vector<std::vector<double>> frame_ms(list.size()), raycast_ms(list.size()), cpu_ms(list.size());
+  std::vector<FrameStats> counted(list.size());
   for (std::uint32_t round = 0; round <= o.repeats; ++round)
     for (std::size_t i = 0; i < list.size(); ++i) {
       Renderer& rr = list[i].side_by_side ? *side_renderer : *renderer;
       const FrameRequest request{.cut = list[i].side_by_side ? std::span<const std::uint32_t>(side_cut) : cut,
                                  .view = view, .settings = list[i].settings, .plain = list[i].plain};
+      const double cpu_before = processCpuMs();
       VR_TRY(std::uint64_t first, rr.submit(request));
       VR_TRY(std::uint64_t second, rr.submit(request));
       (void)rr.wait(first);
       const FrameStats st = rr.wait(second).stats;
+      const double cpu_per_frame = 0.5 * (processCpuMs() - cpu_before);
       if (round == 0) continue;  // warm-up: pipelines compiled, caches filled
+      cpu_ms[i].push_back(cpu_per_frame);
       frame_ms[i].push_back(st.frame_ms);
       raycast_ms[i].push_back(st.raycast_ms);
-      samples[i] = st.samples;
+      counted[i] = st;
     }
   std::vector<Measured> rows;
   for (std::size_t i = 0; i < list.size(); ++i) {
@@ -183,9 +209,13 @@ Expected<std::vector<Measured>> runPhantom(const Context& ctx, const BenchRender
     m.frame_ms = minimum(frame_ms[i]);
     m.raycast_ms = minimum(raycast_ms[i]);
     m.median_frame_ms = median(frame_ms[i]);
+    m.cpu_ms = minimum(cpu_ms[i]);
     m.fps = 1000.0 / m.frame_ms;
-    m.samples = samples[i];
-    m.samples_per_s = static_cast<double>(samples[i]) / (m.raycast_ms * 1e-3);
+    m.samples = counted[i].samples;
+    m.samples_per_s = static_cast<double>(m.samples) / (m.raycast_ms * 1e-3);
+    m.simd_passes = counted[i].simd_passes;
+    const double slots = static_cast<double>(counted[i].simd_passes) * counted[i].subgroup_size;
+    m.lane_use = slots > 0 ? static_cast<double>(counted[i].lane_passes) / slots : 0.0;
     m.de = compareImages(*image.image, *reference.image);
     m.de.per_pixel.clear();
     m.border = compareAtBorder(*image.image, *reference.image, side ? side_mask : mask);
@@ -195,12 +225,14 @@ Expected<std::vector<Measured>> runPhantom(const Context& ctx, const BenchRender
 }
 
 void printTable(const std::vector<Measured>& rows) {
-  std::printf("\n%-8s %-30s %9s %9s %9s %7s %11s %9s %8s %8s %8s %9s %8s\n", "phantom", "configuration", "frame ms",
-              "median ms", "cast ms", "fps", "samples", "Msamp/s", "dE mean", "dE p95", "dE max", "border dE", "seam");
+  std::printf("\n%-8s %-30s %9s %9s %9s %8s %7s %11s %9s %10s %5s %8s %8s %8s %9s %8s\n", "phantom", "configuration",
+              "frame ms", "median ms", "cast ms", "CPU ms", "fps", "samples", "Msamp/s", "SIMD pass", "lanes", "dE mean",
+              "dE p95", "dE max", "border dE", "seam");
   for (const Measured& m : rows)
-    std::printf("%-8s %-30s %9.2f %9.2f %9.2f %7.2f %11llu %9.1f %8.3f %8.3f %8.2f %9.3f %8.4f\n", m.phantom.c_str(),
-                m.name.c_str(), m.frame_ms, m.median_frame_ms, m.raycast_ms, m.fps,
-                static_cast<unsigned long long>(m.samples), m.samples_per_s * 1e-6, m.de.mean, m.de.p95, m.de.max,
+    std::printf("%-8s %-30s %9.2f %9.2f %9.2f %8.1f %7.2f %11llu %9.1f %10llu %5.2f %8.3f %8.3f %8.2f %9.3f %8.4f\n",
+                m.phantom.c_str(), m.name.c_str(), m.frame_ms, m.median_frame_ms, m.raycast_ms, m.cpu_ms, m.fps,
+                static_cast<unsigned long long>(m.samples), m.samples_per_s * 1e-6,
+                static_cast<unsigned long long>(m.simd_passes), m.lane_use, m.de.mean, m.de.p95, m.de.max,
                 m.border.de_mean, m.border.seam);
 }
 
@@ -229,18 +261,40 @@ nlohmann::json ratios(const std::vector<Measured>& rows, const std::vector<std::
     r["adaptive_lod_sample_reduction"] = fewer("adaptive-lod post");
     r["adaptive_opacity_sample_reduction"] = fewer("adaptive-opacity post");
     r["adaptive_lod_ert_sample_reduction"] = fewer("adaptive-lod+ert post");
+    const auto fewer_passes = [&](const char* name) {  // deterministic: what lock-step lanes pay for
+      const Measured* m = find(rows, p, name);
+      return m && m->simd_passes ? static_cast<double>(constant->simd_passes) / static_cast<double>(m->simd_passes) : 0.0;
+    };
+    r["ert_simd_pass_reduction"] = fewer_passes("constant+ert post");
+    r["adaptive_lod_simd_pass_reduction"] = fewer_passes("adaptive-lod post");
+    r["adaptive_opacity_simd_pass_reduction"] = fewer_passes("adaptive-opacity post");
+    r["adaptive_lod_ert_simd_pass_reduction"] = fewer_passes("adaptive-lod+ert post");
+    const auto cpu_speedup = [&](const char* name) {
+      const Measured* m = find(rows, p, name);
+      return m && m->cpu_ms > 0 ? constant->cpu_ms / m->cpu_ms : 0.0;
+    };
+    r["ert_cpu_speedup"] = cpu_speedup("constant+ert post");
+    r["adaptive_lod_cpu_speedup"] = cpu_speedup("adaptive-lod post");
+    r["adaptive_opacity_cpu_speedup"] = cpu_speedup("adaptive-opacity post");
+    r["adaptive_lod_ert_cpu_speedup"] = cpu_speedup("adaptive-lod+ert post");
     r["ert_speedup"] = speedup("constant+ert post");
     r["adaptive_lod_speedup"] = speedup("adaptive-lod post");
     r["adaptive_opacity_speedup"] = speedup("adaptive-opacity post");
     r["adaptive_lod_ert_speedup"] = speedup("adaptive-lod+ert post");
     r["bricked_over_plain_samples_per_s"] = constant->samples_per_s / plain->samples_per_s;
     std::printf("%s: frame time over constant: ERT %.2fx, adaptive-LOD %.2fx, adaptive-opacity %.2fx, LOD+ERT %.2fx; "
+                "CPU time over constant: ERT %.2fx, LOD %.2fx, opacity %.2fx, LOD+ERT %.2fx; "
                 "samples over constant: ERT %.2fx, LOD %.2fx, opacity %.2fx, LOD+ERT %.2fx; "
+                "SIMD passes over constant: ERT %.2fx, LOD %.2fx, opacity %.2fx, LOD+ERT %.2fx; "
                 "bricked samples/s = %.2f of the plain ray march\n",
                 p.c_str(), r["ert_speedup"].get<double>(), r["adaptive_lod_speedup"].get<double>(),
                 r["adaptive_opacity_speedup"].get<double>(), r["adaptive_lod_ert_speedup"].get<double>(),
+                r["ert_cpu_speedup"].get<double>(), r["adaptive_lod_cpu_speedup"].get<double>(),
+                r["adaptive_opacity_cpu_speedup"].get<double>(), r["adaptive_lod_ert_cpu_speedup"].get<double>(),
                 r["ert_sample_reduction"].get<double>(), r["adaptive_lod_sample_reduction"].get<double>(),
                 r["adaptive_opacity_sample_reduction"].get<double>(), r["adaptive_lod_ert_sample_reduction"].get<double>(),
+                r["ert_simd_pass_reduction"].get<double>(), r["adaptive_lod_simd_pass_reduction"].get<double>(),
+                r["adaptive_opacity_simd_pass_reduction"].get<double>(), r["adaptive_lod_ert_simd_pass_reduction"].get<double>(),
                 r["bricked_over_plain_samples_per_s"].get<double>());
     j.push_back(r);
   }
@@ -278,6 +332,8 @@ int runBench(const BenchRenderOptions& o) {
   if (!ctx) return fail(ctx.error().message);
   std::printf("bench render: %s\nmachine: %s\ndevice: %s\n", commandLine().c_str(), machineDescription().c_str(),
               (*ctx)->deviceDescription().c_str());
+  const double load_before = loadAverage();
+  std::printf("load average at the start: %.2f\n", load_before);
   std::vector<Measured> rows;
   for (const std::string& phantom : o.phantoms) {
     if (phantom != "angio" && phantom != "head") return fail("--phantoms: '" + phantom + "' is not angio or head");
@@ -285,8 +341,9 @@ int runBench(const BenchRenderOptions& o) {
     if (!r) return fail(r.error().message);
     rows.insert(rows.end(), r->begin(), r->end());
   }
+  const double load_after = loadAverage();
   printTable(rows);
-  std::printf("\n");
+  std::printf("\nload average at the start %.2f, at the end %.2f\n", load_before, load_after);
   const nlohmann::json ratio = ratios(rows, o.phantoms);
   const std::string png = o.chart.empty()
                               ? (std::filesystem::path(scenesDir()).parent_path() / "docs/charts/render.png").string()
@@ -296,11 +353,13 @@ int runBench(const BenchRenderOptions& o) {
     nlohmann::json j{{"command", commandLine()}, {"machine", machineDescription()},
                      {"device", (*ctx)->deviceDescription()}, {"size_per_eye", o.size},
                      {"volume", o.volume}, {"budget_bricks", o.budget}, {"step_voxels", o.step},
-                     {"repeats", o.repeats}, {"ratios", ratio}, {"rows", nlohmann::json::array()}};
+                     {"repeats", o.repeats}, {"load_average_start", load_before},
+                     {"load_average_end", load_after}, {"ratios", ratio}, {"rows", nlohmann::json::array()}};
     for (const Measured& m : rows)
       j["rows"].push_back({{"phantom", m.phantom}, {"configuration", m.name}, {"plain", m.plain},
-                           {"frame_ms", m.frame_ms}, {"median_frame_ms", m.median_frame_ms}, {"raycast_ms", m.raycast_ms}, {"fps", m.fps},
+                           {"frame_ms", m.frame_ms}, {"cpu_ms", m.cpu_ms}, {"median_frame_ms", m.median_frame_ms}, {"raycast_ms", m.raycast_ms}, {"fps", m.fps},
                            {"samples", m.samples}, {"samples_per_s", m.samples_per_s},
+                           {"simd_passes", m.simd_passes}, {"lane_use", m.lane_use},
                            {"de_mean", m.de.mean}, {"de_p95", m.de.p95}, {"de_max", m.de.max},
                            {"border_pixels", m.border.pixels}, {"border_de_mean", m.border.de_mean},
                            {"border_de_p95", m.border.de_p95}, {"border_seam", m.border.seam}});
