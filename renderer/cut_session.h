@@ -15,10 +15,18 @@
 
 namespace volroam {
 
+// The renderer's cut update: the lagrangian method, the closest to the optimal reduction of the
+// methods that meet the per-frame time budget (docs/BENCHMARKS.md, "Cut update: Table 3").
+inline CutUpdateOptions rendererCutOptions() {
+  CutUpdateOptions o;
+  o.priority = CutPriority::Lagrangian;
+  return o;
+}
+
 class CutSession {
  public:
   CutSession(const BrickStore& store, const TransferFunction& tf, CutBudgets budgets,
-             CutUpdateOptions options = {});
+             CutUpdateOptions options = rendererCutOptions());
 
   // One frame of split-and-collapse with the PI in front of `head`.
   CutDelta step(const Pose& head);
