@@ -117,6 +117,18 @@ void imageBarrier(VkCommandBuffer cmd, VkImage image, VkPipelineStageFlags src_s
   vkCmdPipelineBarrier(cmd, src_stage, dst_stage, 0, 0, nullptr, 0, nullptr, 1, &barrier);
 }
 
+void bufferBarrier(VkCommandBuffer cmd, VkBuffer buffer, VkPipelineStageFlags src_stage, VkAccessFlags src_access,
+                   VkPipelineStageFlags dst_stage, VkAccessFlags dst_access) {
+  const VkBufferMemoryBarrier barrier{.sType = VK_STRUCTURE_TYPE_BUFFER_MEMORY_BARRIER,
+                                      .srcAccessMask = src_access,
+                                      .dstAccessMask = dst_access,
+                                      .srcQueueFamilyIndex = VK_QUEUE_FAMILY_IGNORED,
+                                      .dstQueueFamilyIndex = VK_QUEUE_FAMILY_IGNORED,
+                                      .buffer = buffer,
+                                      .size = VK_WHOLE_SIZE};
+  vkCmdPipelineBarrier(cmd, src_stage, dst_stage, 0, 0, nullptr, 1, &barrier, 0, nullptr);
+}
+
 bool supportsLinearSampling(const Context& ctx, VkFormat format) {
   VkFormatProperties p;
   vkGetPhysicalDeviceFormatProperties(ctx.physicalDevice(), format, &p);

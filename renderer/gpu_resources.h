@@ -62,6 +62,10 @@ void imageBarrier(VkCommandBuffer cmd, VkImage image, VkPipelineStageFlags src_s
                   VkAccessFlags dst_access, VkImageLayout new_layout,
                   const VkImageSubresourceRange& range = kWholeColourImage);
 
+// A whole-buffer barrier between two (stage, access) states.
+void bufferBarrier(VkCommandBuffer cmd, VkBuffer buffer, VkPipelineStageFlags src_stage, VkAccessFlags src_access,
+                   VkPipelineStageFlags dst_stage, VkAccessFlags dst_access);
+
 // True when `format` can be sampled with linear filtering from optimal-tiling images.
 bool supportsLinearSampling(const Context& ctx, VkFormat format);
 

@@ -164,27 +164,14 @@ void PresentPass::recordColour(VkCommandBuffer cmd, const Slot& s, bool display_
 // R32F image -> buffer -> D32 image.
 void PresentPass::recordDepth(VkCommandBuffer cmd, const Slot& s, VkImage depth, const PresentTargets& t) const {
   const VkDeviceSize eye_bytes = VkDeviceSize(width_) * height_ * sizeof(float);
-  const VkBufferMemoryBarrier reuse{.sType = VK_STRUCTURE_TYPE_BUFFER_MEMORY_BARRIER,
-                                    .srcAccessMask = VK_ACCESS_TRANSFER_READ_BIT,
-                                    .dstAccessMask = VK_ACCESS_TRANSFER_WRITE_BIT,
-                                    .srcQueueFamilyIndex = VK_QUEUE_FAMILY_IGNORED,
-                                    .dstQueueFamilyIndex = VK_QUEUE_FAMILY_IGNORED,
-                                    .buffer = s.depth.get(),
-                                    .size = VK_WHOLE_SIZE};
-  vkCmdPipelineBarrier(cmd, VK_PIPELINE_STAGE_TRANSFER_BIT, VK_PIPELINE_STAGE_TRANSFER_BIT, 0, 0, nullptr, 1, &reuse,
-                       0, nullptr);
+  // The previous frame's copy out of the buffer is done before this frame's copy into it.
+  bufferBarrier(cmd, s.depth.get(), VK_PIPELINE_STAGE_TRANSFER_BIT, VK_ACCESS_TRANSFER_READ_BIT,
+                VK_PIPELINE_STAGE_TRANSFER_BIT, VK_ACCESS_TRANSFER_WRITE_BIT);
   const VkBufferImageCopy from{.imageSubresource = {VK_IMAGE_ASPECT_COLOR_BIT, 0, 0, 2},
                                .imageExtent = {width_, height_, 1}};
   vkCmdCopyImageToBuffer(cmd, depth, VK_IMAGE_LAYOUT_GENERAL, s.depth.get(), 1, &from);
-  const VkBufferMemoryBarrier written{.sType = VK_STRUCTURE_TYPE_BUFFER_MEMORY_BARRIER,
-                                      .srcAccessMask = VK_ACCESS_TRANSFER_WRITE_BIT,
-                                      .dstAccessMask = VK_ACCESS_TRANSFER_READ_BIT,
-                                      .srcQueueFamilyIndex = VK_QUEUE_FAMILY_IGNORED,
-                                      .dstQueueFamilyIndex = VK_QUEUE_FAMILY_IGNORED,
-                                      .buffer = s.depth.get(),
-                                      .size = VK_WHOLE_SIZE};
-  vkCmdPipelineBarrier(cmd, VK_PIPELINE_STAGE_TRANSFER_BIT, VK_PIPELINE_STAGE_TRANSFER_BIT, 0, 0, nullptr, 1,
-                       &written, 0, nullptr);
+  bufferBarrier(cmd, s.depth.get(), VK_PIPELINE_STAGE_TRANSFER_BIT, VK_ACCESS_TRANSFER_WRITE_BIT,
+                VK_PIPELINE_STAGE_TRANSFER_BIT, VK_ACCESS_TRANSFER_READ_BIT);
   const VkExtent3D extent{std::min(width_, t.width), std::min(height_, t.height), 1};
   for (std::uint32_t e = 0; e < 2; ++e) {
     toTransferDst(cmd, t.depth[e], VK_IMAGE_ASPECT_DEPTH_BIT);

@@ -26,10 +26,8 @@
 #include "renderer/gltf_loader.h"
 #include "renderer/ray_caster.h"
 #include "tests/test_support.h"
-#include "volume/brick_builder.h"
 #include "volume/brick_store.h"
 #include "volume/transfer_function.h"
-#include "volume/volume_source.h"
 
 namespace volroam::test {
 namespace {
@@ -218,15 +216,8 @@ class MeshPassTest : public ::testing::Test {
       return;
     }
     ctx_ = std::move(c).value().release();
-    auto source = openVolume("head:48");
-    VR_CHECK(source.ok(), "test volume");
-    VR_CHECK(buildBrickStore(**source, *dir_ / "head.vrs").ok(), "test store");
-    auto store = BrickStore::open(*dir_ / "head.vrs");
-    VR_CHECK(store.ok(), "test store opens");
-    store_ = std::move(store).value().release();
-    auto tf = TransferFunction::load(std::string(VOLROAM_SOURCE_DIR) + "/scenes/tf/head.json");
-    VR_CHECK(tf.ok(), "test TF");
-    tf_ = new TransferFunction(std::move(tf).value());
+    store_ = phantomStore("head:48", *dir_ / "head.vrs").release();
+    tf_ = new TransferFunction(sceneTf("head.json"));
   }
   static void TearDownTestSuite() {
     delete tf_;

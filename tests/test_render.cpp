@@ -18,10 +18,8 @@
 #include "renderer/image_metric.h"
 #include "renderer/ray_caster.h"
 #include "tests/test_support.h"
-#include "volume/brick_builder.h"
 #include "volume/brick_store.h"
 #include "volume/transfer_function.h"
-#include "volume/volume_source.h"
 
 namespace volroam::test {
 namespace {
@@ -56,17 +54,7 @@ const RenderScene& scene(const std::string& spec, const std::string& tf_name) {
   std::string file = spec;
   for (char& c : file)
     if (c == ':') c = '-';
-  const auto path = dir / (file + ".vrs");
-  if (!std::filesystem::exists(path)) {
-    auto source = openVolume(spec);
-    VR_CHECK(source.ok(), "test volume");
-    VR_CHECK(buildBrickStore(**source, path).ok(), "test store");
-  }
-  auto store = BrickStore::open(path);
-  VR_CHECK(store.ok(), "test store opens");
-  auto tf = TransferFunction::load(std::string(VOLROAM_SOURCE_DIR) + "/scenes/tf/" + tf_name);
-  VR_CHECK(tf.ok(), "test TF loads");
-  return scenes.emplace(key, RenderScene{std::move(store).value(), std::move(tf).value()}).first->second;
+  return scenes.emplace(key, RenderScene{phantomStore(spec, dir / (file + ".vrs")), sceneTf(tf_name)}).first->second;
 }
 
 // A scene whose TF is made by the test (key names it in the cache).

@@ -19,10 +19,8 @@
 #include "renderer/ray_caster.h"
 #include "renderer/vk_check.h"
 #include "tests/test_support.h"
-#include "volume/brick_builder.h"
 #include "volume/brick_store.h"
 #include "volume/transfer_function.h"
-#include "volume/volume_source.h"
 
 namespace volroam::test {
 namespace {
@@ -100,15 +98,8 @@ class PresentTest : public ::testing::Test {
       return;
     }
     ctx_ = std::move(c).value().release();
-    auto source = openVolume("head:32");
-    VR_CHECK(source.ok(), "test volume");
-    VR_CHECK(buildBrickStore(**source, *dir_ / "head.vrs").ok(), "test store");
-    auto store = BrickStore::open(*dir_ / "head.vrs");
-    VR_CHECK(store.ok(), "test store opens");
-    store_ = std::move(store).value().release();
-    auto tf = TransferFunction::load(std::string(VOLROAM_SOURCE_DIR) + "/scenes/tf/head.json");
-    VR_CHECK(tf.ok(), "test TF");
-    tf_ = new TransferFunction(std::move(tf).value());
+    store_ = phantomStore("head:32", *dir_ / "head.vrs").release();
+    tf_ = new TransferFunction(sceneTf("head.json"));
     // A display LUT by hand (the renderer only needs its shape): identity over the shaper's
     // domain, so the display-referred frame is the shaped, log-like colour in [0, 1].
     lut_ = new DisplayLut;

@@ -1,5 +1,9 @@
 #include "tests/test_support.h"
 
+#include "volume/brick_builder.h"
+#include "volume/check.h"
+#include "volume/volume_source.h"
+
 #include <array>
 #include <cstdio>
 #include <fstream>
@@ -41,6 +45,23 @@ std::filesystem::path realDataDir() {
 void writeFile(const std::filesystem::path& path, const std::string& bytes) {
   std::ofstream out(path, std::ios::binary);
   out.write(bytes.data(), static_cast<std::streamsize>(bytes.size()));
+}
+
+std::unique_ptr<BrickStore> phantomStore(const std::string& spec, const std::filesystem::path& file) {
+  if (!std::filesystem::exists(file)) {
+    auto source = openVolume(spec);
+    VR_CHECK(source.ok(), ("test volume " + spec).c_str());
+    VR_CHECK(buildBrickStore(**source, file).ok(), ("test store " + file.string()).c_str());
+  }
+  auto store = BrickStore::open(file);
+  VR_CHECK(store.ok(), ("test store opens: " + file.string()).c_str());
+  return std::move(store).value();
+}
+
+TransferFunction sceneTf(const std::string& name) {
+  auto tf = TransferFunction::load(std::string(VOLROAM_SOURCE_DIR) + "/scenes/tf/" + name);
+  VR_CHECK(tf.ok(), ("test TF " + name).c_str());
+  return std::move(tf).value();
 }
 
 }  // namespace volroam::test

@@ -2,7 +2,11 @@
 #pragma once
 
 #include <filesystem>
+#include <memory>
 #include <string>
+
+#include "volume/brick_store.h"
+#include "volume/transfer_function.h"
 
 namespace volroam::test {
 
@@ -32,5 +36,12 @@ CommandResult runVolroam(const std::string& args);
 std::filesystem::path realDataDir();
 
 void writeFile(const std::filesystem::path& path, const std::string& bytes);
+
+// The brick store of a procedural volume (`spec` as openVolume takes it, e.g. "head:32") at
+// `file`, built there first unless it exists; a failure ends the test binary with its reason.
+std::unique_ptr<BrickStore> phantomStore(const std::string& spec, const std::filesystem::path& file);
+
+// scenes/tf/NAME of the source tree; a failure ends the test binary with its reason.
+TransferFunction sceneTf(const std::string& name);
 
 }  // namespace volroam::test
