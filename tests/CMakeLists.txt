@@ -6,12 +6,14 @@ add_library(volroam_test_support STATIC test_support.cpp)
 target_link_libraries(volroam_test_support PUBLIC volume GTest::gtest PRIVATE volroam_warnings)
 target_compile_definitions(volroam_test_support PRIVATE
   VOLROAM_SOURCE_DIR="${PROJECT_SOURCE_DIR}" VOLROAM_BINARY="$<TARGET_FILE:volroam>")
+add_library(volroam_gpu_test_support STATIC gpu_test_support.cpp)  # the GPU suites' context and fixture
+target_link_libraries(volroam_gpu_test_support PUBLIC renderer GTest::gtest PRIVATE volroam_warnings)
 foreach(src ${TEST_SOURCES})
   get_filename_component(name ${src} NAME_WE)
   add_executable(${name} ${src})
   target_link_libraries(${name} PRIVATE volroam_test_support xr GTest::gtest_main volroam_warnings)
   if(name MATCHES "^test_render|^test_gltf|^test_colour_management|^test_scene|^test_governor|^test_mesh_pass")
-    target_link_libraries(${name} PRIVATE renderer)  # issue 5's Vulkan tests; issue 6's glTF, OCIO
+    target_link_libraries(${name} PRIVATE renderer volroam_gpu_test_support)  # issue 5's Vulkan tests; issue 6's glTF, OCIO
   endif()
   if(name MATCHES "^test_frame_loop|^test_xr_run")
     target_link_libraries(${name} PRIVATE volroam_loop)  # issue 8: the frame loop with stand-ins

@@ -25,6 +25,7 @@
 #include "renderer/cut_session.h"
 #include "renderer/gltf_loader.h"
 #include "renderer/ray_caster.h"
+#include "tests/gpu_test_support.h"
 #include "tests/test_support.h"
 #include "volume/brick_store.h"
 #include "volume/transfer_function.h"
@@ -206,28 +207,21 @@ std::filesystem::path writeQuad(const std::filesystem::path& path, const Quad& q
   return file;
 }
 
-class MeshPassTest : public ::testing::Test {
+class MeshPassTest : public GpuTest {
  protected:
   static void SetUpTestSuite() {
     dir_ = new ScratchDir("mesh-pass");
-    auto c = Context::create({.validation = true});
-    if (!c) {
-      why_ = c.error().message;
-      return;
-    }
-    ctx_ = std::move(c).value().release();
     store_ = phantomStore("head:48", *dir_ / "head.vrs").release();
     tf_ = new TransferFunction(sceneTf("head.json"));
   }
   static void TearDownTestSuite() {
     delete tf_;
     delete store_;
-    delete ctx_;
     delete dir_;
   }
   void SetUp() override {
-    if (!ctx_) GTEST_SKIP() << "no Vulkan device: " << why_;
-    errors_before_ = ctx_->validationErrors();
+    GpuTest::SetUp();
+    if (IsSkipped()) return;
     auto r = Renderer::create(*ctx_, *store_, *tf_,
                               {.width = kSize, .height = kSize, .atlas = {.max_bricks = 64, .max_uploads = 64},
                                .plain_volume = true});
@@ -236,9 +230,8 @@ class MeshPassTest : public ::testing::Test {
     view_ = stereoView(Pose{{0.0, 0.0, 1.0}, glm::dquat(1.0, 0.0, 0.0, 0.0)}, 1.0);
   }
   void TearDown() override {
-    if (!ctx_) return;
     renderer_.reset();
-    EXPECT_EQ(ctx_->validationErrors(), errors_before_) << "validation errors during the test (see stderr)";
+    GpuTest::TearDown();
   }
 
   ContextModel box(const std::string& name, glm::vec3 lo, glm::vec3 hi, glm::vec3 colour) {
@@ -275,13 +268,10 @@ class MeshPassTest : public ::testing::Test {
   }
 
   static inline ScratchDir* dir_ = nullptr;
-  static inline Context* ctx_ = nullptr;
   static inline BrickStore* store_ = nullptr;
   static inline TransferFunction* tf_ = nullptr;
-  static inline std::string why_;
   std::unique_ptr<Renderer> renderer_;
   StereoView view_;
-  std::uint32_t errors_before_ = 0;
 };
 
 double meanAlpha(const StereoImage& image) {

@@ -17,6 +17,7 @@
 #include "renderer/cut_session.h"
 #include "renderer/image_metric.h"
 #include "renderer/ray_caster.h"
+#include "tests/gpu_test_support.h"
 #include "tests/test_support.h"
 #include "volume/brick_store.h"
 #include "volume/transfer_function.h"
@@ -29,21 +30,6 @@ struct RenderScene {
   TransferFunction tf;
 };
 
-
-
-const Context* vulkanContext(std::string* why) {
-  static std::string reason;
-  static std::unique_ptr<Context> ctx = [] {
-    auto c = Context::create({.validation = true});
-    if (!c) {
-      reason = c.error().message;
-      return std::unique_ptr<Context>();
-    }
-    return std::move(c).value();
-  }();
-  if (why) *why = reason;
-  return ctx.get();
-}
 
 const RenderScene& scene(const std::string& spec, const std::string& tf_name) {
   static ScratchDir dir("render-stores");
@@ -69,10 +55,8 @@ const RenderScene& sceneWithTf(const std::string& spec, const std::string& key, 
 }
 
 // Base fixture: skips without Vulkan, fails on any validation error during the test.
-class RenderTest : public ::testing::Test {
+class RenderTest : public GpuTest {
  protected:
-  void SetUp() override;
-  void TearDown() override;
   std::unique_ptr<Renderer> makeRenderer(const RenderScene& s, std::uint32_t size,
                                          std::uint32_t max_bricks, std::uint32_t max_uploads,
                                          bool preint = false);
@@ -82,23 +66,7 @@ class RenderTest : public ::testing::Test {
                         FrameStats* stats = nullptr);
   // Writes actual, expected and the dE heat map under the build's temp dir (on failure only).
   void writeArtefacts(const std::string& name, const StereoImage& actual, const StereoImage& expected);
-
-  const Context* ctx_ = nullptr;
-  std::uint32_t errors_before_ = 0;
 };
-
-
-void RenderTest::SetUp() {
-  std::string why;
-  ctx_ = vulkanContext(&why);
-  if (!ctx_) GTEST_SKIP() << "no Vulkan device: " << why;
-  errors_before_ = ctx_->validationErrors();
-}
-
-void RenderTest::TearDown() {
-  if (!ctx_) return;
-  EXPECT_EQ(ctx_->validationErrors(), errors_before_) << "validation errors during the test (see stderr)";
-}
 
 std::unique_ptr<Renderer> RenderTest::makeRenderer(const RenderScene& s, std::uint32_t size,
                                                    std::uint32_t max_bricks, std::uint32_t max_uploads,

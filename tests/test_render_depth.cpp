@@ -17,6 +17,7 @@
 #include "renderer/cut_session.h"
 #include "renderer/gltf_loader.h"
 #include "renderer/ray_caster.h"
+#include "tests/gpu_test_support.h"
 #include "tests/test_support.h"
 #include "volume/brick_builder.h"
 #include "volume/brick_store.h"
@@ -53,16 +54,10 @@ ContextModel quadAt(double z, double x0, double x1) {
   return m;
 }
 
-class DepthTest : public ::testing::Test {
+class DepthTest : public GpuTest {
  protected:
   static void SetUpTestSuite() {
     dir_ = new ScratchDir("render-depth");
-    auto c = Context::create({.validation = true});
-    if (!c) {
-      why_ = c.error().message;
-      return;
-    }
-    ctx_ = std::move(c).value().release();
     // The slab: voxels with z < kVoxels / 2 (world z in [-0.5, 0)) hold 65535, the rest 0, so
     // its face towards the eyes is the plane z = 0 (the trilinear field is halfway there).
     VolumeInfo info;
@@ -78,18 +73,12 @@ class DepthTest : public ::testing::Test {
   }
   static void TearDownTestSuite() {
     delete store_;
-    delete ctx_;
     delete dir_;
   }
   void SetUp() override {
-    if (!ctx_) GTEST_SKIP() << "no Vulkan device: " << why_;
-    errors_before_ = ctx_->validationErrors();
+    GpuTest::SetUp();
+    if (IsSkipped()) return;
     view_ = stereoView(Pose{{0.0, 0.0, kEyeZ}, glm::dquat(1.0, 0.0, 0.0, 0.0)}, 1.0);
-  }
-  void TearDown() override {
-    if (ctx_) {
-      EXPECT_EQ(ctx_->validationErrors(), errors_before_) << "validation errors during the test (see stderr)";
-    }
   }
 
   // One frame with `tf`, the context geometry `models`, plain texture or the finest cut.
@@ -170,11 +159,8 @@ class DepthTest : public ::testing::Test {
   }
 
   static inline ScratchDir* dir_ = nullptr;
-  static inline Context* ctx_ = nullptr;
   static inline BrickStore* store_ = nullptr;
-  static inline std::string why_;
   StereoView view_;
-  std::uint32_t errors_before_ = 0;
 };
 
 TEST_F(DepthTest, OpaqueSlabGivesItsFacesDepth) {

@@ -14,6 +14,7 @@
 #include "renderer/context.h"
 #include "renderer/image_metric.h"
 #include "renderer/ray_caster.h"
+#include "tests/gpu_test_support.h"
 #include "tests/test_support.h"
 #include "volume/brick_builder.h"
 #include "volume/colour.h"
@@ -26,12 +27,11 @@ const std::filesystem::path kProjectConfig = std::filesystem::path(VOLROAM_SOURC
 
 // A head phantom under a TF of many random linear colours and opacities, so one frame holds
 // thousands of different scene-linear colours in [0, 1] (composited, premultiplied over black).
-class DisplayTransformTest : public ::testing::Test {
+class DisplayTransformTest : public GpuTest {
  protected:
   void SetUp() override {
-    auto ctx = Context::create({.validation = true});
-    if (!ctx) GTEST_SKIP() << "no Vulkan device: " << ctx.error().message;
-    ctx_ = std::move(ctx).value();
+    GpuTest::SetUp();
+    if (IsSkipped()) return;
     if (const char* env = std::getenv("OCIO")) GTEST_SKIP() << "$OCIO is set (" << env << "): the test needs the project config";
     auto cm = ColourManagement::load(kProjectConfig);
     ASSERT_TRUE(cm.ok()) << cm.error().message;
@@ -52,12 +52,6 @@ class DisplayTransformTest : public ::testing::Test {
     ASSERT_TRUE(tf.ok()) << tf.error().message;
     tf_ = std::move(tf).value();
   }
-  void TearDown() override {
-    if (ctx_) {
-      EXPECT_EQ(ctx_->validationErrors(), 0u) << "validation errors during the test (see stderr)";
-    }
-  }
-
   StereoImage render(const DisplayLut* lut) {
     constexpr std::uint32_t kSize = 40;
     auto r = Renderer::create(*ctx_, *store_, tf_,
@@ -73,7 +67,6 @@ class DisplayTransformTest : public ::testing::Test {
     return *frame->image;
   }
 
-  std::unique_ptr<Context> ctx_;
   std::optional<ColourManagement> cm_;
   ScratchDir dir_{"display-transform"};
   std::unique_ptr<BrickStore> store_;

@@ -18,6 +18,7 @@
 #include "renderer/gpu_resources.h"
 #include "renderer/ray_caster.h"
 #include "renderer/vk_check.h"
+#include "tests/gpu_test_support.h"
 #include "tests/test_support.h"
 #include "volume/brick_store.h"
 #include "volume/transfer_function.h"
@@ -88,16 +89,10 @@ std::vector<std::uint8_t> readTarget(const Context& ctx, VkImage image, std::uin
   return {p, p + std::size_t(w) * h * 4};
 }
 
-class PresentTest : public ::testing::Test {
+class PresentTest : public GpuTest {
  protected:
   static void SetUpTestSuite() {
     dir_ = new ScratchDir("render-present");
-    auto c = Context::create({.validation = true});
-    if (!c) {
-      why_ = c.error().message;
-      return;
-    }
-    ctx_ = std::move(c).value().release();
     store_ = phantomStore("head:32", *dir_ / "head.vrs").release();
     tf_ = new TransferFunction(sceneTf("head.json"));
     // A display LUT by hand (the renderer only needs its shape): identity over the shaper's
@@ -113,19 +108,8 @@ class PresentTest : public ::testing::Test {
     delete lut_;
     delete tf_;
     delete store_;
-    delete ctx_;
     delete dir_;
   }
-  void SetUp() override {
-    if (!ctx_) GTEST_SKIP() << "no Vulkan device: " << why_;
-    errors_before_ = ctx_->validationErrors();
-  }
-  void TearDown() override {
-    if (ctx_) {
-      EXPECT_EQ(ctx_->validationErrors(), errors_before_) << "validation errors during the test (see stderr)";
-    }
-  }
-
   std::unique_ptr<Renderer> renderer(bool display_referred) const {
     auto r = Renderer::create(*ctx_, *store_, *tf_,
                               {.width = kSize, .height = kSize, .atlas = {.max_bricks = 8, .max_uploads = 8},
@@ -184,12 +168,9 @@ class PresentTest : public ::testing::Test {
   }
 
   static inline ScratchDir* dir_ = nullptr;
-  static inline Context* ctx_ = nullptr;
   static inline BrickStore* store_ = nullptr;
   static inline TransferFunction* tf_ = nullptr;
   static inline DisplayLut* lut_ = nullptr;
-  static inline std::string why_;
-  std::uint32_t errors_before_ = 0;
 };
 
 TEST_F(PresentTest, EachSwapchainFormatGetsTheFrameEncodedOnce) {
