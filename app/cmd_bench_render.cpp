@@ -32,6 +32,7 @@ struct BenchRenderOptions {
   std::string json, chart;
   std::string size = "256x256";
   std::vector<std::string> phantoms{"angio", "head"};
+  std::vector<std::string> only;  // configuration names to run (empty: all)
   std::uint32_t volume = 128, budget = 32, repeats = 5;
   float step = 0.5f;
   std::string dir = std::filesystem::temp_directory_path().string();
@@ -176,7 +177,9 @@ Expected<std::vector<Measured>> runPhantom(const Context& ctx, const BenchRender
   // Round robin: every round times each configuration once (two frames in flight, the second
   // one's GPU time kept), so load from other processes on the shared cores spreads over all of
   // them instead of hitting a few; the best round is reported, with the median beside it.
-  const std::vector<Config> list = configs(o.step);
+  std::vector<Config> list = configs(o.step);
+  if (!o.only.empty())
+    std::erase_if(list, [&](const Config& c) { return std::find(o.only.begin(), o.only.end(), c.name) == o.only.end(); });
   std::vector<std::vector<double>> frame_ms(list.size()), raycast_ms(list.size()), cpu_ms(list.size());
   std::vector<FrameStats> counted(list.size());
   for (std::uint32_t round = 0; round <= o.repeats; ++round)
@@ -337,6 +340,12 @@ int runBench(const BenchRenderOptions& o) {
   std::vector<Measured> rows;
   for (const std::string& phantom : o.phantoms) {
     if (phantom != "angio" && phantom != "head") return fail("--phantoms: '" + phantom + "' is not angio or head");
+  }
+  const std::vector<Config> all = configs(o.step);
+  for (const std::string& name : o.only)
+    if (std::none_of(all.begin(), all.end(), [&](const Config& c) { return c.name == name; }))
+      return fail("--configs: '" + name + "' is not a configuration (see the table's names)");
+  for (const std::string& phantom : o.phantoms) {
     auto r = runPhantom(**ctx, o, phantom, width, height);
     if (!r) return fail(r.error().message);
     rows.insert(rows.end(), r->begin(), r->end());
@@ -375,6 +384,7 @@ const BenchRegistrar reg("render", [](CLI::App& bench, int& exit_code) {
   cmd->add_option("--json", o->json, "Write the results as JSON");
   cmd->add_option("--size", o->size, "Pixels per eye, WxH")->capture_default_str();
   cmd->add_option("--phantoms", o->phantoms, "Phantoms (angio, head)")->delimiter(',')->capture_default_str();
+  cmd->add_option("--configs", o->only, "Only these configurations, comma-separated (default: all)")->delimiter(',');
   cmd->add_option("--volume", o->volume, "Cube edge of the phantoms in voxels")->capture_default_str()->check(CLI::Range(16u, 1024u));
   cmd->add_option("--budget", o->budget, "N: bricks of the cut")->capture_default_str()->check(CLI::Range(1u, 1u << 16));
   cmd->add_option("--repeats", o->repeats, "Timed frames per configuration (median reported)")->capture_default_str()->check(CLI::Range(1u, 1000u));

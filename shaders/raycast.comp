@@ -6,6 +6,7 @@
 #extension GL_GOOGLE_include_directive : require
 #extension GL_KHR_shader_subgroup_arithmetic : require
 #extension GL_KHR_shader_subgroup_basic : require
+#extension GL_KHR_shader_subgroup_vote : require
 #include "gpu_shared.h"
 
 layout(local_size_x = kLocalSize, local_size_y = kLocalSize, local_size_z = 1) in;
@@ -31,15 +32,27 @@ layout(set = 0, binding = kBindingDepth, r32f) uniform writeonly image2DArray de
 // The ray's depth point (kBindingDepth): the ray parameter where the accumulated opacity first
 // reached u.depth.x; negative until then.
 float g_depth_t = -1.0;
+// The step in which the march crossed u.depth.x (before: accumulated opacity before it, a: its
+// opacity, t, dt: where it starts, its length), resolved once per ray by resolveDepthCrossing:
+// inside the sample loop the logarithms would cost at every sample (gallivm runs both sides).
+bool g_depth_pending = false;
+vec4 g_depth_step = vec4(0.0);
 
-// Called when a step of opacity `a` over [t, t + dt] took the accumulated opacity from `before`
-// to at least the threshold: the crossing inside the step, with opacity accruing as in a
-// homogeneous medium (1 - (1 - a)^f over the fraction f of the step).
 void noteDepthCrossing(float before, float a, float t, float dt) {
+  g_depth_t = t;
+  g_depth_pending = true;
+  g_depth_step = vec4(before, a, t, dt);
+}
+
+// The crossing inside the noted step, with opacity accruing as in a homogeneous medium
+// (1 - (1 - a)^f over the fraction f of the step).
+void resolveDepthCrossing() {
+  if (!g_depth_pending) return;
+  float before = g_depth_step.x, a = g_depth_step.y;
   float f = 0.0;
   if (a < 0.999999 && before < u.depth.x)
     f = clamp(log((1.0 - u.depth.x) / (1.0 - before)) / log(1.0 - a), 0.0, 1.0);
-  g_depth_t = t + f * dt;
+  g_depth_t = g_depth_step.z + f * g_depth_step.w;
 }
 
 // Where a segment samples: texel = tex_origin + (p - box_lo) * tex_scale, in atlas texels.
@@ -224,14 +237,18 @@ vec3 displayTransform(vec3 scene_linear) {
 // recomputes it at every sample.
 const bool kFixedStep = kSampling == kSamplingConstant || kSampling == kSamplingLod;
 
-// Composites the volume along [t0, t1] of the ray o + t d into acc. One loop takes one sample
-// per pass and enters the next brick (or skips an empty grid cell) within the same loop, so a
-// SIMD group of rays in lock-step (8 invocations on lavapipe, 32 or 64 on GPUs) pays for its
-// longest ray's samples and brick entries, not, as a loop per brick with a sample loop inside
-// would, the sum over bricks of the group's longest segment. Each segment's steps are shortened
-// so that a whole number of them ends exactly on its exit. `passes` counts the loop's passes.
+// Composites the volume along [t0, t1] of the ray o + t d into acc. Two loops inside a third:
+// brick entry (the page-table lookup, the segment's box and step, skipping empty grid cells) and
+// the sample loop, which takes one sample per pass and is left, by the whole subgroup at once,
+// as soon as any of its lanes leaves its segment. Why not one loop with the entry inside: Mesa's
+// gallivm (lavapipe) runs both sides of every `if` with the lanes masked, so entry code inside
+// the sample loop costs at every sample; a loop is left by a real branch once no lane is active
+// in it, so code outside the sample loop costs only when some lane of the subgroup enters a
+// brick (on a GPU the same holds per warp). Each segment's steps are shortened so that a whole
+// number of them ends exactly on its exit. `passes` counts this lane's loop passes that did work,
+// `paid` the passes its subgroup ran while this lane was alive (for the longest ray: all of them).
 void marchRange(vec3 o, vec3 d, vec3 inv_d, float t0, float t1, inout vec4 acc, inout uint count,
-                inout uint passes) {
+                inout uint passes, inout uint paid) {
   if (!(t0 < t1)) return;
   float ert = u.tf_range.z;
   vec3 dims = u.volume_dims.xyz;
@@ -243,12 +260,16 @@ void marchRange(vec3 o, vec3 d, vec3 inv_d, float t0, float t1, inout vec4 acc, 
   Segment s;
   float t = t0, t_end = t0, ta = t0, dt = 0.0, s_front = 0.0;
   int steps = 0, k = 0;
-  bool in_segment = false, need_front = false;
-  while (acc.a < ert) {
-    passes += 1u;
-    if (!in_segment) {
+  bool in_segment = false, alive = acc.a < ert;
+  while (alive) {
+    uint entry_passes = 0u;
+    while (!in_segment) {
+      entry_passes += 1u;
       t = t_end;
-      if (t >= t1 || entries_left == 0) break;
+      if (t >= t1 || entries_left == 0) {
+        alive = false;
+        break;
+      }
       --entries_left;
       if (!kBricked) {
         s.tex_origin = vec3(0.0);
@@ -287,47 +308,58 @@ void marchRange(vec3 o, vec3 d, vec3 inv_d, float t0, float t1, inout vec4 acc, 
         steps = remaining > 1e-4 ? int(max(ceil(remaining / stepFor(s.level_factor, 0.0) - 1e-3), 1.0)) : 0;
         dt = remaining / float(max(steps, 1));
       }
-      // Pre-integration needs the scalar at the segment's front: the first pass takes it (one
-      // volume fetch per pass either way; gallivm would run a separate fetch here every pass).
-      need_front = kPreint;
       in_segment = kFixedStep ? steps > 0 : t < t_end - 1e-4;
-      if (!in_segment && !kPreint) continue;
-    }
-    if (!kFixedStep) {
-      float remaining = t_end - t;
-      dt = remaining / max(ceil(remaining / stepFor(s.level_factor, acc.a) - 1e-3), 1.0);
-    }
-    vec4 c;
-    if (kPreint) {
-      float value = sampleValue(s, o + d * (need_front ? t : t + dt));
-      count += 1u;
-      if (need_front) {
-        s_front = value;
-        need_front = false;
-        continue;  // in_segment as set on entry
+      // Pre-integration needs the scalar at the segment's front.
+      if (kPreint && in_segment) {
+        s_front = sampleValue(s, o + d * t);
+        count += 1u;
       }
-      c = classifyPreint(s_front, value, dt);
-      s_front = value;
-    } else {
-      c = classifyPost(sampleValue(s, o + d * (t + 0.5 * dt)), dt);
-      count += 1u;
     }
-    float before = acc.a;
-    acc += (1.0 - acc.a) * c;
-    if (g_depth_t < 0.0 && acc.a >= u.depth.x) noteDepthCrossing(before, c.a, t, dt);
-    if (kFixedStep) {
-      ++k;
-      t = ta + float(k) * dt;
-      in_segment = k < steps;
-    } else {
-      t += dt;
-      in_segment = t < t_end - 1e-4;
+    passes += entry_passes;
+    paid += subgroupMax(entry_passes);
+    if (!alive) break;
+    while (true) {
+      passes += 1u;
+      paid += 1u;
+      if (!kFixedStep) {
+        float remaining = t_end - t;
+        dt = remaining / max(ceil(remaining / stepFor(s.level_factor, acc.a) - 1e-3), 1.0);
+      }
+      vec4 c;
+      if (kPreint) {
+        float value = sampleValue(s, o + d * (t + dt));
+        c = classifyPreint(s_front, value, dt);
+        s_front = value;
+      } else {
+        c = classifyPost(sampleValue(s, o + d * (t + 0.5 * dt)), dt);
+      }
+      count += 1u;
+      float before = acc.a;
+      acc += (1.0 - acc.a) * c;
+      if (g_depth_t < 0.0 && acc.a >= u.depth.x) noteDepthCrossing(before, c.a, t, dt);
+      if (kFixedStep) {
+        ++k;
+        t = ta + float(k) * dt;
+        in_segment = k < steps;
+      } else {
+        t += dt;
+        in_segment = t < t_end - 1e-4;
+      }
+      // A segment ending at t1 ends the ray here rather than in an entry pass of its own.
+      alive = acc.a < ert && (in_segment || t_end < t1);
+      if (subgroupAny(!in_segment || !alive)) break;
     }
   }
 }
 
 void main() {
-  uvec3 gid = gl_GlobalInvocationID;
+  // Each run of 8 invocations (a subgroup on lavapipe) takes a 4 x 2 block of pixels rather than a
+  // row of 8: rays of a more compact block differ less in length, and lock-step lanes pay for the
+  // longest (docs/BENCHMARKS.md, Table 4). 32- and 64-wide warps still get 8 x 4 and 8 x 8.
+  uint local = gl_LocalInvocationIndex;
+  uint block = local / 8u;
+  uvec2 in_group = uvec2(4u * (block % (kLocalSize / 4u)) + local % 4u, 2u * (block / (kLocalSize / 4u)) + (local / 4u) % 2u);
+  uvec3 gid = uvec3(gl_WorkGroupID.xy * kLocalSize + in_group, gl_WorkGroupID.z);
   if (gid.x >= uint(u.image.x) || gid.y >= uint(u.image.y)) return;
   uint eye = gid.z;
 
@@ -355,20 +387,24 @@ void main() {
   vec4 acc = vec4(0.0);
   uint count = 0u;
   uint passes = 0u;
+  uint paid = 0u;
   // Blended geometry (one layer, its nearest depth; in front of the opaque geometry by the depth
-  // test): the volume in front of it, then it, then the volume behind it down to t1.
+  // test): the volume in front of it, then it, then the volume behind it down to t1. Two calls,
+  // not three: gallivm runs every call's loops at least once, for lanes that take it or not.
   float blend_z = imageLoad(meshDepth, ivec3(gid.xy, int(eye + kMeshBlendLayer))).r;
+  float t_blend = t1;
   if (blend_z < 1.0) {
     vec4 blend_h = u.eye[eye].voxel_from_clip * vec4(ndc, blend_z, 1.0);
-    float t_blend = length(blend_h.xyz / blend_h.w - o);
-    marchRange(o, d, inv_d, t0, min(t1, t_blend), acc, count, passes);
+    t_blend = length(blend_h.xyz / blend_h.w - o);
+  }
+  marchRange(o, d, inv_d, t0, min(t1, t_blend), acc, count, passes, paid);
+  if (blend_z < 1.0) {
     acc += (1.0 - acc.a) * imageLoad(meshColour, ivec3(gid.xy, int(eye + kMeshBlendLayer)));
     if (g_depth_t < 0.0 && acc.a >= u.depth.x) g_depth_t = t_blend;
-    marchRange(o, d, inv_d, max(t0, t_blend), t1, acc, count, passes);
-  } else {
-    marchRange(o, d, inv_d, t0, t1, acc, count, passes);
   }
+  marchRange(o, d, inv_d, max(t0, t_blend), t1, acc, count, passes, paid);
   if (has_mesh) acc += (1.0 - acc.a) * imageLoad(meshColour, ivec3(gid.xy, int(eye)));
+  resolveDepthCrossing();
   // Depth: the opaque geometry's (1: none), or the ray's depth point when it is nearer.
   float depth = mesh_z;
   if (g_depth_t >= 0.0) {
@@ -379,11 +415,12 @@ void main() {
   // Everything above is scene-linear, composited over black; the display transform comes last.
   if (u.display.w > 0.0) acc.rgb = displayTransform(acc.rgb);
   imageStore(outImage, ivec3(gid.xy, int(eye)), acc);
-  // One atomic per subgroup. The subgroup's lanes run in lock-step, so its cost is its longest
-  // ray's loop passes: simd_passes sums those maxima, lane_passes every ray's own.
+  // One atomic per subgroup. The subgroup's lanes run in lock-step, so its cost is the loop
+  // passes it ran (its longest ray's `paid`): simd_passes sums those, lane_passes every ray's
+  // passes that did work.
   uint group_samples = subgroupAdd(count);
   uint group_passes = subgroupAdd(passes);
-  uint group_longest = subgroupMax(passes);
+  uint group_longest = subgroupMax(paid);
   if (subgroupElect()) {
     atomicAdd(counters.samples_taken, group_samples);
     atomicAdd(counters.lane_passes, group_passes);
