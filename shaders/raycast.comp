@@ -145,18 +145,21 @@ float blendTowardsCoarser(Segment s, vec3 p, float v, float reach) {
   return mix(v, coarse, smoothstep(0.0, 1.0, 1.0 - best / reach));
 }
 
+// How far from its box's faces a segment's samples may blend (kTransition*).
+float blendReach(Segment s) {
+  if (kTransition == kTransitionZone) return max(u.lod.x * float(u.grid_dims.w) * s.level_factor, s.narrow_max);
+  return s.narrow_max;
+}
+
 float sampleValue(Segment s, vec3 p) {
   float v = sampleAt(s.tex_origin, s.tex_scale, s.box_lo, p);
   if (kTransition == kTransitionNone || !kBricked) return v;
-  float reach = s.narrow_max;
-  if (kTransition == kTransitionZone)
-    reach = max(u.lod.x * float(u.grid_dims.w) * s.level_factor, s.narrow_max);
+  float reach = blendReach(s);
   vec3 dlo = p - s.box_lo;
   vec3 dhi = s.box_hi - p;
   float to_face = min(min(min(dlo.x, dlo.y), dlo.z), min(min(dhi.x, dhi.y), dhi.z));
-  // On a GPU a warp whose rays are all far from coarser neighbours skips the blend; lavapipe
-  // (Mesa's gallivm) runs both sides of every branch with the lanes masked, so there every sample
-  // pays for the blend's code (docs/BENCHMARKS.md).
+  // Mesa's gallivm (lavapipe) runs both sides of this branch with the lanes masked; marchRange
+  // calls this only while some lane of the subgroup may need the blend.
   if (s.coarse_mask == 0u || to_face >= reach) return v;
   return blendTowardsCoarser(s, p, v, reach);
 }
@@ -237,14 +240,63 @@ vec3 displayTransform(vec3 scene_linear) {
 // recomputes it at every sample.
 const bool kFixedStep = kSampling == kSamplingConstant || kSampling == kSamplingLod;
 
-// Composites the volume along [t0, t1] of the ray o + t d into acc. Two loops inside a third:
-// brick entry (the page-table lookup, the segment's box and step, skipping empty grid cells) and
-// the sample loop, which takes one sample per pass and is left, by the whole subgroup at once,
-// as soon as any of its lanes leaves its segment. Why not one loop with the entry inside: Mesa's
-// gallivm (lavapipe) runs both sides of every `if` with the lanes masked, so entry code inside
-// the sample loop costs at every sample; a loop is left by a real branch once no lane is active
-// in it, so code outside the sample loop costs only when some lane of the subgroup enters a
-// brick (on a GPU the same holds per warp). Each segment's steps are shortened so that a whole
+// The march's state along one segment.
+struct March {
+  float t, t_end, ta, dt, s_front;
+  int steps, k;
+  bool in_segment;
+  // Samples in (free_lo, free_hi) are farther than blendReach from every face of the segment's
+  // box, or the box has no coarser neighbour: no LOD transition blend there.
+  float free_lo, free_hi;
+};
+
+// Whether the next step of m may need sampleValue's blend (conservatively: the whole step).
+bool mayBlend(March m, Segment s) {
+  if (kTransition == kTransitionNone || !kBricked) return false;
+  float step = kFixedStep ? m.dt : 1.01 * max(stepFor(s.level_factor, 0.0), stepFor(s.level_factor, 1.0));
+  return m.in_segment && !(m.t > m.free_lo && m.t + step < m.free_hi);
+}
+
+// One sample pass: the sample at the step's middle (post-classification) or its end
+// (pre-integration), through sampleValue when `blend`, else the segment's own value; composited
+// into acc; m advances by the step.
+void samplePass(Segment s, vec3 o, vec3 d, bool blend, inout March m, inout vec4 acc, inout uint count) {
+  if (!kFixedStep) {
+    float remaining = m.t_end - m.t;
+    m.dt = remaining / max(ceil(remaining / stepFor(s.level_factor, acc.a) - 1e-3), 1.0);
+  }
+  vec3 p = o + d * (kPreint ? m.t + m.dt : m.t + 0.5 * m.dt);
+  float value = blend ? sampleValue(s, p) : sampleAt(s.tex_origin, s.tex_scale, s.box_lo, p);
+  vec4 c;
+  if (kPreint) {
+    c = classifyPreint(m.s_front, value, m.dt);
+    m.s_front = value;
+  } else {
+    c = classifyPost(value, m.dt);
+  }
+  count += 1u;
+  float before = acc.a;
+  acc += (1.0 - acc.a) * c;
+  if (g_depth_t < 0.0 && acc.a >= u.depth.x) noteDepthCrossing(before, c.a, m.t, m.dt);
+  if (kFixedStep) {
+    ++m.k;
+    m.t = m.ta + float(m.k) * m.dt;
+    m.in_segment = m.k < m.steps;
+  } else {
+    m.t += m.dt;
+    m.in_segment = m.t < m.t_end - 1e-4;
+  }
+}
+
+// Composites the volume along [t0, t1] of the ray o + t d into acc. Loops inside a loop: brick
+// entry (the page-table lookup, the segment's box and step, skipping empty grid cells), then the
+// sample loop, which takes one sample per pass and is left, by the whole subgroup at once, as
+// soon as any of its lanes leaves its segment, and with an LOD transition a second sample loop
+// that blends, run while some lane of the subgroup is near a coarser neighbour. Why: Mesa's
+// gallivm (lavapipe) runs both sides of every `if` with the lanes masked, so entry or blend code
+// inside the one sample loop costs at every sample; a loop is left by a real branch once no lane
+// is active in it, so code outside the sample loop costs only when some lane of the subgroup
+// needs it (on a GPU the same holds per warp). Each segment's steps are shortened so that a whole
 // number of them ends exactly on its exit. `passes` counts this lane's loop passes that did work,
 // `paid` the passes its subgroup ran while this lane was alive (for the longest ray: all of them).
 void marchRange(vec3 o, vec3 d, vec3 inv_d, float t0, float t1, inout vec4 acc, inout uint count,
@@ -258,15 +310,24 @@ void marchRange(vec3 o, vec3 d, vec3 inv_d, float t0, float t1, inout vec4 acc, 
   // cells of them; the bound only guards against a malformed page table.
   int entries_left = kBricked ? 4 * (grid.x + grid.y + grid.z) + 16 : 1;
   Segment s;
-  float t = t0, t_end = t0, ta = t0, dt = 0.0, s_front = 0.0;
-  int steps = 0, k = 0;
-  bool in_segment = false, alive = acc.a < ert;
+  March m;
+  m.t = t0;
+  m.t_end = t0;
+  m.ta = t0;
+  m.dt = 0.0;
+  m.s_front = 0.0;
+  m.steps = 0;
+  m.k = 0;
+  m.in_segment = false;
+  m.free_lo = -1e30;
+  m.free_hi = 1e30;
+  bool alive = acc.a < ert;
   while (alive) {
     uint entry_passes = 0u;
-    while (!in_segment) {
+    while (!m.in_segment) {
       entry_passes += 1u;
-      t = t_end;
-      if (t >= t1 || entries_left == 0) {
+      m.t = m.t_end;
+      if (m.t >= t1 || entries_left == 0) {
         alive = false;
         break;
       }
@@ -279,9 +340,9 @@ void marchRange(vec3 o, vec3 d, vec3 inv_d, float t0, float t1, inout vec4 acc, 
         s.box_hi = dims;
         s.coarse_mask = 0u;
         s.narrow_max = 0.0;
-        t_end = t1;
+        m.t_end = t1;
       } else {
-        vec3 p = o + d * (t + 1e-3);
+        vec3 p = o + d * (m.t + 1e-3);
         ivec3 cell = clamp(ivec3(floor(p / cell_size)), ivec3(0), grid - 1);
         uint index = cells[(cell.z * grid.y + cell.y) * grid.x + cell.x];
         vec3 lo = vec3(cell) * cell_size;
@@ -298,56 +359,61 @@ void marchRange(vec3 o, vec3 d, vec3 inv_d, float t0, float t1, inout vec4 acc, 
           s.coarse_mask = node.transition.x;
           s.narrow_max = uintBitsToFloat(node.transition.y);
         }
-        t_end = max(min(boxExit(o, inv_d, lo, hi), t1), t + 1e-3);
+        m.t_end = max(min(boxExit(o, inv_d, lo, hi), t1), m.t + 1e-3);
         if (index == kEmptyCell) continue;
       }
-      ta = t;
-      k = 0;
+      m.ta = m.t;
+      m.k = 0;
       if (kFixedStep) {
-        float remaining = t_end - t;
-        steps = remaining > 1e-4 ? int(max(ceil(remaining / stepFor(s.level_factor, 0.0) - 1e-3), 1.0)) : 0;
-        dt = remaining / float(max(steps, 1));
+        float remaining = m.t_end - m.t;
+        m.steps = remaining > 1e-4 ? int(max(ceil(remaining / stepFor(s.level_factor, 0.0) - 1e-3), 1.0)) : 0;
+        m.dt = remaining / float(max(m.steps, 1));
       }
-      in_segment = kFixedStep ? steps > 0 : t < t_end - 1e-4;
+      m.in_segment = kFixedStep ? m.steps > 0 : m.t < m.t_end - 1e-4;
+      if (kTransition != kTransitionNone && kBricked) {
+        // The box shrunk by the blend's reach (with a margin for rounding; at the reach the
+        // blend's weight is 0) on the sides where a coarser neighbour region lies (a face, edge
+        // or corner region on the low x side has direction x = -1, and so on: regionDirection),
+        // and widened on the others.
+        uint c = s.coarse_mask;
+        bvec3 lo_side = notEqual(uvec3(c & 0x1249249u, c & 0x1c0e07u, c & 0x1ffu), uvec3(0u));
+        bvec3 hi_side = notEqual(uvec3(c & 0x4924924u, c & 0x70381c0u, c & 0x7fc0000u), uvec3(0u));
+        float reach = blendReach(s) + 1e-3;
+        vec3 free_lo = s.box_lo + mix(vec3(-1.0), vec3(reach), lo_side);
+        vec3 free_hi = s.box_hi - mix(vec3(-1.0), vec3(reach), hi_side);
+        bool empty = any(greaterThanEqual(free_lo, free_hi));
+        m.free_lo = empty ? 1e30 : boxEntry(o, inv_d, free_lo, free_hi);
+        m.free_hi = empty ? -1e30 : boxExit(o, inv_d, free_lo, free_hi);
+      }
       // Pre-integration needs the scalar at the segment's front.
-      if (kPreint && in_segment) {
-        s_front = sampleValue(s, o + d * t);
+      if (kPreint && m.in_segment) {
+        m.s_front = sampleValue(s, o + d * m.t);
         count += 1u;
       }
     }
     passes += entry_passes;
     paid += subgroupMax(entry_passes);
     if (!alive) break;
-    while (true) {
+    bool blend_next = mayBlend(m, s);
+    // Samples of the segments' own values while no lane of the subgroup may need a blend.
+    while (kTransition == kTransitionNone || !subgroupAny(blend_next)) {
       passes += 1u;
       paid += 1u;
-      if (!kFixedStep) {
-        float remaining = t_end - t;
-        dt = remaining / max(ceil(remaining / stepFor(s.level_factor, acc.a) - 1e-3), 1.0);
-      }
-      vec4 c;
-      if (kPreint) {
-        float value = sampleValue(s, o + d * (t + dt));
-        c = classifyPreint(s_front, value, dt);
-        s_front = value;
-      } else {
-        c = classifyPost(sampleValue(s, o + d * (t + 0.5 * dt)), dt);
-      }
-      count += 1u;
-      float before = acc.a;
-      acc += (1.0 - acc.a) * c;
-      if (g_depth_t < 0.0 && acc.a >= u.depth.x) noteDepthCrossing(before, c.a, t, dt);
-      if (kFixedStep) {
-        ++k;
-        t = ta + float(k) * dt;
-        in_segment = k < steps;
-      } else {
-        t += dt;
-        in_segment = t < t_end - 1e-4;
-      }
+      samplePass(s, o, d, false, m, acc, count);
       // A segment ending at t1 ends the ray here rather than in an entry pass of its own.
-      alive = acc.a < ert && (in_segment || t_end < t1);
-      if (subgroupAny(!in_segment || !alive)) break;
+      alive = acc.a < ert && (m.in_segment || m.t_end < t1);
+      blend_next = alive && mayBlend(m, s);
+      if (subgroupAny(!m.in_segment || !alive)) break;
+    }
+    if (kTransition != kTransitionNone) {
+      // Blended samples while some lane may need one and every lane is in its segment.
+      while (subgroupAny(blend_next) && !subgroupAny(!m.in_segment || !alive)) {
+        passes += 1u;
+        paid += 1u;
+        samplePass(s, o, d, true, m, acc, count);
+        alive = acc.a < ert && (m.in_segment || m.t_end < t1);
+        blend_next = alive && mayBlend(m, s);
+      }
     }
   }
 }
