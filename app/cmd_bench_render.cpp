@@ -5,7 +5,9 @@
 // texture of the same volume with the same step, no bricks, with samples per second of both.
 // LOD borders: every row also reports dE and the seam measure near the projected LOD borders of
 // its cut (image_metric.h); constant sampling is timed with each LOD transition on the converged
-// cut and on a side-by-side cut (finest level beside the next coarser one).
+// cut and on a side-by-side cut (finest level beside the next coarser one), and uniform cuts of
+// those two levels are measured over the side-by-side cut's borders (the figures without a border:
+// what a transition can reach on either side).
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
@@ -42,7 +44,10 @@ struct Config {
   std::string name;
   bool plain = false;
   RayCastSettings settings;
-  bool side_by_side = false;  // the side-by-side cut instead of the converged one
+  // The cut drawn: the converged one, the side-by-side one, or (measured over the side-by-side
+  // cut's borders) a uniform cut of its finer or its coarser level: the floors of its border
+  // figures without a border.
+  enum class Cut { Converged, SideBySide, SideFinest, SideCoarser } cut = Cut::Converged;
 };
 
 struct Measured {
@@ -92,8 +97,11 @@ std::vector<Config> configs(float step) {
                         .lod_transition = t.mode, .transition_zone = t.zone};
       std::string name = std::string(side ? "side-by-side" : "constant post") + " lod:" + lodTransitionName(t.mode);
       if (t.zone < 1.0f) name += "-" + std::string(t.zone == 0.5f ? "0.5" : "0.25");
-      out.push_back({name, false, s, side});
+      out.push_back({name, false, s, side ? Config::Cut::SideBySide : Config::Cut::Converged});
     }
+  const RayCastSettings floor{.base_step = step, .h_min = step, .h_max = step, .ert_threshold = kNoEarlyTermination};
+  out.push_back({"side-by-side floor:finer", false, floor, Config::Cut::SideFinest});
+  out.push_back({"side-by-side floor:coarser", false, floor, Config::Cut::SideCoarser});
   return out;
 }
 
@@ -164,10 +172,22 @@ Expected<std::vector<Measured>> runPhantom(const Context& ctx, const BenchRender
     for (std::uint32_t c = n.first_child; c < n.first_child + n.child_count; ++c)
       if (!tree.transparent(c)) side_cut.push_back(c);
   }
+  const std::vector<std::uint32_t> finer_cut = levelCut(layout, tree, layout.finest());
+  const std::vector<std::uint32_t> coarser_cut = levelCut(layout, tree, layout.finest() - 1);
   const auto side_n = static_cast<std::uint32_t>(side_cut.size());
+  const auto side_slots = static_cast<std::uint32_t>(std::max({side_cut.size(), finer_cut.size(), coarser_cut.size()}));
   VR_TRY(auto side_renderer, Renderer::create(ctx, *store, tf,
                                               {.width = width, .height = height,
-                                               .atlas = {.max_bricks = side_n, .max_uploads = side_n}}));
+                                               .atlas = {.max_bricks = side_slots, .max_uploads = side_slots}}));
+  const auto cutOf = [&](Config::Cut c) -> std::span<const std::uint32_t> {
+    switch (c) {
+      case Config::Cut::SideBySide: return side_cut;
+      case Config::Cut::SideFinest: return finer_cut;
+      case Config::Cut::SideCoarser: return coarser_cut;
+      case Config::Cut::Converged: break;
+    }
+    return cut;
+  };
   const StereoView view = stereoView(pose, double(width) / height);
   const std::vector<std::uint8_t> mask = lodBorderMask(*store, cut, view, width, height);
   const std::vector<std::uint8_t> side_mask = lodBorderMask(*store, side_cut, view, width, height);
@@ -184,8 +204,8 @@ Expected<std::vector<Measured>> runPhantom(const Context& ctx, const BenchRender
   std::vector<FrameStats> counted(list.size());
   for (std::uint32_t round = 0; round <= o.repeats; ++round)
     for (std::size_t i = 0; i < list.size(); ++i) {
-      Renderer& rr = list[i].side_by_side ? *side_renderer : *renderer;
-      const FrameRequest request{.cut = list[i].side_by_side ? std::span<const std::uint32_t>(side_cut) : cut,
+      Renderer& rr = list[i].cut != Config::Cut::Converged ? *side_renderer : *renderer;
+      const FrameRequest request{.cut = cutOf(list[i].cut),
                                  .view = view, .settings = list[i].settings, .plain = list[i].plain};
       const double cpu_before = processCpuMs();
       VR_TRY(std::uint64_t first, rr.submit(request));
@@ -201,8 +221,8 @@ Expected<std::vector<Measured>> runPhantom(const Context& ctx, const BenchRender
     }
   std::vector<Measured> rows;
   for (std::size_t i = 0; i < list.size(); ++i) {
-    const bool side = list[i].side_by_side;
-    FrameRequest shot{.cut = side ? std::span<const std::uint32_t>(side_cut) : cut, .view = view,
+    const bool side = list[i].cut != Config::Cut::Converged;
+    FrameRequest shot{.cut = cutOf(list[i].cut), .view = view,
                       .settings = list[i].settings, .plain = list[i].plain, .readback = true};
     VR_TRY(auto image, (side ? *side_renderer : *renderer).render(shot));
     Measured m;

@@ -64,7 +64,9 @@ VR_CONST uint kTransitionNarrow = 1u;
 // The transition zone: within FrameUniforms.lod.x bricks of the nearest coarser neighbour, blend
 // (smoothstep weight, 0 at the zone's inner edge, 1 at the border) towards the next coarser
 // level's field, rebuilt from the finer brick's own samples (8 linear fetches at that level's
-// sample centres), which goes into the coarser neighbour's own value over the narrow sliver. For
+// sample centres, moved onto the brick's faces where they lie beyond it, so the rebuilt field is
+// continuous across the finer level's bricks and exact for a linear field: tests/
+// test_render_lod.cpp), which goes into the coarser neighbour's own value over the narrow sliver. For
 // a neighbour one level coarser the field is then C0 at the border and the step in it is spread
 // over the zone on the finer side.
 VR_CONST uint kTransitionZone = 2u;

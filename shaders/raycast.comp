@@ -89,19 +89,21 @@ ivec3 regionDirection(int i) { return ivec3(i % 3, (i / 3) % 3, i / 9) - 1; }
 // The next coarser level's field, rebuilt from the segment's own brick: that level's sample at a
 // centre c is the 2x2x2 box of this level's samples around it (brick_builder.cpp), which one
 // linear fetch at c (a corner of this level's texels) returns; 8 of them interpolated trilinearly
-// are that level's reconstruction. Centres beyond the box are clamped to it (the apron reaches
-// half a sample): exact wherever p is at least one sample of this level inside the box.
+// are that level's reconstruction. A centre beyond the box would need samples past the apron, so
+// the node there moves onto the face (also a texel corner: the fetch is this level's field on the
+// face) and the weights follow the moved node: the same for the bricks on both sides of a face,
+// so the rebuilt field is continuous across bricks of one level, and exact for a linear field.
 float sampleCoarser(Segment s, vec3 p) {
   float g = 2.0 * s.level_factor;
-  vec3 q = p / g - 0.5;
-  vec3 i0 = floor(q);
-  vec3 f = q - i0;
+  vec3 c0 = (floor(p / g - 0.5) + 0.5) * g;
+  vec3 x0 = max(c0, s.box_lo);
+  vec3 x1 = min(c0 + g, s.box_hi);
+  vec3 f = clamp((p - x0) / max(x1 - x0, vec3(1e-6)), 0.0, 1.0);
   float sum = 0.0;
   for (int i = 0; i < 8; ++i) {
     vec3 corner = vec3(float(i & 1), float((i >> 1) & 1), float((i >> 2) & 1));
-    vec3 c = clamp((i0 + corner + 0.5) * g, s.box_lo, s.box_hi);
     vec3 w = mix(1.0 - f, f, corner);
-    sum += w.x * w.y * w.z * sampleAt(s.tex_origin, s.tex_scale, s.box_lo, c);
+    sum += w.x * w.y * w.z * sampleAt(s.tex_origin, s.tex_scale, s.box_lo, mix(x0, x1, corner));
   }
   return sum;
 }
