@@ -2,13 +2,15 @@
 // procedural volume larger than the RAM cache (generated once into out/cache) is replayed along
 // head paths with CutSession's logic and a BrickCache (the GPU side only copies each frame's
 // uploads out of RAM), paced at the path's frame times, every configuration --repeats times
-// (interleaved; medians); for the extended cut and for LRU at the same capacity and read budget
-// it reports the share of frames where the cut wanted a brick not in RAM (whole path and each
-// half: the first half holds the cold start), bricks read per frame, mean and p95 E(cut), the
+// (interleaved; medians); for the extended cut and for LRU at the same capacity and read-budget
+// rule (auto by default, or fixed; --reads lists several) it reports the share of frames where the
+// cut wanted a brick not in RAM (whole path and each half: the first half holds the cold start),
+// bricks read per frame, the read budget the loader chose per frame, mean and p95 E(cut), the
 // render thread's longest stall and the disk bytes the kernel brought in. Then single-brick
 // against grouped reads of sibling groups in the cache's order (MB/s, page cache dropped, rounds
 // with the modes rotated), and the cache update's CPU cost against the volume size on virtual
-// trees (SYNTHETIC D; sizes interleaved, repeated, medians). A gnuplot chart of E(cut) per frame.
+// trees (SYNTHETIC D; sizes interleaved, repeated, medians; the loader thread's CPU time beside
+// its wall time). A gnuplot chart of E(cut), misses and the read budget per frame.
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -17,6 +19,7 @@
 #include <random>
 #include <sstream>
 #include <thread>
+#include <ctime>
 #include <fcntl.h>
 #include <sys/mman.h>
 #include <sys/stat.h>
@@ -44,7 +47,9 @@ struct StreamOptions {
   std::string store = "out/cache/stream-angio-1470-b32.vrs";
   std::string generator = "angio:1470";
   std::string out_dir = "out/bench-stream";
-  std::uint32_t ram_bricks = 4096, reads = 32, bricks = 1024, uploads = 32;
+  std::uint32_t ram_bricks = 4096, bricks = 1024, uploads = 32;
+  std::vector<std::string> reads = {"auto"};  // read budgets of the path runs: auto or a number each
+  std::uint32_t cost_reads = 32;              // the cost curve's fixed read budget (same work per size)
   std::uint32_t frames = 0;  // 0: whole paths
   std::uint32_t read_groups = 400, read_rounds = 3, cost_repeats = 5, repeats = 3, cost_flush_mib = 64;
   std::vector<double> cost_gib = {1, 8, 64};
@@ -56,6 +61,19 @@ struct StreamOptions {
 };
 
 double msSince(Clock::time_point t0) { return std::chrono::duration<double, std::milli>(Clock::now() - t0).count(); }
+
+// This thread's CPU time in ms (CLOCK_THREAD_CPUTIME_ID).
+double threadCpuMs() {
+  timespec ts{};
+  ::clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
+  return double(ts.tv_sec) * 1e3 + double(ts.tv_nsec) * 1e-6;
+}
+
+// The 1-minute load average now; -1 when unknown.
+double loadAverage() {
+  double l[1] = {0.0};
+  return ::getloadavg(l, 1) == 1 ? l[0] : -1.0;
+}
 
 // Resident set of this process now, from /proc/self/status (MiB; 0 when unreadable).
 double rssMiB() {
@@ -135,17 +153,18 @@ double pageCacheBytes(const std::filesystem::path& path) {
 }
 
 struct PathRun {
-  std::string path, policy, reads;
+  std::string path, policy, reads, budget;
   std::size_t frames = 0, miss_frames = 0, misses = 0, uploads = 0, deferred = 0;
-  std::vector<double> error, stall, step_ms;
+  std::vector<double> error, stall, step_ms, read_budget, read_ms_per_brick;
   std::vector<std::uint32_t> miss_per_frame;
   CacheTotals totals;
-  double seconds = 0, rss_mib = 0;
+  double seconds = 0, rss_mib = 0, load_average = -1;
   double page_cache_mb = -1;  // the store's bytes in the page cache at the end (dropped at the start)
 };
 
 Expected<PathRun> replayPath(const BrickStore& store, const TransferFunction& tf, const xr::HeadPath& path,
-                             CachePolicy policy, bool grouped, bool view_restricted, const StreamOptions& o) {
+                             CachePolicy policy, bool grouped, bool view_restricted, std::uint32_t reads,
+                             const StreamOptions& o) {
   CutUpdateOptions uo;
   uo.check_every_frame = false;  // timing: no O(N) invariant check per frame, as in release builds
   CutSession session(store, tf, {.max_bricks = o.bricks, .max_uploads = o.uploads}, uo);
@@ -153,7 +172,7 @@ Expected<PathRun> replayPath(const BrickStore& store, const TransferFunction& tf
   co.cut = uo;
   co.policy = policy;
   co.capacity = o.ram_bricks;
-  co.reads_per_frame = o.reads;
+  co.reads_per_frame = reads;
   co.grouped_reads = grouped;
   co.readahead = o.readahead;
   co.view_restricted = view_restricted;
@@ -167,6 +186,8 @@ Expected<PathRun> replayPath(const BrickStore& store, const TransferFunction& tf
   run.path = path.name;
   run.policy = std::string(cachePolicyName(policy)) + (view_restricted ? "+view" : "");
   run.reads = grouped ? "grouped" : "single";
+  run.budget = readBudgetName(reads);
+  run.load_average = loadAverage();
   std::vector<Scalar> staging(store.brickSamples());
   const auto start = Clock::now();
   double t_first = 0.0;
@@ -194,6 +215,8 @@ Expected<PathRun> replayPath(const BrickStore& store, const TransferFunction& tf
     run.misses += cs.misses;
     run.uploads += delta.uploads.size();
     run.stall.push_back(cs.stall_ms);
+    run.read_budget.push_back(double(cs.read_budget));
+    run.read_ms_per_brick.push_back(cs.read_ms_per_brick);
     run.error.push_back(session.updater().lastStats().output_error);
     ++run.frames;
     // Pace at the recorded frame times: the loader gets the time a real frame would leave it.
@@ -217,7 +240,13 @@ json runJson(const PathRun& r) {
     for (std::size_t i = from; i < to; ++i) n += r.miss_per_frame[i] > 0;
     return to > from ? double(n) / double(to - from) : 0.0;
   };
-  return {{"path", r.path}, {"policy", r.policy}, {"reads", r.reads}, {"frames", r.frames},
+  return {{"path", r.path}, {"policy", r.policy}, {"reads", r.reads}, {"read_budget", r.budget}, {"frames", r.frames},
+          {"load_average_at_start", r.load_average},
+          {"read_budget_mean", mean(r.read_budget)}, {"read_budget_p05", percentile(r.read_budget, 0.05)},
+          {"read_budget_p50", percentile(r.read_budget, 0.5)}, {"read_budget_p95", percentile(r.read_budget, 0.95)},
+          {"read_budget_min", percentile(r.read_budget, 0.0)}, {"read_budget_max", percentile(r.read_budget, 1.0)},
+          {"read_ms_per_brick_p50", percentile(r.read_ms_per_brick, 0.5)},
+          {"read_budget_steps_mean", t.loader_steps ? double(t.read_budget_sum) / double(t.loader_steps) : 0.0},
           {"miss_frame_share_first_half", share(0, half)},
           {"miss_frame_share_second_half", share(half, r.miss_per_frame.size())},
           {"miss_frame_share", double(r.miss_frames) / frames}, {"misses_per_frame", double(r.misses) / frames},
@@ -229,6 +258,8 @@ json runJson(const PathRun& r) {
           {"render_step_ms_max", percentile(r.step_ms, 1.0)},
           {"cache_update_ms_mean", t.loader_steps ? 1e3 * t.update_seconds / double(t.loader_steps) : 0.0},
           {"cache_update_ms_max", t.max_update_ms},
+          {"cache_update_cpu_ms_mean", t.loader_steps ? 1e3 * t.update_cpu_seconds / double(t.loader_steps) : 0.0},
+          {"cache_update_cpu_ms_max", t.max_update_cpu_ms},
           {"s_plus_operations_per_step", t.loader_steps ? double(t.s_plus_operations) / double(t.loader_steps) : 0.0},
           {"loader_steps", t.loader_steps}, {"faults", t.faults},
           {"resident_at_end", t.resident}, {"evictions", t.evictions}, {"rss_mib_at_end", r.rss_mib},
@@ -338,13 +369,15 @@ VirtualTree virtualTree(double gib) {
 }
 
 struct CostRun {
-  std::vector<double> update_ms, gpu_ms;
+  std::vector<double> update_ms, update_cpu_ms, gpu_ms, gpu_cpu_ms;  // per step: wall and thread CPU time
   double ops_per_step = 0;
   std::size_t s_plus_bricks = 0;  // at the end
 };
 
-// One replay of `path` on a virtual tree: the cache update's CPU time per loader step (lockstep,
-// so each step is timed alone) and the GPU cut's update time per frame.
+// One replay of `path` on a virtual tree: the cache update's time per loader step (lockstep, so each
+// step is timed alone), on the wall clock and on the loader thread's CPU clock, and the GPU cut's
+// update time per frame (both clocks, render thread). The read budget is fixed (--cost-reads): a
+// store-less cache reads in no time, so auto would read its cap, and every size does the same work.
 // `flush` > 0: before each frame the render thread writes that many bytes, evicting the CPU caches
 // (a control: a small tree's step with cold caches against a large tree's).
 CostRun measureCost(const VirtualTree& v, const xr::HeadPath& path, CachePolicy policy, const StreamOptions& o,
@@ -352,7 +385,7 @@ CostRun measureCost(const VirtualTree& v, const xr::HeadPath& path, CachePolicy 
   BrickCacheOptions co;
   co.policy = policy;
   co.capacity = o.ram_bricks;
-  co.reads_per_frame = o.reads;
+  co.reads_per_frame = o.cost_reads;
   co.lockstep = true;
   co.cut.check_every_frame = false;
   auto cache = BrickCache::create(nullptr, v.tree, co);
@@ -366,20 +399,26 @@ CostRun measureCost(const VirtualTree& v, const xr::HeadPath& path, CachePolicy 
   info.dims = v.layout.dims();
   CostRun run;
   std::uint64_t steps_before = 0;
-  double update_before = 0;
+  double update_before = 0, cpu_before = 0;
   for (const xr::HeadPathFrame& f : path.frames) {
     const Importance imp{pointOfInterest({f.head.position, f.head.orientation}, info), 1.0, {}};
     if (flush)
       for (std::size_t i = 0; i < flush->size(); i += 64) ++(*flush)[i];
     const auto t0 = Clock::now();
+    const double c0 = threadCpuMs();
     (*cache)->beginFrame(imp);
     const CutDelta d = gpu.update(imp, {o.bricks, o.uploads});
+    run.gpu_cpu_ms.push_back(threadCpuMs() - c0);
     run.gpu_ms.push_back(msSince(t0));
     (*cache)->endFrame(gpu, d);
     const CacheTotals t = (*cache)->totals();
-    if (t.loader_steps > steps_before) run.update_ms.push_back(1e3 * (t.update_seconds - update_before));
+    if (t.loader_steps > steps_before) {
+      run.update_ms.push_back(1e3 * (t.update_seconds - update_before));
+      run.update_cpu_ms.push_back(1e3 * (t.update_cpu_seconds - cpu_before));
+    }
     steps_before = t.loader_steps;
     update_before = t.update_seconds;
+    cpu_before = t.update_cpu_seconds;
   }
   const CacheTotals t = (*cache)->totals();
   run.ops_per_step = t.loader_steps ? double(t.s_plus_operations) / double(t.loader_steps) : 0.0;
@@ -409,13 +448,17 @@ json measureCostCurve(const xr::HeadPath& path, const StreamOptions& o) {
   json out = json::array();
   for (std::size_t t = 0; t < trees.size(); ++t)
     for (std::size_t k = 0; k < variants.size(); ++k) {
-      std::vector<double> medians, means, p95s, gpu, ops, s_plus;
+      std::vector<double> medians, means, p95s, cpu_medians, cpu_means, cpu_p95s, gpu, gpu_cpu, ops, s_plus;
       for (const CostRun& c : runs[t * variants.size() + k]) {
         s_plus.push_back(double(c.s_plus_bricks));
         medians.push_back(percentile(c.update_ms, 0.5));
         means.push_back(mean(c.update_ms));
         p95s.push_back(percentile(c.update_ms, 0.95));
+        cpu_medians.push_back(percentile(c.update_cpu_ms, 0.5));
+        cpu_means.push_back(mean(c.update_cpu_ms));
+        cpu_p95s.push_back(percentile(c.update_cpu_ms, 0.95));
         gpu.push_back(percentile(c.gpu_ms, 0.5));
+        gpu_cpu.push_back(percentile(c.gpu_cpu_ms, 0.5));
         ops.push_back(c.ops_per_step);
       }
       const std::string policy = std::string(cachePolicyName(variants[k].policy)) + (variants[k].flushed ? "+flushed" : "");
@@ -424,7 +467,13 @@ json measureCostCurve(const xr::HeadPath& path, const StreamOptions& o) {
                      {"cpu_caches_flushed_mib", variants[k].flushed ? o.cost_flush_mib : 0u},
                      {"repeats", o.cost_repeats}, {"cache_update_ms_median", percentile(medians, 0.5)},
                      {"cache_update_ms_mean", percentile(means, 0.5)}, {"cache_update_ms_p95", percentile(p95s, 0.5)},
-                     {"cache_update_ms_median_per_repeat", medians}, {"s_plus_operations_per_step", percentile(ops, 0.5)},
+                     {"cache_update_ms_median_per_repeat", medians},
+                     {"cache_update_cpu_ms_median", percentile(cpu_medians, 0.5)},
+                     {"cache_update_cpu_ms_mean", percentile(cpu_means, 0.5)},
+                     {"cache_update_cpu_ms_p95", percentile(cpu_p95s, 0.5)},
+                     {"cache_update_cpu_ms_median_per_repeat", cpu_medians},
+                     {"gpu_cut_update_cpu_ms_median", percentile(gpu_cpu, 0.5)}, {"read_budget", o.cost_reads},
+                     {"s_plus_operations_per_step", percentile(ops, 0.5)},
                      {"s_plus_bricks_at_end", percentile(s_plus, 0.5)},
                      {"gpu_cut_update_ms_median", percentile(gpu, 0.5)}, {"frames", path.frames.size()}});
     }
@@ -433,19 +482,31 @@ json measureCostCurve(const xr::HeadPath& path, const StreamOptions& o) {
 
 void writeChart(const std::filesystem::path& dat, const std::string& png, const std::vector<std::string>& titles) {
   std::ostringstream s;
-  s << "set terminal png size 1000,640\nset output '" << png << "'\nset multiplot layout 2,1\n"
+  s << "set terminal png size 1000,900\nset output '" << png << "'\nset multiplot layout 3,1\n"
     << "set key outside right\nset xlabel 'frame'\nset ylabel 'E(cut)'\n"
     << "set title 'bench stream: E(cut) of the GPU cut per frame, extended cut vs LRU at the same N+'\nplot ";
   for (std::size_t i = 0; i < titles.size(); ++i)
-    s << (i ? ", " : "") << "'" << dat.string() << "' using 1:" << (2 + 2 * i) << " with lines title '" << titles[i] << "'";
+    s << (i ? ", " : "") << "'" << dat.string() << "' using 1:" << (2 + 3 * i) << " with lines title '" << titles[i] << "'";
   s << "\nset title 'splits refused because a child was not in RAM (misses) per frame'\nset ylabel 'misses'\nplot ";
   for (std::size_t i = 0; i < titles.size(); ++i)
-    s << (i ? ", " : "") << "'" << dat.string() << "' using 1:" << (3 + 2 * i) << " with lines title '" << titles[i] << "'";
+    s << (i ? ", " : "") << "'" << dat.string() << "' using 1:" << (3 + 3 * i) << " with lines title '" << titles[i] << "'";
+  s << "\nset title 'read budget of the loader per frame (bricks; its latest step as of each frame)'\nset ylabel 'bricks'\nplot ";
+  for (std::size_t i = 0; i < titles.size(); ++i)
+    s << (i ? ", " : "") << "'" << dat.string() << "' using 1:" << (4 + 3 * i) << " with lines title '" << titles[i] << "'";
   s << "\nunset multiplot\n";
   if (runGnuplot(s.str())) std::printf("chart: %s\n", png.c_str());
 }
 
 int runBench(const StreamOptions& o) {
+  std::vector<std::uint32_t> budgets;  // checked before the store is opened or generated
+  for (const std::string& r : o.reads) {
+    auto b = parseReadBudget(r);
+    if (!b) return fail("bench stream: --reads: " + b.error().message);
+    budgets.push_back(*b);
+  }
+  if (budgets.empty()) return fail("bench stream: --reads: no read budget given (auto or a number)");
+  if (o.cost_reads < 8) return fail("bench stream: --cost-reads " + std::to_string(o.cost_reads) + " is below one sibling group (8)");
+  const double load_start = loadAverage();
   auto store = openOrGenerate(o);
   if (!store) return fail(store.error().message);
   const BrickStore& st = **store;
@@ -466,33 +527,40 @@ int runBench(const StreamOptions& o) {
   }
   const double store_gib = double(st.fileBytes()) / double(1ull << 30);
   const double cache_gib = double(o.ram_bricks) * double(st.brickBytes()) / double(1ull << 30);
+  std::string budget_names;
+  for (std::uint32_t b : budgets) budget_names += (budget_names.empty() ? "" : ", ") + readBudgetName(b);
   std::printf("bench stream: %s, %.2f GiB on disk (%zu nodes, %u^3 samples per brick); N = %u, M = %u, N+ = %u (%.2f GiB), "
-              "%u reads per frame\nmachine: %s\n",
+              "read budgets per frame: %s\nmachine: %s; load average (1 min) at the start: %.2f\n",
               o.store.c_str(), store_gib, st.layout().nodeCount(), st.layout().brickSize(), o.bricks, o.uploads,
-              o.ram_bricks, cache_gib, o.reads, machineDescription().c_str());
+              o.ram_bricks, cache_gib, budget_names.c_str(), machineDescription().c_str(), load_start);
 
   json runs = json::array();
   std::vector<PathRun> chart_runs;
-  std::printf("\n%-10s %-14s %-8s %6s %10s %10s %10s %12s %12s %10s %10s %10s  %s\n", "path", "policy", "reads", "frames",
-              "miss share", "misses/fr", "reads/fr", "E mean", "E p95", "step max", "upd ms", "read MB/s", "miss 1st/2nd half, MB read/page cache");
+  std::printf("\n%-10s %-14s %-8s %-6s %6s %10s %10s %10s %16s %12s %12s %10s %10s %10s  %s\n", "path", "policy", "reads",
+              "budget", "frames", "miss share", "misses/fr", "reads/fr", "budget p5/50/95", "E mean", "E p95", "step max",
+              "upd cpu ms", "read MB/s", "miss 1st/2nd half, MB read/page cache");
   struct Config {
     const xr::HeadPath* path;
     CachePolicy policy;
     bool grouped, view;
     const char* name;  // for --policies
+    std::uint32_t reads = 0;  // the read budget (0: auto)
   };
   auto part = [&](const char* name) { return std::find(o.parts.begin(), o.parts.end(), name) != o.parts.end(); };
   std::vector<Config> configs;
   for (const xr::HeadPath* p : {&*def, &fast}) {
     if (!part("paths")) break;
     if (std::find(o.paths.begin(), o.paths.end(), p->name) == o.paths.end()) continue;
-    for (const Config& c : {Config{p, CachePolicy::ExtendedCut, true, false, "extended"},
-                            Config{p, CachePolicy::ExtendedCut, true, true, "extended+view"},
-                            Config{p, CachePolicy::Lru, true, false, "lru"},
-                            Config{p, CachePolicy::ExtendedCut, false, false, "extended-single"}})
-      if (std::find(o.policies.begin(), o.policies.end(), c.name) != o.policies.end() &&
-          (c.grouped || p == &*def || o.policies.size() == 1))
-        configs.push_back(c);
+    for (std::uint32_t reads : budgets)
+      for (Config c : {Config{p, CachePolicy::ExtendedCut, true, false, "extended"},
+                       Config{p, CachePolicy::ExtendedCut, true, true, "extended+view"},
+                       Config{p, CachePolicy::Lru, true, false, "lru"},
+                       Config{p, CachePolicy::ExtendedCut, false, false, "extended-single"}})
+        if (std::find(o.policies.begin(), o.policies.end(), c.name) != o.policies.end() &&
+            (c.grouped || p == &*def || o.policies.size() == 1)) {
+          c.reads = reads;
+          configs.push_back(c);
+        }
   }
   // Repeats interleaved (every configuration once, then again), so load changes on the shared
   // machine spread over all of them; the summary takes medians per configuration.
@@ -501,44 +569,53 @@ int runBench(const StreamOptions& o) {
     for (std::size_t k = 0; k < configs.size(); ++k) {
       const Config& c = configs[k];
       const bool dropped = o.drop_caches && dropPageCache();
-      auto r = replayPath(st, *tf, *c.path, c.policy, c.grouped, c.view, o);
+      auto r = replayPath(st, *tf, *c.path, c.policy, c.grouped, c.view, c.reads, o);
       if (!r) return fail(r.error().message);
       json j = runJson(*r);
       j["page_cache_dropped"] = dropped;
       j["repeat"] = rep;
-      std::printf("%-10s %-14s %-8s %6zu %10.3f %10.2f %10.2f %12.6g %12.6g %10.3f %10.3f %10.1f  %.3f/%.3f %.0f/%.0f\n",
-                  r->path.c_str(), r->policy.c_str(), r->reads.c_str(), r->frames, j["miss_frame_share"].get<double>(),
-                  j["misses_per_frame"].get<double>(), j["bricks_read_per_frame"].get<double>(),
-                  j["e_cut_mean"].get<double>(), j["e_cut_p95"].get<double>(), j["render_step_ms_max"].get<double>(),
-                  j["cache_update_ms_mean"].get<double>(), j["read_mb_per_s"].get<double>(),
+      std::printf("%-10s %-14s %-8s %-6s %6zu %10.3f %10.2f %10.2f %5.0f/%4.0f/%4.0f %12.6g %12.6g %10.3f %10.3f %10.1f  "
+                  "%.3f/%.3f %.0f/%.0f\n",
+                  r->path.c_str(), r->policy.c_str(), r->reads.c_str(), r->budget.c_str(), r->frames,
+                  j["miss_frame_share"].get<double>(), j["misses_per_frame"].get<double>(),
+                  j["bricks_read_per_frame"].get<double>(), j["read_budget_p05"].get<double>(),
+                  j["read_budget_p50"].get<double>(), j["read_budget_p95"].get<double>(), j["e_cut_mean"].get<double>(),
+                  j["e_cut_p95"].get<double>(), j["render_step_ms_max"].get<double>(),
+                  j["cache_update_cpu_ms_mean"].get<double>(), j["read_mb_per_s"].get<double>(),
                   j["miss_frame_share_first_half"].get<double>(), j["miss_frame_share_second_half"].get<double>(),
                   j["mb_read"].get<double>(), j["page_cache_mb_at_end"].get<double>());
       std::fflush(stdout);
       runs.push_back(j);
       per_config[k].push_back(j);
-      if (c.grouped && rep == 0) chart_runs.push_back(std::move(r).value());
+      if (c.grouped && rep == 0 && c.reads == budgets.front()) chart_runs.push_back(std::move(r).value());
     }
   json medians = json::array();
   if (!configs.empty()) std::printf("\nmedians over %u repeats:\n", o.repeats);
   for (std::size_t k = 0; k < configs.size(); ++k) {
     json m = {{"path", per_config[k][0]["path"]}, {"policy", per_config[k][0]["policy"]},
-              {"reads", per_config[k][0]["reads"]}, {"repeats", o.repeats}};
+              {"reads", per_config[k][0]["reads"]}, {"read_budget", per_config[k][0]["read_budget"]},
+              {"repeats", o.repeats}};
     for (const char* key : {"miss_frame_share", "miss_frame_share_first_half", "miss_frame_share_second_half",
-                            "misses_per_frame", "bricks_read_per_frame", "e_cut_mean", "e_cut_p95", "stall_ms_max",
-                            "render_step_ms_max", "cache_update_ms_mean", "read_mb_per_s", "mb_read",
-                            "page_cache_mb_at_end", "rss_mib_at_end"}) {
+                            "misses_per_frame", "bricks_read_per_frame", "read_budget_mean", "read_budget_p05",
+                            "read_budget_p50", "read_budget_p95", "read_ms_per_brick_p50", "e_cut_mean", "e_cut_p95",
+                            "stall_ms_max", "render_step_ms_max", "cache_update_ms_mean", "cache_update_cpu_ms_mean",
+                            "read_mb_per_s", "mb_read", "page_cache_mb_at_end", "rss_mib_at_end"}) {
       std::vector<double> v;
       for (const json& j : per_config[k]) v.push_back(j[key].get<double>());
       m[key] = percentile(v, 0.5);
+      if (std::string(key) == "miss_frame_share" || std::string(key) == "e_cut_mean") m[std::string(key) + "_per_repeat"] = v;
     }
-    std::printf("%-10s %-14s %-8s miss share %.3f (first half %.3f, second %.3f), misses/fr %.2f, reads/fr %.2f, "
-                "E mean %.6g p95 %.6g, stall max %.3f ms, read %.0f MB, page cache %.0f MB\n",
+    std::printf("%-10s %-14s %-8s budget %-5s miss share %.3f (first half %.3f, second %.3f), misses/fr %.2f, reads/fr "
+                "%.2f, budget mean %.1f (p5 %.0f, p50 %.0f, p95 %.0f; %.3f ms per brick), E mean %.6g p95 %.6g, stall max "
+                "%.3f ms, read %.0f MB, page cache %.0f MB\n",
                 m["path"].get<std::string>().c_str(), m["policy"].get<std::string>().c_str(),
-                m["reads"].get<std::string>().c_str(), m["miss_frame_share"].get<double>(),
-                m["miss_frame_share_first_half"].get<double>(), m["miss_frame_share_second_half"].get<double>(),
-                m["misses_per_frame"].get<double>(), m["bricks_read_per_frame"].get<double>(), m["e_cut_mean"].get<double>(),
-                m["e_cut_p95"].get<double>(), m["stall_ms_max"].get<double>(), m["mb_read"].get<double>(),
-                m["page_cache_mb_at_end"].get<double>());
+                m["reads"].get<std::string>().c_str(), m["read_budget"].get<std::string>().c_str(),
+                m["miss_frame_share"].get<double>(), m["miss_frame_share_first_half"].get<double>(),
+                m["miss_frame_share_second_half"].get<double>(), m["misses_per_frame"].get<double>(),
+                m["bricks_read_per_frame"].get<double>(), m["read_budget_mean"].get<double>(),
+                m["read_budget_p05"].get<double>(), m["read_budget_p50"].get<double>(), m["read_budget_p95"].get<double>(),
+                m["read_ms_per_brick_p50"].get<double>(), m["e_cut_mean"].get<double>(), m["e_cut_p95"].get<double>(),
+                m["stall_ms_max"].get<double>(), m["mb_read"].get<double>(), m["page_cache_mb_at_end"].get<double>());
     medians.push_back(m);
   }
 
@@ -564,12 +641,14 @@ int runBench(const StreamOptions& o) {
   std::printf("\ncache update CPU cost per frame against volume size (virtual trees, SYNTHETIC D, default path):\n");
   const json cost = part("cost") ? measureCostCurve(*def, o) : json::array();
   for (const json& c : cost)
-    std::printf("  %6.2f GiB (%5u^3, %8zu nodes, %d levels) %-16s cache update ms median %.3f mean %.3f p95 %.3f; "
-                "S+ operations per step %.1f, S+ %.0f bricks; GPU cut update ms median %.3f\n",
+    std::printf("  %6.2f GiB (%5u^3, %8zu nodes, %d levels) %-16s cache update CPU ms median %.4f mean %.4f p95 %.4f, "
+                "wall median %.4f; S+ operations per step %.1f, S+ %.0f bricks; GPU cut update ms median CPU %.4f wall "
+                "%.4f\n",
                 c["volume_gib"].get<double>(), c["edge"].get<std::uint32_t>(), c["nodes"].get<std::size_t>(),
-                c["levels"].get<int>(), c["policy"].get<std::string>().c_str(), c["cache_update_ms_median"].get<double>(),
-                c["cache_update_ms_mean"].get<double>(), c["cache_update_ms_p95"].get<double>(),
-                c["s_plus_operations_per_step"].get<double>(), c["s_plus_bricks_at_end"].get<double>(),
+                c["levels"].get<int>(), c["policy"].get<std::string>().c_str(), c["cache_update_cpu_ms_median"].get<double>(),
+                c["cache_update_cpu_ms_mean"].get<double>(), c["cache_update_cpu_ms_p95"].get<double>(),
+                c["cache_update_ms_median"].get<double>(), c["s_plus_operations_per_step"].get<double>(),
+                c["s_plus_bricks_at_end"].get<double>(), c["gpu_cut_update_cpu_ms_median"].get<double>(),
                 c["gpu_cut_update_ms_median"].get<double>());
 
   // E(cut) and misses per frame of the grouped runs, for the chart.
@@ -581,20 +660,22 @@ int runBench(const StreamOptions& o) {
     for (std::size_t i = 0; i < n; ++i) {
       f << i;
       for (const PathRun& r : chart_runs)
-        if (i < r.frames) f << ' ' << r.error[i] << ' ' << r.miss_per_frame[i];
-        else f << " NaN NaN";
+        if (i < r.frames) f << ' ' << r.error[i] << ' ' << r.miss_per_frame[i] << ' ' << r.read_budget[i];
+        else f << " NaN NaN NaN";
       f << '\n';
     }
   }
   std::vector<std::string> titles;
-  for (const PathRun& r : chart_runs) titles.push_back(r.path + " " + r.policy);
+  for (const PathRun& r : chart_runs) titles.push_back(r.path + " " + r.policy + " reads " + r.budget);
   if (!o.chart.empty()) writeChart(dat, o.chart, titles);
 
   if (!o.json_path.empty()) {
     const json j = {{"machine", machineDescription()}, {"command", commandLine()}, {"store", o.store},
                     {"generator", o.generator}, {"store_gib", store_gib}, {"nodes", st.layout().nodeCount()},
                     {"brick_bytes", st.brickBytes()}, {"budget_bricks", o.bricks}, {"budget_uploads", o.uploads},
-                    {"ram_bricks", o.ram_bricks}, {"ram_cache_gib", cache_gib}, {"reads_per_frame", o.reads},
+                    {"ram_bricks", o.ram_bricks}, {"ram_cache_gib", cache_gib}, {"read_budgets", o.reads},
+                    {"cost_read_budget", o.cost_reads}, {"load_average_start", load_start},
+                    {"load_average_end", loadAverage()},
                     {"runs", runs}, {"run_medians", medians}, {"readahead", o.readahead}, {"read_throughput", reads}, {"cache_update_cost", cost}};
     if (auto s = writeJsonAtomically(o.json_path, j); !s) return fail(s.error().message);
     std::printf("wrote %s\n", o.json_path.c_str());
@@ -611,7 +692,13 @@ const BenchRegistrar reg("stream", [](CLI::App& bench, int& exit_code) {
   cmd->add_option("--out-dir", o->out_dir, "Folder for the generated fast-roam path and the chart data")->capture_default_str();
   cmd->add_option("--chart", o->chart, "Chart PNG (empty: none)")->capture_default_str();
   cmd->add_option("--ram-bricks", o->ram_bricks, "N+: bricks the RAM cache holds")->capture_default_str();
-  cmd->add_option("--reads", o->reads, "Bricks read per frame (disk budget)")->capture_default_str();
+  cmd->add_option("--reads", o->reads,
+                  "Read budgets of the path runs, each auto (from the loader's measured read time per brick and the "
+                  "frame period, as --stream-reads auto) or a fixed number of bricks per frame; a list runs each")
+      ->delimiter(',')
+      ->capture_default_str();
+  cmd->add_option("--cost-reads", o->cost_reads, "Fixed read budget of the cost curve (a store-less cache reads in no time)")
+      ->capture_default_str();
   cmd->add_option("--bricks", o->bricks, "N: bricks of the GPU cut")->capture_default_str();
   cmd->add_option("--uploads", o->uploads, "M: uploads per frame")->capture_default_str();
   cmd->add_option("--parts", o->parts, "What to measure: paths, reads, cost")->delimiter(',')->capture_default_str();

@@ -216,6 +216,8 @@ int runReplay(const ReplayOptions& o) {
     summary["stream_bricks_read"] = t.bricks_read;
     summary["stream_faults"] = t.faults;
     summary["stream_stall_ms_max"] = percentile(stall, 1.0);
+    summary["stream_read_budget"] = o.stream.reads;
+    summary["stream_read_budget_mean"] = t.loader_steps ? double(t.read_budget_sum) / double(t.loader_steps) : 0.0;
   }
   if (auto s = writeJsonAtomically((temp.path() / "summary.json").string(), summary); !s) return fail(s.error().message);
   writeChart(temp.path(), budgets.frame_ms);

@@ -208,15 +208,17 @@ int report(const RunOptions& o, const std::string& mode, const FrameLoopResult& 
               p95Of(rows, [](const FrameRow& x) { return x.gpu_frame_ms; }), invalid);
   if (o.stream.mode != "off") {
     std::size_t read = 0, miss_frames = 0;
-    double stall = 0.0;
+    double stall = 0.0, budget = 0.0;
     for (const FrameRow& row : rows) {
       read += row.bricks_read;
       miss_frames += row.misses > 0;
       stall = std::max(stall, row.stall_ms);
+      budget += row.read_budget;
     }
-    std::printf("%s: stream %s: %zu bricks read by the loader, a split refused (child not in RAM) in %zu of %zu frames, "
-                "longest stall on the cache %.3f ms\n",
-                mode.c_str(), o.stream.mode.c_str(), read, miss_frames, rows.size(), stall);
+    std::printf("%s: stream %s: %zu bricks read by the loader (read budget %s: %.1f bricks per frame on average), a "
+                "split refused (child not in RAM) in %zu of %zu frames, longest stall on the cache %.3f ms\n",
+                mode.c_str(), o.stream.mode.c_str(), read, o.stream.reads.c_str(),
+                rows.empty() ? 0.0 : budget / double(rows.size()), miss_frames, rows.size(), stall);
   }
   if (g_interrupted.load()) std::printf("%s: interrupted, stopped cleanly\n", mode.c_str());
   if (rec.get()) {

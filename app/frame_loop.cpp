@@ -244,6 +244,7 @@ Expected<FrameLoopResult> runFrameLoop(SceneSetup& setup, xr::PoseSource& source
       bricks_read = read;
       row.misses = session.lastCacheStats().misses;
       row.stall_ms = session.lastCacheStats().stall_ms;
+      row.read_budget = session.lastCacheStats().read_budget;
     }
     const bool reference = o.reference_every > 0 && i % o.reference_every == 0;
     auto targets = sink.acquireTargets(i);

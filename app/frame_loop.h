@@ -36,6 +36,7 @@ struct FrameRow {
   bool pi_hit = false;      // true: the PI is the first opaque hit along the gaze (render.pi "hit")
   std::uint32_t misses = 0, bricks_read = 0;  // streaming: splits refused (child not in RAM), loader reads
   double stall_ms = 0;                        // streaming: the frame blocked on the cache (0 unless lockstep)
+  std::uint32_t read_budget = 0;              // streaming: the loader's read budget as of this frame (not in stats.csv)
 };
 
 // Where each rendered frame goes. needsImage(): the loop reads the frame back for present().

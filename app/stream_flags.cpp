@@ -9,7 +9,16 @@ void addStreamFlags(CLI::App& cmd, StreamFlags& flags) {
       ->check(CLI::IsMember({"extended", "lru", "off"}))
       ->capture_default_str();
   cmd.add_option("--ram-bricks", flags.ram_bricks, "N+: bricks the RAM cache holds (0: 4 N)")->capture_default_str();
-  cmd.add_option("--stream-reads", flags.reads, "Bricks the loader reads per frame")->capture_default_str();
+  cmd.add_option("--stream-reads", flags.reads,
+                 "Bricks the loader reads per frame: auto (as many as its measured read time per brick fits into half "
+                 "the measured frame period, 8 to 256 and at most (N+ - 16) / 2) or a fixed number (at least 8)")
+      ->check(CLI::Validator(
+          [](std::string& v) {
+            auto n = parseReadBudget(v);
+            return n ? std::string() : n.error().message;
+          },
+          "auto|N", "read budget"))
+      ->capture_default_str();
 }
 
 Expected<std::unique_ptr<BrickCache>> makeStreamCache(const StreamFlags& flags, const BrickStore& store,
@@ -20,7 +29,9 @@ Expected<std::unique_ptr<BrickCache>> makeStreamCache(const StreamFlags& flags, 
   BrickCacheOptions o;
   o.policy = *policy;
   o.capacity = flags.ram_bricks > 0 ? flags.ram_bricks : 4 * gpu_bricks;
-  o.reads_per_frame = flags.reads;
+  auto reads = parseReadBudget(flags.reads);
+  if (!reads) return makeError("--stream-reads: " + reads.error().message);
+  o.reads_per_frame = *reads;
   auto cache = BrickCache::create(&store, tree, o);
   if (!cache) return makeError("--stream " + flags.mode + ": " + cache.error().message);
   return cache;

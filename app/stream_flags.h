@@ -15,7 +15,7 @@ namespace volroam::app {
 struct StreamFlags {
   std::string mode = "off";
   std::uint32_t ram_bricks = 0;  // 0: 4 N
-  std::uint32_t reads = 32;
+  std::string reads = "auto";  // auto or a number of bricks per frame (volume/brick_cache_budget.h)
 };
 
 void addStreamFlags(CLI::App& cmd, StreamFlags& flags);

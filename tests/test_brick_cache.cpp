@@ -1,11 +1,16 @@
 // The main-memory brick cache (volume/brick_cache.h) on a small store: the cut-update hooks, the
 // cache invariants (rooted subtree, S within S+, capacity) under a moving PI for both policies,
 // bricks served from RAM equal to the store's, loader shutdown under load, bricks corrupted
-// mid-session (logged once, the parent keeps rendering), and a store truncated or removed
-// mid-session (a clear fatal error).
+// mid-session (logged once, the parent keeps rendering), a store truncated or removed
+// mid-session (a clear fatal error), and the read budget: the auto rule on its own, a cache whose
+// disk turns slow (the budget follows it, for both policies), and the bounds it keeps.
 #include <gtest/gtest.h>
 
+#include <algorithm>
+#include <atomic>
+#include <chrono>
 #include <cmath>
+#include <thread>
 #include <fcntl.h>
 #include <unistd.h>
 
@@ -312,6 +317,196 @@ TEST(BrickCache, VirtualTreeNeedsNoStore) {
   ASSERT_TRUE(cache->checkInvariant(s.gpu).ok());
   EXPECT_GT(cache->totals().bricks_read, 300u);
   EXPECT_EQ(cache->totals().bytes_read, 0u);
+}
+
+// ---- the read budget ------------------------------------------------------------------------
+
+TEST(ReadBudget, FixedIgnoresWhatItMeasures) {
+  ReadBudget b({.fixed = 24});
+  EXPECT_EQ(b.budget(), 24u);
+  b.observeFramePeriod(1.0);
+  b.observeReads(1e-6, 100);
+  EXPECT_EQ(b.budget(), 24u);
+  b.observeReads(10.0, 1);
+  EXPECT_EQ(b.budget(), 24u);
+}
+
+TEST(ReadBudget, AutoFitsTheReadTimeIntoItsShareOfTheFramePeriod) {
+  const ReadBudgetSettings s;  // auto
+  ReadBudget b(s);
+  EXPECT_EQ(b.budget(), s.min_reads) << "nothing measured yet: one sibling group";
+  const double period = 1.0 / 30.0, per_brick = 0.5e-3;
+  b.observeFramePeriod(period);
+  EXPECT_EQ(b.budget(), s.min_reads) << "no read time measured yet";
+  b.observeReads(per_brick * 40, 40);
+  EXPECT_DOUBLE_EQ(b.secondsPerBrick(), per_brick);
+  const auto expected = static_cast<std::uint32_t>(std::floor(s.frame_fraction * period / per_brick));
+  ASSERT_GT(expected, s.min_reads);
+  ASSERT_LT(expected, s.max_reads);
+  EXPECT_EQ(b.budget(), expected);
+  // A shorter frame period leaves fewer reads.
+  ReadBudget fast_frames(s);
+  fast_frames.observeReads(per_brick * 40, 40);
+  fast_frames.observeFramePeriod(period / 3.0);
+  EXPECT_LT(fast_frames.budget(), expected);
+  EXPECT_GE(fast_frames.budget(), s.min_reads);
+}
+
+TEST(ReadBudget, AutoFollowsADiskThatSlowsDownOrSpeedsUpWithinItsBounds) {
+  const ReadBudgetSettings s{.max_reads = 100};
+  ReadBudget b(s);
+  b.observeFramePeriod(1.0 / 30.0);
+  b.observeReads(1e-5 * 8, 8);  // 10 us per brick: more than the cap fits
+  EXPECT_EQ(b.budget(), s.max_reads);
+  std::uint32_t last = b.budget();
+  for (int step = 0; step < 40; ++step) {  // the disk turns slow: 20 ms per brick
+    b.observeReads(20e-3 * 8, 8);
+    EXPECT_LE(b.budget(), last) << "step " << step;
+    EXPECT_GE(b.budget(), s.min_reads);
+    last = b.budget();
+  }
+  EXPECT_EQ(b.budget(), s.min_reads) << "a split still reads its sibling group";
+  for (int step = 0; step < 40; ++step) {  // and fast again
+    b.observeReads(1e-5 * 8, 8);
+    EXPECT_GE(b.budget(), last) << "step " << step;
+    EXPECT_LE(b.budget(), s.max_reads);
+    last = b.budget();
+  }
+  EXPECT_EQ(b.budget(), s.max_reads);
+  ReadBudget no_disk(s);  // a store-less cache reads in no time
+  no_disk.observeReads(0.0, 8);
+  EXPECT_EQ(no_disk.budget(), s.max_reads);
+}
+
+TEST(ReadBudget, ParsesAutoOrAtLeastOneSiblingGroup) {
+  EXPECT_EQ(parseReadBudget("auto").value(), 0u);
+  EXPECT_EQ(parseReadBudget("8").value(), 8u);
+  EXPECT_EQ(parseReadBudget("64").value(), 64u);
+  EXPECT_EQ(readBudgetName(0), "auto");
+  EXPECT_EQ(readBudgetName(64), "64");
+  for (const char* bad : {"", "0", "7", "-8", "32x", "x32", "Auto", "4294967296", " 32"}) {
+    auto r = parseReadBudget(bad);
+    ASSERT_FALSE(r.ok()) << "'" << bad << "'";
+    EXPECT_NE(r.error().message.find("\"" + std::string(bad) + "\""), std::string::npos) << r.error().message;
+    EXPECT_NE(r.error().message.find("expected auto or a number"), std::string::npos) << r.error().message;
+  }
+}
+
+TEST(BrickCache, RejectsReadBudgetSettingsThatCannotWork) {
+  Fixture f;
+  BrickCacheOptions o;  // auto
+  o.capacity = 31;
+  auto c = BrickCache::create(f.store.get(), f.tree, o);
+  ASSERT_FALSE(c.ok());
+  EXPECT_NE(c.error().message.find("too small for auto reads"), std::string::npos) << c.error().message;
+  o.capacity = 80;
+  for (double fraction : {0.0, -0.5, 1.5}) {
+    o.read_frame_fraction = fraction;
+    c = BrickCache::create(f.store.get(), f.tree, o);
+    ASSERT_FALSE(c.ok()) << fraction;
+    EXPECT_NE(c.error().message.find("share of the frame period"), std::string::npos) << c.error().message;
+  }
+  o.read_frame_fraction = 0.5;
+  o.max_reads_per_frame = 7;
+  c = BrickCache::create(f.store.get(), f.tree, o);
+  ASSERT_FALSE(c.ok());
+  EXPECT_NE(c.error().message.find("cap 7"), std::string::npos) << c.error().message;
+}
+
+// Auto on a store-less cache (reads take no time): the cap, bounded by the capacity; every step
+// reads at most its budget; a fixed budget is what it says.
+TEST(BrickCache, ReadBudgetKeepsItsBounds) {
+  auto layout = OctreeLayout::create({512, 512, 512}, 32);
+  ASSERT_TRUE(layout.ok());
+  SyntheticField field = syntheticField(*layout, 3);
+  const CutTree tree = CutTree::fromLayout(*layout, std::move(field.distortion), std::move(field.transparent));
+  for (const auto& [capacity, fixed] : {std::pair{600u, 0u}, std::pair{100u, 0u}, std::pair{600u, 16u}}) {
+    BrickCacheOptions o;
+    o.capacity = capacity;
+    o.reads_per_frame = fixed;
+    o.lockstep = true;
+    const std::uint32_t expected = fixed ? fixed : std::min(o.max_reads_per_frame, (capacity - 16) / 2);
+    auto cache = makeCache(nullptr, tree, o);
+    ASSERT_TRUE(cache);
+    Session s(tree, *cache);
+    std::uint64_t read = cache->totals().bricks_read;
+    for (int frame = 0; frame < 30; ++frame) {
+      const CacheFrameStats st = s.step(movingPi(*layout, frame), {256, 32});
+      const std::uint64_t now = cache->totals().bricks_read;
+      EXPECT_EQ(st.read_budget, expected) << "N+ " << capacity << " frame " << frame;
+      EXPECT_LE(now - read, st.read_budget) << "N+ " << capacity << " frame " << frame;
+      read = now;
+    }
+    ASSERT_TRUE(cache->checkInvariant(s.gpu).ok());
+    const CacheTotals t = cache->totals();
+    EXPECT_EQ(t.read_budget_sum, std::uint64_t(expected) * t.loader_steps);
+  }
+}
+
+// A disk that turns slow mid-session (the test's stand-in sleeps in each read): the auto budget,
+// above one sibling group while reads are fast, drops to one group, for both policies.
+void budgetFollowsTheDisk(CachePolicy policy) {
+  Fixture f;
+  std::atomic<bool> slow{false};
+  BrickCacheOptions o;  // auto, not lockstep: frames paced, the loader beside them
+  o.policy = policy;
+  o.capacity = policy == CachePolicy::Lru ? 50 : 120;  // LRU reads only misses: small, so it evicts and reads again
+  o.on_read = [&](std::uint32_t bricks) {
+    if (slow.load()) std::this_thread::sleep_for(std::chrono::milliseconds(20) * bricks);
+  };
+  const std::uint32_t cap = std::min(o.max_reads_per_frame, (o.capacity - 16) / 2);
+  auto cache = makeCache(f.store.get(), f.tree, o);
+  ASSERT_TRUE(cache);
+  Session s(f.tree, *cache);
+  std::uint32_t fast_max = 0;
+  double fast_ms = 0.0;
+  int frame = 0;
+  for (; frame < 40; ++frame) {
+    const CacheFrameStats st = s.step(movingPi(f.store->layout(), frame), {32, 8});
+    EXPECT_GE(st.read_budget, 8u);
+    EXPECT_LE(st.read_budget, cap);
+    fast_max = std::max(fast_max, st.read_budget);
+    fast_ms = st.read_ms_per_brick;
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+  EXPECT_GT(fast_max, 8u) << cachePolicyName(policy) << ": fast reads (" << fast_ms << " ms per brick) fit more than one group";
+  cache->waitIdle();
+  slow = true;
+  // Until the slow reads outweigh the fast ones in the running average (48 bricks at 20 ms: at least
+  // 5 ms per brick whatever the fast reads were).
+  const std::uint64_t read_before = cache->totals().bricks_read;
+  for (int n = 0; n < 1000 && cache->totals().bricks_read < read_before + 48; ++n, ++frame) {
+    const CacheFrameStats st = s.step(movingPi(f.store->layout(), frame), {32, 8});
+    EXPECT_GE(st.read_budget, 8u);
+    EXPECT_LE(st.read_budget, cap);
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+  ASSERT_GE(cache->totals().bricks_read, read_before + 48) << cachePolicyName(policy) << ": the slow disk was hardly read";
+  cache->waitIdle();
+  s.step(movingPi(f.store->layout(), frame++), {32, 8});  // a step planned after the slow reads
+  cache->waitIdle();
+  const CacheFrameStats st = s.step(movingPi(f.store->layout(), frame), {32, 8});
+  EXPECT_EQ(st.read_budget, 8u) << cachePolicyName(policy) << ": " << st.read_ms_per_brick << " ms per brick";
+  EXPECT_GE(st.read_ms_per_brick, 5.0) << cachePolicyName(policy);
+  EXPECT_GT(st.read_ms_per_brick, fast_ms);
+}
+
+TEST(BrickCache, ExtendedReadBudgetFollowsTheDisk) { budgetFollowsTheDisk(CachePolicy::ExtendedCut); }
+TEST(BrickCache, LruReadBudgetFollowsTheDisk) { budgetFollowsTheDisk(CachePolicy::Lru); }
+
+// `bench stream` checks its read budgets before it opens (or generates) the store.
+TEST(BenchStreamCli, RejectsABadReadBudgetInOneLineBeforeTouchingTheStore) {
+  ScratchDir dir("bench-stream-flags");
+  const auto store = dir / "none.vrs";
+  for (const std::string bad : {"auto,4", "fast", "0"}) {
+    const auto r = test::runVolroam("bench stream --reads " + bad + " --store " + store.string() + " --out-dir " +
+                                    (dir / "out").string() + " --chart ''");
+    EXPECT_NE(r.exit_code, 0) << r.output;
+    EXPECT_NE(r.output.find("bench stream: --reads: read budget"), std::string::npos) << r.output;
+    EXPECT_NE(r.output.find("expected auto or a number"), std::string::npos) << r.output;
+    EXPECT_EQ(std::count(r.output.begin(), r.output.end(), '\n'), 1) << "one line:\n" << r.output;
+    EXPECT_FALSE(std::filesystem::exists(store));
+  }
 }
 
 }  // namespace

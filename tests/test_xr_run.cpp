@@ -120,10 +120,14 @@ TEST(RunCli, StreamFlagsBuildTheRamCacheTheFrameLoopUses) {
   const ScopedEnv wayland("WAYLAND_DISPLAY", std::nullopt);
   for (const std::string mode : {"extended", "lru"}) {
     const auto stats = dir / (mode + ".csv");
-    const auto r = runVolroam("run " + (dir / "s.json").string() + " --stream " + mode +
-                              " --ram-bricks 40 --stream-reads 8 --stats " + stats.string());
+    // extended with the default read budget (auto), lru with a fixed one
+    const std::string reads = mode == "lru" ? " --stream-reads 8" : "";
+    const auto r = runVolroam("run " + (dir / "s.json").string() + " --stream " + mode + " --ram-bricks 40" + reads +
+                              " --stats " + stats.string());
     ASSERT_EQ(r.exit_code, 0) << r.output;
     EXPECT_NE(r.output.find("headless replay: stream " + mode + ": "), std::string::npos) << r.output;
+    EXPECT_NE(r.output.find(std::string("(read budget ") + (mode == "lru" ? "8" : "auto") + ": "), std::string::npos)
+        << r.output;
     std::ifstream csv(stats);
     std::string header;
     ASSERT_TRUE(std::getline(csv, header));
@@ -152,6 +156,13 @@ TEST(RunCli, StreamFlagsBuildTheRamCacheTheFrameLoopUses) {
   r = runVolroam("run " + (dir / "s.json").string() + " --stream lru --ram-bricks 10");
   EXPECT_NE(r.exit_code, 0);
   EXPECT_NE(r.output.find("too small"), std::string::npos) << r.output;
+  for (const std::string bad : {"4", "fast", "16k"}) {  // a read budget is auto or at least one sibling group
+    r = runVolroam("run " + (dir / "s.json").string() + " --stream extended --stream-reads " + bad);
+    EXPECT_NE(r.exit_code, 0) << bad;
+    EXPECT_NE(r.output.find("--stream-reads"), std::string::npos) << r.output;
+    EXPECT_NE(r.output.find("\"" + bad + "\": expected auto or a number"), std::string::npos) << r.output;
+    EXPECT_EQ(std::count(r.output.begin(), r.output.end(), '\n'), 1) << "one line:\n" << r.output;
+  }
 }
 
 TEST(DesktopWindow, ShowsScalesOnResizeAndCloses) {

@@ -4,6 +4,7 @@
 #include <chrono>
 #include <cstdio>
 #include <cstring>
+#include <ctime>
 #include <unordered_map>
 
 namespace volroam {
@@ -14,6 +15,23 @@ constexpr std::uint32_t kNoSlot = 0xffffffffu;
 
 std::uint64_t nanosSince(Clock::time_point t0) {
   return static_cast<std::uint64_t>(std::chrono::duration_cast<std::chrono::nanoseconds>(Clock::now() - t0).count());
+}
+
+// The calling thread's CPU time (CLOCK_THREAD_CPUTIME_ID): excludes time spent waiting for a core.
+std::uint64_t threadCpuNs() {
+  timespec ts{};
+  ::clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
+  return std::uint64_t(ts.tv_sec) * 1000000000ull + std::uint64_t(ts.tv_nsec);
+}
+
+// The budget's cap also keeps S+ room to split: the extended step plans S+ within N+ minus the
+// step's reads (create() checks N+ >= 2 reads + 16).
+ReadBudgetSettings budgetSettings(const BrickCacheOptions& o) {
+  ReadBudgetSettings s;
+  s.fixed = o.reads_per_frame;
+  s.frame_fraction = o.read_frame_fraction;
+  s.max_reads = std::min(o.max_reads_per_frame, o.capacity > 16 ? (o.capacity - 16) / 2 : 0u);
+  return s;
 }
 
 void atomicMax(std::atomic<std::uint64_t>& a, std::uint64_t v) {
@@ -33,7 +51,7 @@ Expected<CachePolicy> parseCachePolicy(std::string_view name) {
 }
 
 BrickCache::BrickCache(const BrickStore* store, const CutTree& tree, const BrickCacheOptions& options)
-    : store_(store), opt_(options), tree_(tree) {
+    : store_(store), opt_(options), tree_(tree), budget_(budgetSettings(options)) {
   const std::uint32_t k = tree_.size();
   for (std::uint32_t b = 0; b < k; ++b) tree_.setResident(b, false);
   brick_samples_ = store_ ? store_->brickSamples() : std::size_t(1);
@@ -58,19 +76,28 @@ BrickCache::BrickCache(const BrickStore* store, const CutTree& tree, const Brick
 
 Expected<std::unique_ptr<BrickCache>> BrickCache::create(const BrickStore* store, const CutTree& tree,
                                                          const BrickCacheOptions& options) {
-  if (options.reads_per_frame < 8)
+  const bool fixed = options.reads_per_frame > 0;
+  if (fixed && options.reads_per_frame < 8)
     return makeError("brick cache: reads per frame " + std::to_string(options.reads_per_frame) +
                      " is below one sibling group (8)");
-  const std::uint64_t minimum = 2ull * options.reads_per_frame + 16;
+  if (!fixed && !(options.read_frame_fraction > 0.0 && options.read_frame_fraction <= 1.0))
+    return makeError("brick cache: the auto read budget's share of the frame period must be in (0, 1], not " +
+                     std::to_string(options.read_frame_fraction));
+  if (!fixed && options.max_reads_per_frame < 8)
+    return makeError("brick cache: the auto read budget's cap " + std::to_string(options.max_reads_per_frame) +
+                     " is below one sibling group (8)");
+  // The smallest budget must fit (auto shrinks its cap to the capacity).
+  const std::uint64_t minimum = 2ull * (fixed ? options.reads_per_frame : 8u) + 16;
   if (options.capacity < minimum)
     return makeError("brick cache: N+ = " + std::to_string(options.capacity) + " bricks is too small for " +
-                     std::to_string(options.reads_per_frame) + " reads per frame (at least " +
-                     std::to_string(minimum) + ")");
+                     (fixed ? std::to_string(options.reads_per_frame) : std::string("auto")) +
+                     " reads per frame (at least " + std::to_string(minimum) + ")");
   if (store && store->layout().nodeCount() != tree.size())
     return makeError("brick cache: the cut tree does not match the brick store");
   if (store) VR_TRY_STATUS(store->setReadahead(options.readahead));
   std::unique_ptr<BrickCache> c(new BrickCache(store, tree, options));
   VR_TRY_STATUS(c->loadRoot());
+  c->last_budget_.store(c->budget_.budget());  // what frames report until the loader's first step
   if (options.policy == CachePolicy::ExtendedCut) {
     c->plus_ = std::make_unique<CutUpdater>(c->tree_, options.cut);
     BrickCache* self = c.get();
@@ -95,7 +122,10 @@ Status BrickCache::loadRoot() {
   if (tree_.size() == 0 || tree_.transparent(tree_.root())) return Ok{};
   const std::uint32_t root = tree_.root();
   const std::uint32_t slot = takeSlot();
+  const auto t0 = Clock::now();
   if (store_) VR_TRY_STATUS(store_->readBrick(root, slotData(slot)));
+  budget_.observeReads(store_ ? double(nanosSince(t0)) * 1e-9 : 0.0, 1);  // the budget's first estimate
+  per_brick_ns_.store(static_cast<std::uint64_t>(budget_.secondsPerBrick() * 1e9));
   publish(root, slot);
   tree_.setResident(root, true);
   member_[root] = 1;
@@ -156,11 +186,14 @@ CacheFrameStats BrickCache::endFrame(const CutUpdater& gpu, const CutDelta& delt
 
   Mailbox m;
   m.frame = frame_;
+  m.time = Clock::now();
   m.imp = frame_imp_;
   if (!opt_.view_restricted) m.imp.frusta.clear();
   if (opt_.policy == CachePolicy::Lru) m.misses = misses_;
   CacheFrameStats s;
   s.misses = gpu.lastStats().blocked_splits;
+  s.read_budget = last_budget_.load(std::memory_order_relaxed);
+  s.read_ms_per_brick = double(per_brick_ns_.load(std::memory_order_relaxed)) * 1e-6;
   // try_lock: the loader holds the mutex only to swap the mailbox, but a preempted loader must
   // not hold up a frame; a frame that finds it taken hands its importance over with the next one.
   std::unique_lock<std::mutex> lock(mutex_, std::try_to_lock);
@@ -240,17 +273,39 @@ bool BrickCache::checkStore() {
   return s.ok();
 }
 
+// This step's read budget; the hand-overs' spacing feeds the auto budget's frame period (per
+// frame: a deferred hand-over carries two frames).
+std::uint32_t BrickCache::planReads(const Mailbox& m) {
+  if (last_handover_frame_ > 0 && m.frame > last_handover_frame_)
+    budget_.observeFramePeriod(std::chrono::duration<double>(m.time - last_handover_time_).count() /
+                               double(m.frame - last_handover_frame_));
+  last_handover_frame_ = m.frame;
+  last_handover_time_ = m.time;
+  const std::uint32_t reads = budget_.budget();
+  last_budget_.store(reads, std::memory_order_relaxed);
+  budget_sum_.fetch_add(reads, std::memory_order_relaxed);
+  return reads;
+}
+
 void BrickCache::step(const Mailbox& m) {
+  const std::uint32_t reads = planReads(m);
   const auto t0 = Clock::now();
-  const std::uint64_t read_before = read_ns_.load();
+  const std::uint64_t cpu0 = threadCpuNs();
+  const std::uint64_t read_before = read_ns_.load(), read_cpu_before = read_cpu_ns_, bricks_before = bricks_read_.load();
   if (checkStore()) {
-    if (opt_.policy == CachePolicy::ExtendedCut) stepExtended(m);
-    else stepLru(m);
+    if (opt_.policy == CachePolicy::ExtendedCut) stepExtended(m, reads);
+    else stepLru(m, reads);
   }
+  const std::uint64_t cpu = threadCpuNs() - cpu0, read_cpu = read_cpu_ns_ - read_cpu_before;
   const std::uint64_t total = nanosSince(t0), reading = read_ns_.load() - read_before;
   const std::uint64_t update = total > reading ? total - reading : 0;
+  const std::uint64_t update_cpu = cpu > read_cpu ? cpu - read_cpu : 0;
   update_ns_.fetch_add(update);
   atomicMax(max_update_ns_, update);
+  update_cpu_ns_.fetch_add(update_cpu);
+  atomicMax(max_update_cpu_ns_, update_cpu);
+  budget_.observeReads(double(reading) * 1e-9, bricks_read_.load() - bricks_before);
+  per_brick_ns_.store(static_cast<std::uint64_t>(budget_.secondsPerBrick() * 1e9), std::memory_order_relaxed);
   steps_.fetch_add(1);
 }
 
@@ -285,8 +340,8 @@ bool BrickCache::inSubtree(std::uint32_t b) const {
   return true;
 }
 
-void BrickCache::stepExtended(const Mailbox& m) {
-  const std::int64_t reads = opt_.reads_per_frame;
+void BrickCache::stepExtended(const Mailbox& m, std::uint32_t budget) {
+  const std::int64_t reads = budget;
   const std::int64_t interior = std::int64_t(subtree_count_) - std::int64_t(plus_->cut().size());
   // Splits this step add at most `reads` interior nodes: S+ plus its ancestors stays within N+.
   const std::int64_t bricks = std::max<std::int64_t>(1, std::int64_t(opt_.capacity) - interior - reads);
@@ -327,8 +382,7 @@ bool BrickCache::withdrawIfUnused(std::uint32_t x) {
   return false;
 }
 
-void BrickCache::stepLru(const Mailbox& m) {
-  const std::uint32_t budget = opt_.reads_per_frame;
+void BrickCache::stepLru(const Mailbox& m, std::uint32_t budget) {
   std::uint32_t planned = 0;
   bool ordered = false;
   std::size_t next_victim = 0;
@@ -398,7 +452,10 @@ bool BrickCache::readGroup(std::uint32_t first, std::uint32_t count, const std::
   const std::size_t bytes = store_->brickBytes();
   auto timedRead = [&](std::uint32_t id, std::uint32_t n, Scalar* out) {
     const auto t0 = Clock::now();
+    const std::uint64_t cpu0 = threadCpuNs();
+    if (opt_.on_read) opt_.on_read(n);
     const Status s = store_->readBricks(id, n, out);
+    read_cpu_ns_ += threadCpuNs() - cpu0;
     read_ns_.fetch_add(nanosSince(t0));
     read_calls_.fetch_add(1);
     bytes_read_.fetch_add(std::uint64_t(n) * bytes);
@@ -487,6 +544,9 @@ CacheTotals BrickCache::totals() const {
   t.read_seconds = double(read_ns_.load()) * 1e-9;
   t.update_seconds = double(update_ns_.load()) * 1e-9;
   t.max_update_ms = double(max_update_ns_.load()) * 1e-6;
+  t.update_cpu_seconds = double(update_cpu_ns_.load()) * 1e-9;
+  t.max_update_cpu_ms = double(max_update_cpu_ns_.load()) * 1e-6;
+  t.read_budget_sum = budget_sum_.load();
   t.resident = resident_.load();
   return t;
 }

@@ -1,5 +1,6 @@
 // The main-memory brick cache (ALGORITHMS.md section 6, FRAME.md): N+ bricks in RAM, filled by a
-// loader thread beside the render thread, under a per-frame read budget. Two policies:
+// loader thread beside the render thread, under a per-frame read budget (fixed, or auto: from the
+// measured read time per brick and frame period, volume/brick_cache_budget.h). Two policies:
 //   extended  the cache holds a rooted subtree of the octree whose leaves are the extended cut S+,
 //             kept by split-and-collapse (CutUpdater, the GPU cut's priorities) on S+ and C+ under
 //             N+ and the read budget, so bricks are fetched and evicted in the order the GPU cut
@@ -19,8 +20,10 @@
 #pragma once
 
 #include <atomic>
+#include <chrono>
 #include <condition_variable>
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <mutex>
 #include <optional>
@@ -28,6 +31,7 @@
 #include <thread>
 #include <vector>
 
+#include "volume/brick_cache_budget.h"
 #include "volume/brick_store.h"
 #include "volume/cut_tree.h"
 #include "volume/cut_update.h"
@@ -48,7 +52,12 @@ Expected<CachePolicy> parseCachePolicy(std::string_view name);  // extended | lr
 struct BrickCacheOptions {
   CachePolicy policy = CachePolicy::ExtendedCut;
   std::uint32_t capacity = 4096;       // N+: bricks held in RAM (the root included)
-  std::uint32_t reads_per_frame = 32;  // the disk budget: bricks read per render frame
+  // The disk budget: bricks the loader reads per step (one step per frame handed over). 0: auto
+  // (ReadBudget): as many as the measured read time per brick fits into read_frame_fraction of the
+  // measured frame period, at least 8, at most max_reads_per_frame and (N+ - 16) / 2.
+  std::uint32_t reads_per_frame = 0;
+  double read_frame_fraction = 0.5;
+  std::uint32_t max_reads_per_frame = 256;
   bool grouped_reads = true;           // one read per sibling group (false: one per brick)
   // The kernel's readahead on the store's file. Off by default: the loader reads exactly the bricks
   // it wants, and readahead would read bricks past them (docs/BENCHMARKS.md measured 12% more disk
@@ -58,6 +67,9 @@ struct BrickCacheOptions {
   // Extended: S+ also zeroes the importance outside the eyes' frusta, as the GPU cut does. Off by
   // default, so S+ keeps the surroundings of the PI for head turns.
   bool view_restricted = false;
+  // Tests: called inside each timed disk read with the number of bricks it reads, on the loader
+  // thread (a stand-in for a slower disk: the test sleeps there). Empty in every real run.
+  std::function<void(std::uint32_t bricks)> on_read;
   // endFrame waits until the loader has finished that frame's step: deterministic for tests, and
   // then the render thread DOES wait for I/O (counted as stall). Off in every real run.
   bool lockstep = false;
@@ -69,6 +81,8 @@ struct CacheFrameStats {
   // try-locks the mailbox; when the loader holds it, the frame hands over with the next one).
   double stall_ms = 0.0;
   bool deferred = false;     // this frame's importance waits for the next frame's hand-over
+  std::uint32_t read_budget = 0;  // the read budget of the loader's latest step (fixed or auto)
+  double read_ms_per_brick = 0.0; // the loader's running average of its read time per brick
 };
 
 struct CacheTotals {
@@ -76,8 +90,13 @@ struct CacheTotals {
   std::uint64_t loader_steps = 0;
   std::uint64_t s_plus_operations = 0;  // extended: splits + collapses of S+ over all steps
   double read_seconds = 0.0;    // loader thread inside reads
-  double update_seconds = 0.0;  // loader thread in the cache update (everything but reads)
+  double update_seconds = 0.0;  // loader thread in the cache update (everything but reads), wall
   double max_update_ms = 0.0;
+  // The same on the loader thread's CPU clock (CLOCK_THREAD_CPUTIME_ID): time the thread ran, not
+  // time it waited for a core, so less disturbed by other processes on a loaded machine.
+  double update_cpu_seconds = 0.0;
+  double max_update_cpu_ms = 0.0;
+  std::uint64_t read_budget_sum = 0;  // the read budgets of all steps (mean: / loader_steps)
   std::uint32_t resident = 0;   // bricks in RAM now
 };
 
@@ -121,6 +140,7 @@ class BrickCache : public BrickSource {
   enum : std::uint8_t { kAbsent = 0, kReady = 1, kWithdrawn = 2, kFailed = 3 };
   struct Mailbox {
     std::uint64_t frame = 0;
+    std::chrono::steady_clock::time_point time;  // the hand-over (frame period for the budget)
     Importance imp;
     std::vector<std::uint32_t> misses;  // lru: nodes whose split the GPU cut wanted, best first
   };
@@ -129,8 +149,9 @@ class BrickCache : public BrickSource {
   Status loadRoot();
   void loaderMain();
   void step(const Mailbox& m);
-  void stepExtended(const Mailbox& m);
-  void stepLru(const Mailbox& m);
+  std::uint32_t planReads(const Mailbox& m);
+  void stepExtended(const Mailbox& m, std::uint32_t reads);
+  void stepLru(const Mailbox& m, std::uint32_t reads);
   bool loaderMaySplit(std::uint32_t b) const;
   bool loaderMayCollapse(std::uint32_t p);
   bool withdrawIfUnused(std::uint32_t x);
@@ -175,6 +196,10 @@ class BrickCache : public BrickSource {
   std::vector<std::uint8_t> member_;      // extended: in the rooted subtree of S+
   std::uint32_t subtree_count_ = 0;
   std::vector<std::uint64_t> lru_order_;
+  ReadBudget budget_;
+  std::uint64_t last_handover_frame_ = 0;
+  std::chrono::steady_clock::time_point last_handover_time_;
+  std::uint64_t read_cpu_ns_ = 0;  // CPU time inside reads (loader thread's clock)
 
   // Mailbox and lifecycle.
   mutable std::mutex mutex_;
@@ -190,8 +215,9 @@ class BrickCache : public BrickSource {
 
   // Totals (written by the loader, read anywhere).
   std::atomic<std::uint64_t> bricks_read_{0}, read_calls_{0}, bytes_read_{0}, faults_{0}, evictions_{0},
-      steps_{0}, plus_ops_{0}, read_ns_{0}, update_ns_{0}, max_update_ns_{0};
-  std::atomic<std::uint32_t> resident_{0};
+      steps_{0}, plus_ops_{0}, read_ns_{0}, update_ns_{0}, max_update_ns_{0}, update_cpu_ns_{0},
+      max_update_cpu_ns_{0}, budget_sum_{0}, per_brick_ns_{0};
+  std::atomic<std::uint32_t> resident_{0}, last_budget_{0};
 };
 
 }  // namespace volroam
