@@ -128,9 +128,10 @@ struct FrameStats {
   std::uint64_t frame = 0;
   std::uint32_t uploads = 0;
   std::uint64_t samples = 0;   // volume samples taken by the ray caster
-  // The march loop's passes (a sample, a brick entry or an empty grid cell skipped), summed over
-  // rays, and summed over subgroups of each subgroup's longest ray: a subgroup's lanes run in
-  // lock-step, so simd_passes * subgroup_size lane-passes are paid for lane_passes of work.
+  // The march loops' passes (a sample, a brick entry or an empty grid cell skipped): lane_passes
+  // those each ray did work in, summed over rays; simd_passes those each subgroup ran (its lanes
+  // run in lock-step, and all wait while any enters a brick), summed over subgroups, so
+  // simd_passes * subgroup_size lane-passes are paid for lane_passes of work.
   std::uint64_t lane_passes = 0, simd_passes = 0;
   std::uint32_t subgroup_size = 0;
   bool timestamps = false;     // false when the queue has no timestamps
