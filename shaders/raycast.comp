@@ -247,8 +247,8 @@ struct March {
   float t, t_end, ta, dt, s_front;
   int steps, k;
   bool in_segment;
-  // Samples in (free_lo, free_hi) are farther than blendReach from every face of the segment's
-  // box, or the box has no coarser neighbour: no LOD transition blend there.
+  // Ray parameters (free_lo, free_hi): farther than blendReach from every side of the segment's
+  // box that a coarser neighbour region touches, so sampleValue does not blend there.
   float free_lo, free_hi;
 };
 
