@@ -14,6 +14,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include "app/bench_util.h"
 #include "app/command.h"
 #include "app/volume_input.h"
 #include "volume/brick_builder.h"
@@ -53,6 +54,14 @@ struct BenchOptions {
   std::string chart;
   std::string cache = "out/bench-cut";
   bool quick = false;
+  // What to run (all by default) and, for the timing tables, which methods.
+  std::vector<std::string> parts = {"table3", "budgets", "size", "stability", "optimal"};
+  std::vector<std::string> methods;  // empty: every variant
+  std::vector<std::uint32_t> sizes;  // edges of the size table (empty: 256 ... 2048, quick: 256, 512)
+  bool part(const char* name) const { return std::find(parts.begin(), parts.end(), name) != parts.end(); }
+  bool timed(const Variant& v) const {
+    return methods.empty() || std::find(methods.begin(), methods.end(), v.name()) != methods.end();
+  }
 };
 
 // The 1-minute load average (the machine is shared: timings are only comparable within a run).
@@ -278,6 +287,8 @@ struct TimedRun {
   glm::dvec3 dims{0.0};
   int frame = 11;
   std::vector<double> ms;
+  // Work per timed frame, summed (CutFrameStats): what the time is spent on.
+  double refinements = 0, candidates = 0, splittable = 0, splits = 0, collapses = 0;
 
   TimedRun(const CutTree& base, const Variant& v, const CutBudgets& b)
       : tree(std::make_unique<CutTree>(base)), budgets(b), dims(glm::dvec3(base.boxHi(0))) {
@@ -291,8 +302,15 @@ struct TimedRun {
       const auto t0 = Clock::now();
       up->update(imp, budgets);
       ms.push_back(msSince(t0));
+      const CutFrameStats& st = up->lastStats();
+      refinements += st.refinements;
+      candidates += st.candidates;
+      splittable += st.splittable;
+      splits += st.splits;
+      collapses += st.collapses;
     }
   }
+  double perFrame(double sum) const { return ms.empty() ? 0.0 : sum / static_cast<double>(ms.size()); }
 };
 
 Timing timeUpdates(const CutTree& base, const Variant& v, const CutBudgets& budgets, int frames) {
@@ -463,29 +481,10 @@ void writeChart(const std::vector<Scenario>& scenarios, const std::string& png) 
 
 // ---- the run --------------------------------------------------------------------------------
 
-int runBench(const BenchOptions& o) {
-  const auto started = Clock::now();
-  json out;
-  const std::string command = "volroam bench cut" + (o.json_path.empty() ? "" : " --json " + o.json_path) +
-                              (o.quick ? " --quick" : "");
-  std::printf("command: %s\nmachine: %s, %u hardware threads (timings single-threaded)\n", command.c_str(),
-              cpuModel().c_str(), std::thread::hardware_concurrency());
-  out["command"] = command;
-  out["machine"] = {{"cpu", cpuModel()}, {"threads", std::thread::hardware_concurrency()}};
-  out["load_average_start"] = loadAverage();
-  std::printf("load average (1 min) at start: %.2f\n", loadAverage());
-
-  // Table 3 on the phantoms (real D(b) from the brick stores' histograms and the scenes' TFs).
-  const std::uint32_t size = o.quick ? 128 : 512;
+void table3Part(const BenchOptions& o, const std::vector<Phantom>& phantoms, json& out,
+                std::vector<Scenario>& scenarios) {
   const CutBudgets t3 = o.quick ? CutBudgets{128, 8} : CutBudgets{1024, 32};
   const int pi_frames = o.quick ? 4 : 50, tf_frames = o.quick ? 3 : 25, warm = o.quick ? 30 : 60;
-  std::vector<Scenario> scenarios;
-  std::vector<Phantom> phantoms;
-  for (const char* name : {"angio", "head"}) {
-    auto ph = openPhantom(name, size, o.cache);
-    if (!ph) return fail(ph.error().message);
-    phantoms.push_back(std::move(ph).value());
-  }
   for (const Phantom& ph : phantoms) {
     scenarios.push_back(runTable3(ph, false, t3, pi_frames, warm));
     scenarios.push_back(runTable3(ph, true, t3, tf_frames, warm));
@@ -494,14 +493,20 @@ int runBench(const BenchOptions& o) {
   out["table3"] = json::array();
   for (const Scenario& sc : scenarios) out["table3"].push_back(scenarioJson(sc));
   for (std::size_t m = 0; m < kVariants.size(); ++m) {
-    double sum = 0;
-    for (const Scenario& sc : scenarios) sum += percentOfOptimal(sc, m);
+    double sum = 0, lowest = 100.0;
+    for (const Scenario& sc : scenarios) {
+      sum += percentOfOptimal(sc, m);
+      lowest = std::min(lowest, percentOfOptimal(sc, m));
+    }
     const double avg = sum / static_cast<double>(scenarios.size());
-    std::printf("average %% of optimal reduction, %-18s %.1f%%\n", kVariants[m].name().c_str(), avg);
+    std::printf("average %% of optimal reduction, %-18s %.1f%% (lowest scenario %.1f%%)\n",
+                kVariants[m].name().c_str(), avg, lowest);
     out["average_percent_of_optimal"][kVariants[m].name()] = avg;
   }
+}
 
-  // Update time against N and M on a virtual 2048^3 (B = 32) with synthetic D.
+// Update time against N and M on a virtual 2048^3 (B = 32) with synthetic D.
+void budgetsPart(const BenchOptions& o, json& out) {
   const std::uint32_t vedge = o.quick ? 512 : 2048;
   const int timed = o.quick ? 20 : 150;
   std::printf("\nUpdate time per frame [ms], virtual %u^3 volume, B=32, SYNTHETIC D (timing only), moving PI\n", vedge);
@@ -513,7 +518,8 @@ int runBench(const BenchOptions& o) {
   for (std::uint32_t n : ns) grid.push_back({n, 64});
   for (std::uint32_t m : {8u, 32u, 128u, 256u}) grid.push_back({4096, m});
   out["time_vs_budgets"] = json::array();
-  for (const Variant& v : kVariants)
+  for (const Variant& v : kVariants) {
+    if (!o.timed(v)) continue;
     for (const CutBudgets& b : grid) {
       const Timing t = timeUpdates(vtree, v, b, timed);
       std::printf("  %-18s %6u %5u %9.4f %9.4f %9.4f\n", v.name().c_str(), b.max_bricks,
@@ -522,47 +528,60 @@ int runBench(const BenchOptions& o) {
                                         {"median_ms", t.median}, {"mean_ms", t.mean}, {"p95_ms", t.p95},
                                         {"volume", std::to_string(vedge) + "^3 virtual, synthetic D"}});
     }
+  }
+}
 
-  // Against the dataset size at N = 4096, M = 64 (virtual volumes, B = 16, synthetic D).
+// Against the dataset size at N = 4096, M = 64 (virtual volumes, B = 16, synthetic D), with the
+// work per frame beside the time: S's queue size at the O(N) refresh (splittable cut nodes), split
+// keys made exact, plan candidates, splits, collapses.
+void sizePart(const BenchOptions& o, json& out) {
+  const int timed = o.quick ? 20 : 150;
   std::printf("\nUpdate time vs dataset size, N=4096 M=64, virtual volumes B=16, SYNTHETIC D, sizes interleaved\n");
-  std::printf("  %-18s %6s %9s %9s %9s %9s\n", "method", "edge", "nodes", "median", "mean", "p95");
+  std::printf("  %-18s %6s %9s %9s %9s %9s %8s %8s %8s %8s %8s\n", "method", "edge", "nodes", "median", "mean", "p95",
+              "splittbl", "refine/f", "cand/f", "split/f", "coll/f");
   out["time_vs_size"] = json::array();
-  const std::vector<std::uint32_t> edges = o.quick ? std::vector<std::uint32_t>{256, 512}
-                                                   : std::vector<std::uint32_t>{256, 512, 1024, 2048};
+  const std::vector<std::uint32_t> edges = !o.sizes.empty() ? o.sizes
+                                           : o.quick          ? std::vector<std::uint32_t>{256, 512}
+                                                              : std::vector<std::uint32_t>{256, 512, 1024, 2048};
   // The sizes interleaved: per method, one run per size, advanced in rounds of frames over every
   // size in turn, so a change of the machine's load hits all sizes alike; medians over all rounds.
-  std::vector<std::vector<double>> medians(kVariants.size());
   std::vector<CutTree> size_trees;
   for (std::uint32_t edge : edges) size_trees.push_back(virtualTree(edge, 16, 13));
   const int rounds = o.quick ? 2 : 10;
-  for (std::size_t m = 0; m < kVariants.size(); ++m) {
+  for (const Variant& v : kVariants) {
+    if (!o.timed(v)) continue;
     std::vector<std::unique_ptr<TimedRun>> runs;
-    for (const CutTree& t : size_trees) runs.push_back(std::make_unique<TimedRun>(t, kVariants[m], CutBudgets{4096, 64}));
+    for (const CutTree& t : size_trees) runs.push_back(std::make_unique<TimedRun>(t, v, CutBudgets{4096, 64}));
     for (int r = 0; r < rounds; ++r)
       for (auto& run : runs) run->run(timed / rounds);
+    std::vector<double> medians;
     for (std::size_t e = 0; e < edges.size(); ++e) {
-      const Timing tm = summarise(runs[e]->ms);
-      medians[m].push_back(tm.median);
-      std::printf("  %-18s %6u %9u %9.4f %9.4f %9.4f\n", kVariants[m].name().c_str(), edges[e],
-                  size_trees[e].size(), tm.median, tm.mean, tm.p95);
-      out["time_vs_size"].push_back({{"method", kVariants[m].name()}, {"edge", edges[e]},
-                                     {"nodes", size_trees[e].size()}, {"median_ms", tm.median},
-                                     {"mean_ms", tm.mean}, {"p95_ms", tm.p95}});
+      const TimedRun& run = *runs[e];
+      const Timing tm = summarise(run.ms);
+      medians.push_back(tm.median);
+      std::printf("  %-18s %6u %9u %9.4f %9.4f %9.4f %8.0f %8.1f %8.1f %8.1f %8.1f\n", v.name().c_str(), edges[e],
+                  size_trees[e].size(), tm.median, tm.mean, tm.p95, run.perFrame(run.splittable),
+                  run.perFrame(run.refinements),
+                  run.perFrame(run.candidates), run.perFrame(run.splits), run.perFrame(run.collapses));
+      out["time_vs_size"].push_back({{"method", v.name()}, {"edge", edges[e]}, {"nodes", size_trees[e].size()},
+                                     {"median_ms", tm.median}, {"mean_ms", tm.mean}, {"p95_ms", tm.p95},
+                                     {"splittable_per_frame", run.perFrame(run.splittable)},
+                                     {"refinements_per_frame", run.perFrame(run.refinements)},
+                                     {"candidates_per_frame", run.perFrame(run.candidates)},
+                                     {"splits_per_frame", run.perFrame(run.splits)},
+                                     {"collapses_per_frame", run.perFrame(run.collapses)}});
     }
+    const auto [lo, hi] = std::minmax_element(medians.begin(), medians.end());
+    std::printf("  %-18s largest/smallest median: %.2fx\n", v.name().c_str(), *hi / *lo);
+    out["size_flatness"][v.name()] = *hi / *lo;
   }
-  for (std::size_t m = 0; m < kVariants.size(); ++m) {
-    const auto [lo, hi] = std::minmax_element(medians[m].begin(), medians[m].end());
-    std::printf("  %-18s largest/smallest median: %.2fx\n", kVariants[m].name().c_str(), *hi / *lo);
-    out["size_flatness"][kVariants[m].name()] = *hi / *lo;
-  }
+}
 
-  // Stability on the angio phantom (real D).
-  const Phantom& angio = phantoms[0];
-  const CutTree atree = CutTree::fromLayout(angio.store->layout(), angio.store->distortions(angio.tf),
-                                            angio.store->transparency(angio.tf));
-  const CutBudgets sb = t3;
+// Stability and edge cases on the angio phantom (real D).
+void stabilityPart(const BenchOptions& o, const CutTree& atree, const std::string& name, json& out) {
+  const CutBudgets sb = o.quick ? CutBudgets{128, 8} : CutBudgets{1024, 32};
   std::printf("\nStability, %s, N=%u M=%u: static PI (cap %d frames, then %d more), then PI jittering +-2 voxels\n",
-              angio.name.c_str(), sb.max_bricks, sb.max_uploads, o.quick ? 80 : 200, 30);
+              name.c_str(), sb.max_bricks, sb.max_uploads, o.quick ? 80 : 200, 30);
   std::printf("  %-13s %-34s %10s %11s %12s %13s\n", "method", "variant", "converged", "late churn", "capped frames",
               "jitter churn");
   out["stability"] = json::array();
@@ -576,16 +595,18 @@ int runBench(const BenchOptions& o) {
                                   {"late_churn", r.late_churn}, {"capped_frames", r.capped_frames},
                                   {"jitter_churn", r.jitter_churn}, {"jitter_error", r.jitter_error}});
     }
-  std::printf("\nEdge cases, %s, N=%u M=%u\n", angio.name.c_str(), sb.max_bricks, sb.max_uploads);
+  std::printf("\nEdge cases, %s, N=%u M=%u\n", name.c_str(), sb.max_bricks, sb.max_uploads);
   out["edge_cases"] = json::array();
   for (const EdgeRow& r : edgeCases(atree, sb)) {
     std::printf("  %-13s %-30s %-5s %s\n", r.method.c_str(), r.edge.c_str(), r.valid ? "valid" : "BROKEN",
                 r.outcome.c_str());
     out["edge_cases"].push_back({{"method", r.method}, {"case", r.edge}, {"valid", r.valid}, {"outcome", r.outcome}});
   }
+}
 
-  // The optimal cut's cost against N and M (angio, after a warm-up at that N).
-  std::printf("\nOptimal cut (DP) time per solve, %s (%u nodes)\n  %6s %5s %10s %14s %14s\n", angio.name.c_str(),
+// The optimal cut's cost against N and M (angio, after a warm-up at that N).
+void optimalPart(const BenchOptions& o, const CutTree& atree, const std::string& name, json& out) {
+  std::printf("\nOptimal cut (DP) time per solve, %s (%u nodes)\n  %6s %5s %10s %14s %14s\n", name.c_str(),
               atree.size(), "N", "M", "seconds", "table entries", "merge steps");
   out["optimal_cost"] = json::array();
   const std::vector<std::uint32_t> opt_ns = o.quick ? std::vector<std::uint32_t>{64, 128}
@@ -611,25 +632,58 @@ int runBench(const BenchOptions& o) {
                                      {"merge_operations", opt->merge_operations}, {"cut_bricks", opt->bricks}});
       if (s > 60.0) too_slow = true;
     }
+}
 
-  const std::string png = o.chart.empty()
-                              ? (std::filesystem::path(scenesDir()).parent_path() / "docs/charts/cut.png").string()
-                              : o.chart;
-  writeChart(scenarios, png);
+int runBench(const BenchOptions& o) {
+  static const std::vector<std::string> kParts = {"table3", "budgets", "size", "stability", "optimal"};
+  for (const std::string& p : o.parts)
+    if (std::find(kParts.begin(), kParts.end(), p) == kParts.end())
+      return fail("bench cut: unknown part \"" + p + "\" (expected table3, budgets, size, stability, optimal)");
+  for (const std::string& m : o.methods)
+    if (std::none_of(kVariants.begin(), kVariants.end(), [&](const Variant& v) { return v.name() == m; }))
+      return fail("bench cut: unknown method \"" + m + "\" in --methods");
+  const auto started = Clock::now();
+  json out;
+  const std::string command = commandLine();
+  std::printf("command: %s\nmachine: %s, %u hardware threads (timings single-threaded)\n", command.c_str(),
+              cpuModel().c_str(), std::thread::hardware_concurrency());
+  out["command"] = command;
+  out["machine"] = {{"cpu", cpuModel()}, {"threads", std::thread::hardware_concurrency()}};
+  out["load_average_start"] = loadAverage();
+  std::printf("load average (1 min) at start: %.2f\n", loadAverage());
+
+  // The phantoms (real D(b) from the brick stores' histograms and the scenes' TFs).
+  std::vector<Phantom> phantoms;
+  if (o.part("table3") || o.part("stability") || o.part("optimal"))
+    for (const char* name : {"angio", "head"}) {
+      auto ph = openPhantom(name, o.quick ? 128 : 512, o.cache);
+      if (!ph) return fail(ph.error().message);
+      phantoms.push_back(std::move(ph).value());
+    }
+  std::vector<Scenario> scenarios;
+  if (o.part("table3")) table3Part(o, phantoms, out, scenarios);
+  if (o.part("budgets")) budgetsPart(o, out);
+  if (o.part("size")) sizePart(o, out);
+  if (!phantoms.empty()) {
+    const Phantom& angio = phantoms[0];
+    const CutTree atree = CutTree::fromLayout(angio.store->layout(), angio.store->distortions(angio.tf),
+                                              angio.store->transparency(angio.tf));
+    if (o.part("stability")) stabilityPart(o, atree, angio.name, out);
+    if (o.part("optimal")) optimalPart(o, atree, angio.name, out);
+  }
+  if (!scenarios.empty()) {
+    const std::string png = o.chart.empty()
+                                ? (std::filesystem::path(scenesDir()).parent_path() / "docs/charts/cut.png").string()
+                                : o.chart;
+    writeChart(scenarios, png);
+  }
   const double total = msSince(started) / 1e3;
   std::printf("total %.1f s, load average (1 min) at the end: %.2f\n", total, loadAverage());
   out["seconds"] = total;
   out["load_average_end"] = loadAverage();
   if (!o.json_path.empty()) {
-    const std::string tmp = o.json_path + ".tmp";
-    {
-      std::ofstream f(tmp);
-      f << out.dump(2) << "\n";
-      if (!f) return fail(o.json_path + ": cannot write");
-    }
-    std::error_code ec;
-    std::filesystem::rename(tmp, o.json_path, ec);
-    if (ec) return fail(o.json_path + ": cannot write: " + ec.message());
+    const Status w = writeJsonAtomically(o.json_path, out);
+    if (!w.ok()) return fail(w.error().message);
   }
   return 0;
 }
@@ -641,6 +695,15 @@ const BenchRegistrar reg("cut", [](CLI::App& bench, int& exit_code) {
   cmd->add_flag("--quick", o->quick, "Small volumes and few frames (seconds)");
   cmd->add_option("--chart", o->chart, "PNG chart path (default docs/charts/cut.png in the source tree)");
   cmd->add_option("--cache", o->cache, "Folder for the phantoms' brick stores")->capture_default_str();
+  cmd->add_option("--parts", o->parts, "What to run: table3, budgets, size, stability, optimal")
+      ->delimiter(',')
+      ->capture_default_str();
+  cmd->add_option("--methods", o->methods,
+                  "Methods of the timing tables (budgets, size), e.g. naive,improved,lagrangian (default: all)")
+      ->delimiter(',');
+  cmd->add_option("--sizes", o->sizes, "Volume edges of the size table (default 256,512,1024,2048)")
+      ->delimiter(',')
+      ->check(CLI::Range(64u, 4096u));
   cmd->callback([o, &exit_code] { exit_code = runBench(*o); });
 });
 

@@ -397,6 +397,29 @@ TEST(CutUpdate, GreedyNeverBeatsOptimalFrameByFrame) {
   }
 }
 
+// The work counters the benchmark reports: the plan weighs at most 2M' + 8 splits of S (M' =
+// uploads left; a fixed number, whatever the tree), and `splittable` is S's queue at the refresh.
+TEST(CutUpdate, WorkCountersFollowTheCutAndTheCandidateCap) {
+  Scene s = makeScene(128, 16, 4);
+  const CutBudgets budgets{200, 8};
+  for (CutPriority p : kAll) {
+    CutTree tree = s.tree;
+    CutUpdater up(tree, checked(p));
+    for (int f = 0; f < 40; ++f) {
+      std::uint32_t splittable = 0;
+      for (std::uint32_t b : up.cut()) splittable += tree.splittable(b) ? 1 : 0;
+      up.update({{2.0 * f, 60.0, 50.0}, 1.0}, budgets);
+      const CutFrameStats& st = up.lastStats();
+      EXPECT_EQ(st.splittable, splittable) << priorityName(p) << " frame " << f;
+      if (p == CutPriority::Lagrangian) {
+        EXPECT_LE(st.candidates, 2 * budgets.max_uploads + 8) << "frame " << f;
+      } else if (p != CutPriority::Ours) {
+        EXPECT_EQ(st.candidates, 0u) << priorityName(p);
+      }
+    }
+  }
+}
+
 TEST(CutUpdate, TfEditLeavesAValidCut) {
   Scene s = makeScene(128, 16, 4, true);
   SyntheticField other = syntheticField(s.layout, 77, true);

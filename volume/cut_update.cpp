@@ -389,6 +389,7 @@ void CutUpdater::refreshErrors() {
   for (const CutRec& r : cut_rec_)
     if (r.parent_slot != kNoNode) coll_rec_[r.parent_slot].child_sum += r.err;
   collapse_.rekeyAll([&](std::uint32_t slot) { return collapseKey(coll_rec_[slot]); });
+  stats_.splittable = static_cast<std::uint32_t>(split_.size());
   lambda_ = 0.0;
   kappa_ = 1.0 / 7.0;
   if (uploadKeys() && !collapse_.empty() &&
@@ -739,6 +740,7 @@ void CutUpdater::planFrame(const CutBudgets& budgets) {
     groups.push_back(std::move(g));
   }
   for (const auto& e : popped_s) split_.push(st_[e.id].cut_pos, e.key);
+  stats_.candidates += static_cast<std::uint32_t>(groups.size());
   if (groups.empty()) return;
 
   std::vector<Item> items;
@@ -1104,6 +1106,7 @@ bool CutUpdater::planPriced(const CutBudgets& budgets) {
     st_[tree_.parent(b) == kNoNode ? b : tree_.parent(b)].mark = 1;
   }
   for (const auto& e : popped_s) split_.push(st_[e.id].cut_pos, e.key);
+  stats_.candidates += static_cast<std::uint32_t>(splits.size());
   if (splits.empty()) {
     stats_.stop = StopRule::ZeroError;
     return false;

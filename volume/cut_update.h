@@ -112,6 +112,8 @@ struct CutFrameStats {
   std::uint32_t splits = 0, collapses = 0;
   std::uint32_t forced_uploads = 0;  // uploads over M a TF change needed to cover new regions
   std::uint32_t refinements = 0;     // split keys made exact (each reads the node's children)
+  std::uint32_t candidates = 0;      // splits of S the plan weighed (ours, lagrangian)
+  std::uint32_t splittable = 0;      // splittable nodes of S at the frame's refresh (its queue size)
   std::uint32_t blocked_splits = 0;  // splits CutHooks::may_split refused this frame
   StopRule stop = StopRule::ZeroError;
 };
