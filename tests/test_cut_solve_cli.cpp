@@ -1,5 +1,9 @@
-// `volroam cut-solve`: the JSON formats in and out, and one clear line per malformed tree.
+// `volroam cut-solve`: the JSON formats in and out, and one clear line per malformed tree; and
+// `volroam bench cut`'s part selection and work columns.
 #include <gtest/gtest.h>
+
+#include <algorithm>
+#include <fstream>
 
 #include <nlohmann/json.hpp>
 
@@ -162,6 +166,38 @@ TEST(CutSolveCli, NotJsonAndMissingFields) {
   r = test::runVolroam("cut-solve " + (dir / "absent.json").string());
   EXPECT_NE(r.exit_code, 0);
   EXPECT_NE(r.output.find("cannot open"), std::string::npos) << r.output;
+}
+
+// Only the size table runs (no phantoms are built), for the methods and sizes asked, and every
+// row carries the work per frame; the plan's candidates stay within 2M' + 8 (M = 64).
+TEST(BenchCutCli, SizePartReportsTheWorkPerFrame) {
+  test::ScratchDir dir("bench-cut");
+  const auto out = dir / "cut.json";
+  const auto r = test::runVolroam("bench cut --quick --parts size --methods naive,lagrangian --sizes 64,128 --json " +
+                                  out.string());
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  std::ifstream in(out);
+  const json j = json::parse(in);
+  EXPECT_FALSE(j.contains("table3"));
+  EXPECT_FALSE(j.contains("time_vs_budgets"));
+  ASSERT_EQ(j.at("time_vs_size").size(), 4u);
+  for (const json& row : j.at("time_vs_size")) {
+    EXPECT_GE(row.at("splittable_per_frame").get<double>(), 0.0);
+    EXPECT_GE(row.at("refinements_per_frame").get<double>(), 0.0);
+    EXPECT_LE(row.at("candidates_per_frame").get<double>(), 2.0 * 64 + 8);
+    if (row.at("method") == "naive") {
+      EXPECT_EQ(row.at("candidates_per_frame").get<double>(), 0.0);
+    }
+  }
+}
+
+TEST(BenchCutCli, UnknownPartOrMethodFailsInOneLine) {
+  for (const char* args : {"bench cut --parts table3,nonsense", "bench cut --methods lagrangian,nonsense"}) {
+    const auto r = test::runVolroam(args);
+    EXPECT_NE(r.exit_code, 0) << r.output;
+    EXPECT_NE(r.output.find("nonsense"), std::string::npos) << r.output;
+    EXPECT_EQ(std::count(r.output.begin(), r.output.end(), '\n'), 1) << r.output;
+  }
 }
 
 }  // namespace
