@@ -14,6 +14,7 @@
 #include <cstdlib>
 #include <filesystem>
 #include <sstream>
+#include <utility>
 
 #include <sys/resource.h>
 
@@ -60,8 +61,8 @@ struct Measured {
   // other processes on the shared cores than the timestamps, which are wall-clock time.
   double cpu_ms = 0;
   std::uint64_t samples = 0;
-  // The march loop's passes summed over subgroups of their longest ray (what lock-step SIMD
-  // lanes pay for), and the fraction of those lane-passes that did work.
+  // The march loops' passes each subgroup ran, summed over subgroups (what lock-step SIMD lanes
+  // pay for, entry passes included), and the fraction of those lane-passes that did work.
   std::uint64_t simd_passes = 0;
   double lane_use = 0;
   ImageDifference de;
@@ -272,38 +273,21 @@ nlohmann::json ratios(const std::vector<Measured>& rows, const std::vector<std::
     const Measured* plain = find(rows, p, "plain-texture constant post");
     if (!constant || !plain) continue;
     nlohmann::json r{{"phantom", p}};
-    const auto speedup = [&](const char* name) {
+    // Each method over constant sampling by four measures: frame time and CPU time (speedups),
+    // volume samples taken and SIMD passes run (deterministic: what lock-step lanes pay for).
+    const std::pair<const char*, const char*> methods[] = {{"ert", "constant+ert post"},
+                                                           {"adaptive_lod", "adaptive-lod post"},
+                                                           {"adaptive_opacity", "adaptive-opacity post"},
+                                                           {"adaptive_lod_ert", "adaptive-lod+ert post"}};
+    const auto over = [](double base, double value) { return value > 0 ? base / value : 0.0; };
+    for (const auto& [key, name] : methods) {
       const Measured* m = find(rows, p, name);
-      return m ? constant->frame_ms / m->frame_ms : 0.0;
-    };
-    const auto fewer = [&](const char* name) {  // deterministic: volume samples taken
-      const Measured* m = find(rows, p, name);
-      return m && m->samples ? static_cast<double>(constant->samples) / static_cast<double>(m->samples) : 0.0;
-    };
-    r["ert_sample_reduction"] = fewer("constant+ert post");
-    r["adaptive_lod_sample_reduction"] = fewer("adaptive-lod post");
-    r["adaptive_opacity_sample_reduction"] = fewer("adaptive-opacity post");
-    r["adaptive_lod_ert_sample_reduction"] = fewer("adaptive-lod+ert post");
-    const auto fewer_passes = [&](const char* name) {  // deterministic: what lock-step lanes pay for
-      const Measured* m = find(rows, p, name);
-      return m && m->simd_passes ? static_cast<double>(constant->simd_passes) / static_cast<double>(m->simd_passes) : 0.0;
-    };
-    r["ert_simd_pass_reduction"] = fewer_passes("constant+ert post");
-    r["adaptive_lod_simd_pass_reduction"] = fewer_passes("adaptive-lod post");
-    r["adaptive_opacity_simd_pass_reduction"] = fewer_passes("adaptive-opacity post");
-    r["adaptive_lod_ert_simd_pass_reduction"] = fewer_passes("adaptive-lod+ert post");
-    const auto cpu_speedup = [&](const char* name) {
-      const Measured* m = find(rows, p, name);
-      return m && m->cpu_ms > 0 ? constant->cpu_ms / m->cpu_ms : 0.0;
-    };
-    r["ert_cpu_speedup"] = cpu_speedup("constant+ert post");
-    r["adaptive_lod_cpu_speedup"] = cpu_speedup("adaptive-lod post");
-    r["adaptive_opacity_cpu_speedup"] = cpu_speedup("adaptive-opacity post");
-    r["adaptive_lod_ert_cpu_speedup"] = cpu_speedup("adaptive-lod+ert post");
-    r["ert_speedup"] = speedup("constant+ert post");
-    r["adaptive_lod_speedup"] = speedup("adaptive-lod post");
-    r["adaptive_opacity_speedup"] = speedup("adaptive-opacity post");
-    r["adaptive_lod_ert_speedup"] = speedup("adaptive-lod+ert post");
+      const std::string k = key;
+      r[k + "_speedup"] = m ? over(constant->frame_ms, m->frame_ms) : 0.0;
+      r[k + "_cpu_speedup"] = m ? over(constant->cpu_ms, m->cpu_ms) : 0.0;
+      r[k + "_sample_reduction"] = m ? over(double(constant->samples), double(m->samples)) : 0.0;
+      r[k + "_simd_pass_reduction"] = m ? over(double(constant->simd_passes), double(m->simd_passes)) : 0.0;
+    }
     r["bricked_over_plain_samples_per_s"] = constant->samples_per_s / plain->samples_per_s;
     std::printf("%s: frame time over constant: ERT %.2fx, adaptive-LOD %.2fx, adaptive-opacity %.2fx, LOD+ERT %.2fx; "
                 "CPU time over constant: ERT %.2fx, LOD %.2fx, opacity %.2fx, LOD+ERT %.2fx; "
