@@ -6,6 +6,17 @@
 
 namespace volroam {
 
+MemoryOwner allocateMemory(const Context& ctx, const VkMemoryRequirements& req, VkMemoryPropertyFlags flags,
+                           const std::string& name) {
+  const VkMemoryAllocateInfo alloc{.sType = VK_STRUCTURE_TYPE_MEMORY_ALLOCATE_INFO,
+                                   .allocationSize = req.size,
+                                   .memoryTypeIndex = ctx.memoryType(req.memoryTypeBits, flags)};
+  VkDeviceMemory memory = VK_NULL_HANDLE;
+  VK_CHECK(vkAllocateMemory(ctx.device(), &alloc, nullptr, &memory));
+  ctx.name(memory, VK_OBJECT_TYPE_DEVICE_MEMORY, name + "/memory");
+  return MemoryOwner(ctx.device(), memory);
+}
+
 Buffer createBuffer(const Context& ctx, VkDeviceSize size, VkBufferUsageFlags usage,
                     MemoryIntent intent, const std::string& name) {
   const VkDevice device = ctx.device();
@@ -24,15 +35,9 @@ Buffer createBuffer(const Context& ctx, VkDeviceSize size, VkBufferUsageFlags us
   VkMemoryPropertyFlags flags = VK_MEMORY_PROPERTY_DEVICE_LOCAL_BIT;
   if (intent != MemoryIntent::DeviceLocal)
     flags = VK_MEMORY_PROPERTY_HOST_VISIBLE_BIT | VK_MEMORY_PROPERTY_HOST_COHERENT_BIT;
-  const VkMemoryAllocateInfo alloc{.sType = VK_STRUCTURE_TYPE_MEMORY_ALLOCATE_INFO,
-                                   .allocationSize = req.size,
-                                   .memoryTypeIndex = ctx.memoryType(req.memoryTypeBits, flags)};
-  VkDeviceMemory memory = VK_NULL_HANDLE;
-  VK_CHECK(vkAllocateMemory(device, &alloc, nullptr, &memory));
-  b.memory = MemoryOwner(device, memory);
-  ctx.name(memory, VK_OBJECT_TYPE_DEVICE_MEMORY, name + "/memory");
-  VK_CHECK(vkBindBufferMemory(device, handle, memory, 0));
-  if (intent != MemoryIntent::DeviceLocal) VK_CHECK(vkMapMemory(device, memory, 0, size, 0, &b.mapped));
+  b.memory = allocateMemory(ctx, req, flags, name);
+  VK_CHECK(vkBindBufferMemory(device, handle, b.memory.get(), 0));
+  if (intent != MemoryIntent::DeviceLocal) VK_CHECK(vkMapMemory(device, b.memory.get(), 0, size, 0, &b.mapped));
   return b;
 }
 
@@ -57,15 +62,8 @@ Image createImage(const Context& ctx, const ImageDesc& desc, const std::string& 
   ctx.name(handle, VK_OBJECT_TYPE_IMAGE, name);
   VkMemoryRequirements req;
   vkGetImageMemoryRequirements(device, handle, &req);
-  const VkMemoryAllocateInfo alloc{
-      .sType = VK_STRUCTURE_TYPE_MEMORY_ALLOCATE_INFO,
-      .allocationSize = req.size,
-      .memoryTypeIndex = ctx.memoryType(req.memoryTypeBits, VK_MEMORY_PROPERTY_DEVICE_LOCAL_BIT)};
-  VkDeviceMemory memory = VK_NULL_HANDLE;
-  VK_CHECK(vkAllocateMemory(device, &alloc, nullptr, &memory));
-  img.memory = MemoryOwner(device, memory);
-  ctx.name(memory, VK_OBJECT_TYPE_DEVICE_MEMORY, name + "/memory");
-  VK_CHECK(vkBindImageMemory(device, handle, memory, 0));
+  img.memory = allocateMemory(ctx, req, VK_MEMORY_PROPERTY_DEVICE_LOCAL_BIT, name);
+  VK_CHECK(vkBindImageMemory(device, handle, img.memory.get(), 0));
   const VkImageViewCreateInfo view_info{
       .sType = VK_STRUCTURE_TYPE_IMAGE_VIEW_CREATE_INFO,
       .image = handle,

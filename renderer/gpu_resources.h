@@ -16,6 +16,10 @@ enum class MemoryIntent {
   Readback,     // read by the CPU (host visible, coherent, cached when available)
 };
 
+// Memory for `req` of a type with `flags`, named `name + "/memory"` (the caller binds it).
+MemoryOwner allocateMemory(const Context& ctx, const VkMemoryRequirements& req, VkMemoryPropertyFlags flags,
+                           const std::string& name);
+
 struct Buffer {
   BufferOwner buffer;
   MemoryOwner memory;

@@ -323,14 +323,8 @@ void MeshPass::createTargets(std::uint32_t slots) {
     ctx_.name(depth, VK_OBJECT_TYPE_IMAGE, prefix + "depth");
     VkMemoryRequirements req;
     vkGetImageMemoryRequirements(device, depth, &req);
-    const VkMemoryAllocateInfo alloc{
-        .sType = VK_STRUCTURE_TYPE_MEMORY_ALLOCATE_INFO, .allocationSize = req.size,
-        .memoryTypeIndex = ctx_.memoryType(req.memoryTypeBits, VK_MEMORY_PROPERTY_DEVICE_LOCAL_BIT)};
-    VkDeviceMemory memory = VK_NULL_HANDLE;
-    VK_CHECK(vkAllocateMemory(device, &alloc, nullptr, &memory));
-    t.depth_memory = MemoryOwner(device, memory);
-    ctx_.name(memory, VK_OBJECT_TYPE_DEVICE_MEMORY, prefix + "depth/memory");
-    VK_CHECK(vkBindImageMemory(device, depth, memory, 0));
+    t.depth_memory = allocateMemory(ctx_, req, VK_MEMORY_PROPERTY_DEVICE_LOCAL_BIT, prefix + "depth");
+    VK_CHECK(vkBindImageMemory(device, depth, t.depth_memory.get(), 0));
     t.depth_view = layerView(ctx_, depth, kDepthFormat, VK_IMAGE_ASPECT_DEPTH_BIT, 0, prefix + "depth/view");
     for (std::uint32_t layer = 0; layer < kLayers; ++layer) {
       const std::string name = (layer < 2 ? "/eye" : "/blended-eye") + std::to_string(layer % 2);

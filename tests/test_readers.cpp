@@ -102,11 +102,12 @@ RawOptions rawOptions(glm::u32vec3 dims, RawType type, Endian endian = Endian::L
 
 class RawEndian : public ::testing::TestWithParam<Endian> {};
 
-TEST_P(RawEndian, UInt8IsIdentity) {
-  ScratchDir dir("raw-u8");
-  const std::vector<std::uint8_t> v{0, 1, 2, 3, 100, 200, 254, 255, 7, 8, 9, 10};
-  test::writeFile(dir / "v.raw", encode(v, GetParam()));
-  auto src = openRaw((dir / "v.raw").string(), rawOptions({3, 2, 2}, RawType::UInt8, GetParam()));
+// Unsigned types map to samples unchanged (offset 0, scale 1).
+template <class T>
+void expectIdentity(const char* name, const std::vector<T>& v, glm::u32vec3 dims, RawType type, Endian endian) {
+  ScratchDir dir(name);
+  test::writeFile(dir / "v.raw", encode(v, endian));
+  auto src = openRaw((dir / "v.raw").string(), rawOptions(dims, type, endian));
   ASSERT_TRUE(src.ok()) << src.error().message;
   EXPECT_EQ((*src)->info().mapping.offset, 0.0);
   EXPECT_EQ((*src)->info().mapping.scale, 1.0);
@@ -115,17 +116,14 @@ TEST_P(RawEndian, UInt8IsIdentity) {
   for (std::size_t i = 0; i < v.size(); ++i) EXPECT_EQ(samples[i], v[i]) << i;
 }
 
+TEST_P(RawEndian, UInt8IsIdentity) {
+  expectIdentity<std::uint8_t>("raw-u8", {0, 1, 2, 3, 100, 200, 254, 255, 7, 8, 9, 10}, {3, 2, 2}, RawType::UInt8,
+                               GetParam());
+}
+
 TEST_P(RawEndian, UInt16IsIdentity) {
-  ScratchDir dir("raw-u16");
-  const std::vector<std::uint16_t> v{0, 1, 256, 258, 4095, 65535, 40000, 12345};
-  test::writeFile(dir / "v.raw", encode(v, GetParam()));
-  auto src = openRaw((dir / "v.raw").string(), rawOptions({2, 2, 2}, RawType::UInt16, GetParam()));
-  ASSERT_TRUE(src.ok()) << src.error().message;
-  EXPECT_EQ((*src)->info().mapping.offset, 0.0);
-  EXPECT_EQ((*src)->info().mapping.scale, 1.0);
-  const auto samples = readAllSamples(**src);
-  ASSERT_EQ(samples.size(), v.size());
-  for (std::size_t i = 0; i < v.size(); ++i) EXPECT_EQ(samples[i], v[i]) << i;
+  expectIdentity<std::uint16_t>("raw-u16", {0, 1, 256, 258, 4095, 65535, 40000, 12345}, {2, 2, 2}, RawType::UInt16,
+                                GetParam());
 }
 
 TEST_P(RawEndian, Int16IsOffsetByHalfRange) {
