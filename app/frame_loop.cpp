@@ -172,7 +172,7 @@ Expected<std::unique_ptr<SceneSetup>> openScene(const SceneSetupOptions& o) {
   if (o.stream.mode != "off") {  // the cache's tree: the same D and transparency the session's cut uses
     const CutTree tree = CutTree::fromLayout(s->store->layout(), s->store->distortions(s->scene.tf),
                                              s->store->transparency(s->scene.tf));
-    auto cache = makeStreamCache(o.stream, *s->store, tree, budgets.bricks);
+    auto cache = makeStreamCache(o.stream, *s->store, tree, budgets.bricks, budgets.uploads);
     if (!cache) return cache.error();
     s->cache = std::move(cache).value();
   }

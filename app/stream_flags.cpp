@@ -11,7 +11,8 @@ void addStreamFlags(CLI::App& cmd, StreamFlags& flags) {
   cmd.add_option("--ram-bricks", flags.ram_bricks, "N+: bricks the RAM cache holds (0: 4 N)")->capture_default_str();
   cmd.add_option("--stream-reads", flags.reads,
                  "Bricks the loader reads per frame: auto (as many as its measured read time per brick fits into half "
-                 "the measured frame period, 8 to 256 and at most (N+ - 16) / 2) or a fixed number (at least 8)")
+                 "the measured frame period, 8 to 256 and at most (N+ - 16) / 2, and while the GPU cut is refused splits at "
+                 "least the bricks they need, M to 8 M) or a fixed number (at least 8)")
       ->check(CLI::Validator(
           [](std::string& v) {
             auto n = parseReadBudget(v);
@@ -22,7 +23,8 @@ void addStreamFlags(CLI::App& cmd, StreamFlags& flags) {
 }
 
 Expected<std::unique_ptr<BrickCache>> makeStreamCache(const StreamFlags& flags, const BrickStore& store,
-                                                      const CutTree& tree, std::uint32_t gpu_bricks) {
+                                                      const CutTree& tree, std::uint32_t gpu_bricks,
+                                                      std::uint32_t gpu_uploads) {
   if (flags.mode == "off") return std::unique_ptr<BrickCache>();
   auto policy = parseCachePolicy(flags.mode);
   if (!policy) return makeError("--stream: " + policy.error().message + " or off");
@@ -32,6 +34,7 @@ Expected<std::unique_ptr<BrickCache>> makeStreamCache(const StreamFlags& flags, 
   auto reads = parseReadBudget(flags.reads);
   if (!reads) return makeError("--stream-reads: " + reads.error().message);
   o.reads_per_frame = *reads;
+  o.gpu_uploads = gpu_uploads;
   auto cache = BrickCache::create(&store, tree, o);
   if (!cache) return makeError("--stream " + flags.mode + ": " + cache.error().message);
   return cache;

@@ -21,6 +21,7 @@ struct StreamFlags {
 void addStreamFlags(CLI::App& cmd, StreamFlags& flags);
 // Null for --stream off; an error for a bad mode or budgets the cache cannot work with.
 Expected<std::unique_ptr<BrickCache>> makeStreamCache(const StreamFlags& flags, const BrickStore& store,
-                                                      const CutTree& tree, std::uint32_t gpu_bricks);
+                                                      const CutTree& tree, std::uint32_t gpu_bricks,
+                                                      std::uint32_t gpu_uploads);
 
 }  // namespace volroam::app

@@ -240,12 +240,13 @@ TEST(BrickCache, CorruptedBrickMidSessionIsLoggedOnceAndItsParentKeepsRendering)
   const Importance imp{0.5 * (f.tree.boxLo(victim) + f.tree.boxHi(victim)), 1.0, {}};
   BrickCacheOptions o;
   o.capacity = 400;
-  o.reads_per_frame = 16;
+  o.reads_per_frame = 8;  // one sibling group: the first step reads level 1 only (no second round)
   o.lockstep = true;
   auto cache = makeCache(f.store.get(), f.tree, o);
   ASSERT_TRUE(cache);
   Session s(f.tree, *cache);
   s.step({glm::dvec3(layout.dims()) - 1.0, 1.0, {}});  // the session runs (far from the victim) before the damage
+  ASSERT_FALSE(cache->inRam(victim));
   corruptBrick(*f.store, victim);
   testing::internal::CaptureStderr();
   for (int frame = 0; frame < 60; ++frame) {
@@ -378,6 +379,70 @@ TEST(ReadBudget, AutoFollowsADiskThatSlowsDownOrSpeedsUpWithinItsBounds) {
   EXPECT_EQ(no_disk.budget(), s.max_reads);
 }
 
+// While the GPU cut is refused splits, auto reads at least what those splits need, between M and
+// 8 M and within the cap; before anything is measured, M; with nothing refused, the disk decides.
+TEST(ReadBudget, AutoNeverFallsBelowWhatTheGpuCutWaitsFor) {
+  const ReadBudgetSettings s{.max_reads = 200, .gpu_uploads = 16};
+  ReadBudget b(s);
+  EXPECT_EQ(b.budget(), s.gpu_uploads) << "nothing measured yet: M";
+  b.observeDemand(8);
+  EXPECT_EQ(b.demandFloor(), s.gpu_uploads) << "a demand below M: M";
+  const double period = 1.0 / 30.0;
+  b.observeFramePeriod(period);
+  b.observeReads(10e-3 * 8, 8);  // 10 ms per brick: the period's half fits one brick
+  EXPECT_EQ(b.budget(), s.gpu_uploads) << "a slow disk, and the GPU cut waits: M";
+  b.observeDemand(100);
+  EXPECT_EQ(b.demandFloor(), 100u);
+  EXPECT_EQ(b.budget(), 100u) << "what the refused splits need";
+  b.observeDemand(1000);
+  EXPECT_EQ(b.demandFloor(), 8 * s.gpu_uploads) << "at most the children of M splits";
+  EXPECT_EQ(b.budget(), 8 * s.gpu_uploads);
+  ReadBudget capped({.max_reads = 50, .gpu_uploads = 16});
+  capped.observeDemand(1000);
+  EXPECT_EQ(capped.budget(), 50u) << "never above the cap";
+  b.observeDemand(0);
+  EXPECT_EQ(b.demandFloor(), 0u);
+  EXPECT_EQ(b.budget(), s.min_reads) << "the cache is ahead: the disk's speed decides";
+  for (int step = 0; step < 40; ++step) b.observeReads(1e-5 * 8, 8);  // the disk turns fast
+  b.observeDemand(50);
+  EXPECT_GT(b.budget(), 50u) << "a fast disk reads more than the floor";
+  ReadBudget fixed({.fixed = 24, .gpu_uploads = 16});
+  fixed.observeDemand(1000);
+  EXPECT_EQ(fixed.budget(), 24u) << "a fixed budget has no floor";
+  ReadBudget unknown_m(ReadBudgetSettings{});
+  unknown_m.observeDemand(1000);
+  EXPECT_EQ(unknown_m.budget(), unknown_m.settings().min_reads) << "M unknown: one sibling group";
+}
+
+// The cache reports what the GPU cut's refused splits need, and with M given, its first auto step
+// may read M bricks instead of one sibling group.
+TEST(BrickCache, DemandOfRefusedSplitsSetsTheFirstAutoBudget) {
+  Fixture f;
+  const CutTree& t = f.tree;
+  std::uint32_t root_children = 0;
+  for (std::uint32_t i = 0; i < t.childCount(t.root()); ++i) root_children += !t.transparent(t.firstChild(t.root()) + i);
+  ASSERT_GT(root_children, 1u);
+  for (const std::uint32_t m : {0u, 32u}) {
+    BrickCacheOptions o;  // auto
+    o.capacity = 400;
+    o.gpu_uploads = m;
+    o.lockstep = true;
+    auto cache = makeCache(f.store.get(), f.tree, o);
+    ASSERT_TRUE(cache);
+    Session s(f.tree, *cache);
+    const CacheFrameStats st = s.step(movingPi(f.store->layout(), 0), {48, 32});
+    EXPECT_GT(st.misses, 0u) << "only the root is in RAM";
+    EXPECT_EQ(st.demand, root_children) << "the root's split was refused: its children";
+    EXPECT_EQ(st.read_budget, m ? m : 8u) << "M " << m;
+    const std::uint64_t read = cache->totals().bricks_read - 1;  // the root, read at create()
+    EXPECT_LE(read, st.read_budget);
+    EXPECT_GE(read, root_children) << "the first step reads the children the GPU cut waits for";
+    const CacheFrameStats next = s.step(movingPi(f.store->layout(), 1), {48, 32});
+    EXPECT_LE(next.demand, 8 * next.misses) << "at most 8 children per refused split";
+    ASSERT_TRUE(cache->checkInvariant(s.gpu).ok());
+  }
+}
+
 TEST(ReadBudget, ParsesAutoOrAtLeastOneSiblingGroup) {
   EXPECT_EQ(parseReadBudget("auto").value(), 0u);
   EXPECT_EQ(parseReadBudget("8").value(), 8u);
@@ -437,7 +502,8 @@ TEST(BrickCache, ReadBudgetKeepsItsBounds) {
       EXPECT_LE(now - read, st.read_budget) << "N+ " << capacity << " frame " << frame;
       read = now;
     }
-    ASSERT_TRUE(cache->checkInvariant(s.gpu).ok());
+    const Status inv = cache->checkInvariant(s.gpu);
+    ASSERT_TRUE(inv.ok()) << "N+ " << capacity << ": " << inv.error().message;
     const CacheTotals t = cache->totals();
     EXPECT_EQ(t.read_budget_sum, std::uint64_t(expected) * t.loader_steps);
   }

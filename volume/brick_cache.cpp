@@ -31,6 +31,7 @@ ReadBudgetSettings budgetSettings(const BrickCacheOptions& o) {
   s.fixed = o.reads_per_frame;
   s.frame_fraction = o.read_frame_fraction;
   s.max_reads = std::min(o.max_reads_per_frame, o.capacity > 16 ? (o.capacity - 16) / 2 : 0u);
+  s.gpu_uploads = o.gpu_uploads;
   return s;
 }
 
@@ -72,6 +73,7 @@ BrickCache::BrickCache(const BrickStore* store, const CutTree& tree, const Brick
     last_used_[b].store(0, std::memory_order_relaxed);
   }
   member_.assign(k, 0);
+  counted_.assign(k, 0);
 }
 
 Expected<std::unique_ptr<BrickCache>> BrickCache::create(const BrickStore* store, const CutTree& tree,
@@ -175,6 +177,20 @@ bool BrickCache::belowCut(const CutUpdater& gpu, std::uint32_t b) const {
   return false;
 }
 
+// Children not in RAM of the refused splits (each node once: a node may be refused twice a frame).
+std::uint32_t BrickCache::demandOf(const std::vector<std::uint32_t>& refused) {
+  std::uint32_t n = 0;
+  for (std::uint32_t b : refused) {
+    if (counted_[b]) continue;
+    counted_[b] = 1;
+    const std::uint32_t first = tree_.firstChild(b);
+    for (std::uint32_t i = 0; i < tree_.childCount(b); ++i)
+      n += !tree_.transparent(first + i) && state_[first + i].load(std::memory_order_relaxed) != kReady;
+  }
+  for (std::uint32_t b : refused) counted_[b] = 0;
+  return n;
+}
+
 CacheFrameStats BrickCache::endFrame(const CutUpdater& gpu, const CutDelta& delta) {
   ++frame_;
   // A mark stays only on nodes the GPU cut now lies below (split and not collapsed back).
@@ -190,8 +206,10 @@ CacheFrameStats BrickCache::endFrame(const CutUpdater& gpu, const CutDelta& delt
   m.imp = frame_imp_;
   if (!opt_.view_restricted) m.imp.frusta.clear();
   if (opt_.policy == CachePolicy::Lru) m.misses = misses_;
+  m.demand = demandOf(misses_);
   CacheFrameStats s;
   s.misses = gpu.lastStats().blocked_splits;
+  s.demand = m.demand;
   s.read_budget = last_budget_.load(std::memory_order_relaxed);
   s.read_ms_per_brick = double(per_brick_ns_.load(std::memory_order_relaxed)) * 1e-6;
   // try_lock: the loader holds the mutex only to swap the mailbox, but a preempted loader must
@@ -281,6 +299,7 @@ std::uint32_t BrickCache::planReads(const Mailbox& m) {
                                double(m.frame - last_handover_frame_));
   last_handover_frame_ = m.frame;
   last_handover_time_ = m.time;
+  budget_.observeDemand(m.demand);
   const std::uint32_t reads = budget_.budget();
   last_budget_.store(reads, std::memory_order_relaxed);
   budget_sum_.fetch_add(reads, std::memory_order_relaxed);
@@ -340,7 +359,24 @@ bool BrickCache::inSubtree(std::uint32_t b) const {
   return true;
 }
 
+// S+ splits only bricks in RAM (an interior node of the cached subtree must be cached), so one
+// update descends one level of the octree. While the budget is not used up and the last round was
+// refused splits into the bricks it had not read yet, the step plans again after its reads: the
+// cold start grows S+ several levels per step (coarse levels read first, as the GPU cut needs
+// them), within the same read budget. At most kRounds rounds (the levels of a 2^13 volume at 32^3).
 void BrickCache::stepExtended(const Mailbox& m, std::uint32_t budget) {
+  constexpr int kRounds = 8;
+  std::uint32_t left = budget;
+  for (int round = 0; round < kRounds && left >= 8; ++round) {
+    const std::uint32_t asked = extendedRound(m, left);
+    if (stop_.load() || has_fatal_.load()) return;
+    if (asked == 0 || plus_->lastStats().blocked_splits == 0) return;
+    left -= std::min(left, asked);
+  }
+}
+
+// One update of S+ with `budget` reads, then its reads; returns the bricks it asked for.
+std::uint32_t BrickCache::extendedRound(const Mailbox& m, std::uint32_t budget) {
   const std::int64_t reads = budget;
   const std::int64_t interior = std::int64_t(subtree_count_) - std::int64_t(plus_->cut().size());
   // Splits this step add at most `reads` interior nodes: S+ plus its ancestors stays within N+.
@@ -363,6 +399,13 @@ void BrickCache::stepExtended(const Mailbox& m, std::uint32_t budget) {
   for (std::uint32_t x : d.left) {
     settle(x);
     if (member_[x]) tree_.setResident(x, true);  // split: an interior node stays in RAM
+    // A collapse into a node collapsed further within the same update (it entered and left S+,
+    // so neither list names it) leaves interior nodes above x outside the subtree.
+    for (std::uint32_t a = tree_.parent(x); !member_[x] && a != kNoNode && member_[a] && !plus_->inCut(a);
+         a = tree_.parent(a)) {
+      if (inSubtree(a)) break;
+      settle(a);
+    }
   }
   for (std::uint32_t x : d.entered) settle(x);
   for (std::uint32_t c : withdrawn_)
@@ -372,6 +415,7 @@ void BrickCache::stepExtended(const Mailbox& m, std::uint32_t budget) {
   for (std::uint32_t u : d.uploads)
     if (member_[u] && state_[u].load() == kAbsent) wanted.push_back(u);
   readNodes(wanted, m.frame);
+  return static_cast<std::uint32_t>(wanted.size());
 }
 
 bool BrickCache::withdrawIfUnused(std::uint32_t x) {

@@ -58,6 +58,9 @@ struct BrickCacheOptions {
   std::uint32_t reads_per_frame = 0;
   double read_frame_fraction = 0.5;
   std::uint32_t max_reads_per_frame = 256;
+  // M, the GPU cut's uploads per frame: auto's floor while the GPU cut is refused splits, and its
+  // first budget (ReadBudgetSettings::gpu_uploads). 0: unknown (no floor beyond one sibling group).
+  std::uint32_t gpu_uploads = 0;
   bool grouped_reads = true;           // one read per sibling group (false: one per brick)
   // The kernel's readahead on the store's file. Off by default: the loader reads exactly the bricks
   // it wants, and readahead would read bricks past them (docs/BENCHMARKS.md measured 12% more disk
@@ -83,6 +86,7 @@ struct CacheFrameStats {
   bool deferred = false;     // this frame's importance waits for the next frame's hand-over
   std::uint32_t read_budget = 0;  // the read budget of the loader's latest step (fixed or auto)
   double read_ms_per_brick = 0.0; // the loader's running average of its read time per brick
+  std::uint32_t demand = 0;  // bricks not in RAM that this frame's refused splits needed
 };
 
 struct CacheTotals {
@@ -143,6 +147,7 @@ class BrickCache : public BrickSource {
     std::chrono::steady_clock::time_point time;  // the hand-over (frame period for the budget)
     Importance imp;
     std::vector<std::uint32_t> misses;  // lru: nodes whose split the GPU cut wanted, best first
+    std::uint32_t demand = 0;           // CacheFrameStats::demand (the auto budget's floor)
   };
 
   BrickCache(const BrickStore* store, const CutTree& tree, const BrickCacheOptions& options);
@@ -151,6 +156,7 @@ class BrickCache : public BrickSource {
   void step(const Mailbox& m);
   std::uint32_t planReads(const Mailbox& m);
   void stepExtended(const Mailbox& m, std::uint32_t reads);
+  std::uint32_t extendedRound(const Mailbox& m, std::uint32_t reads);
   void stepLru(const Mailbox& m, std::uint32_t reads);
   bool loaderMaySplit(std::uint32_t b) const;
   bool loaderMayCollapse(std::uint32_t p);
@@ -165,6 +171,7 @@ class BrickCache : public BrickSource {
   Scalar* slotData(std::uint32_t slot) { return pool_.data() + std::size_t(slot) * brick_samples_; }
   const Scalar* slotData(std::uint32_t slot) const { return pool_.data() + std::size_t(slot) * brick_samples_; }
   bool renderMaySplit(std::uint32_t b);
+  std::uint32_t demandOf(const std::vector<std::uint32_t>& refused);
   bool belowCut(const CutUpdater& gpu, std::uint32_t b) const;
   bool inSubtree(std::uint32_t b) const;
 
@@ -188,6 +195,7 @@ class BrickCache : public BrickSource {
   Importance frame_imp_;
   std::vector<std::uint32_t> marked_;  // nodes may_split marked this frame
   std::vector<std::uint32_t> misses_;
+  std::vector<std::uint8_t> counted_;  // demandOf's scratch marks (all zero between calls)
   std::uint64_t frame_ = 0;
   double frame_stall_ms_ = 0.0;
 

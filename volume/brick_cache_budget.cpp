@@ -34,13 +34,20 @@ void ReadBudget::observeFramePeriod(double seconds) {
   if (seconds > 0.0 && std::isfinite(seconds)) blend(period_s_, seconds, s_.smoothing);
 }
 
+std::uint32_t ReadBudget::demandFloor() const {
+  if (s_.fixed > 0 || s_.gpu_uploads == 0 || demand_ == 0) return 0;
+  const std::uint64_t m = s_.gpu_uploads;
+  return static_cast<std::uint32_t>(std::clamp<std::uint64_t>(demand_, m, 8 * m));
+}
+
 std::uint32_t ReadBudget::budget() const {
   if (s_.fixed > 0) return s_.fixed;
   const std::uint32_t lo = s_.min_reads, hi = std::max(s_.min_reads, s_.max_reads);
+  const std::uint32_t floor = std::min(hi, std::max(lo, demandFloor()));
   if (bricks_ > 0.0 && seconds_ <= 0.0) return hi;
-  if (bricks_ <= 0.0 || !period_s_) return lo;
+  if (bricks_ <= 0.0 || !period_s_) return std::min(hi, std::max(floor, s_.gpu_uploads));
   const double fit = std::floor(s_.frame_fraction * *period_s_ * bricks_ / seconds_);
-  return static_cast<std::uint32_t>(std::clamp(fit, double(lo), double(hi)));
+  return static_cast<std::uint32_t>(std::clamp(fit, double(floor), double(hi)));
 }
 
 }  // namespace volroam
