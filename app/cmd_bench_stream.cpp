@@ -55,7 +55,7 @@ struct StreamOptions {
   std::vector<double> cost_gib = {1, 8, 64};
   std::vector<std::string> paths = {"default", "fast-roam"};
   std::vector<std::string> parts = {"paths", "reads", "cost"};
-  std::vector<std::string> policies = {"extended", "extended+view", "lru", "extended-single"};
+  std::vector<std::string> policies = {"in-core", "extended", "extended+view", "lru", "extended-single"};
   bool drop_caches = true;
   bool readahead = false;  // BrickCacheOptions::readahead
 };
@@ -157,22 +157,85 @@ struct PathRun {
   std::size_t frames = 0, miss_frames = 0, misses = 0, uploads = 0, deferred = 0;
   std::vector<double> error, stall, step_ms, read_budget, read_ms_per_brick;
   std::vector<std::uint32_t> miss_per_frame;
+  // Frames where a split was refused and fewer than M bricks were uploaded: the refusal cost that
+  // frame's uploads (gone for good in an upload-bound cold start). A refusal in a frame that still
+  // uploaded M bricks only replaced the refused split by the next one of S.
+  std::size_t lost_upload_frames = 0, uploads_short = 0;
+  std::vector<double> demand, upload_count;  // CacheFrameStats::demand and the uploads per frame
+  // The cold start: frames before the GPU cut first holds N - 7 bricks (within one split of N).
+  std::size_t fill_frame = 0;
+  bool filled = false;
   CacheTotals totals;
   double seconds = 0, rss_mib = 0, load_average = -1;
   double page_cache_mb = -1;  // the store's bytes in the page cache at the end (dropped at the start)
 };
 
+// `incore`: no cache, every brick available (the GPU cut bound by N and M alone): the E(cut) that
+// both policies approach, unpaced (nothing runs beside the render thread).
+void noteFill(PathRun& run, std::size_t cut_size, std::uint32_t n) {
+  if (!run.filled && cut_size + 7 >= n) {
+    run.filled = true;
+    run.fill_frame = run.frames;
+  }
+  if (!run.filled) run.fill_frame = run.frames + 1;
+}
+
+void noteLostUploads(PathRun& run, std::uint32_t misses, std::size_t uploads, std::uint32_t m) {
+  if (misses == 0 || uploads >= m) return;
+  ++run.lost_upload_frames;
+  run.uploads_short += m - uploads;
+}
+
+PathRun replayInCore(CutSession& session, const xr::HeadPath& path, const StreamOptions& o) {
+  xr::ReplaySettings rs;
+  rs.projection.near_metres = kNearMetres;
+  xr::ReplayPoseSource source(path, rs);
+  const std::size_t total = o.frames > 0 ? std::min<std::size_t>(o.frames, source.frameCount()) : source.frameCount();
+  PathRun run;
+  run.path = path.name;
+  run.policy = "in-core";
+  run.reads = "-";
+  run.budget = "-";
+  run.load_average = loadAverage();
+  const auto start = Clock::now();
+  for (std::size_t i = 0; i < total; ++i) {
+    auto views = source.next();
+    if (!views || !*views) break;
+    const xr::FrameViews& v = **views;
+    StereoView view;
+    for (int e = 0; e < 2; ++e) {
+      view.eye[e].eye_from_world = v.eyes[e].eye_from_world;
+      view.eye[e].clip_from_eye = v.eyes[e].clip_from_eye;
+    }
+    const auto t0 = Clock::now();
+    const CutDelta delta = session.step({v.head.position, v.head.orientation}, view);
+    run.step_ms.push_back(msSince(t0));
+    run.uploads += delta.uploads.size();
+    run.miss_per_frame.push_back(0);
+    for (auto* series : {&run.stall, &run.read_budget, &run.read_ms_per_brick, &run.demand}) series->push_back(0.0);
+    run.error.push_back(session.updater().lastStats().output_error);
+    noteFill(run, session.cut().size(), o.bricks);
+    run.upload_count.push_back(double(delta.uploads.size()));
+    ++run.frames;
+  }
+  run.seconds = std::chrono::duration<double>(Clock::now() - start).count();
+  run.rss_mib = rssMiB();
+  return run;
+}
+
 Expected<PathRun> replayPath(const BrickStore& store, const TransferFunction& tf, const xr::HeadPath& path,
                              CachePolicy policy, bool grouped, bool view_restricted, std::uint32_t reads,
-                             const StreamOptions& o) {
+                             const StreamOptions& o, bool incore = false) {
   CutUpdateOptions uo;
   uo.check_every_frame = false;  // timing: no O(N) invariant check per frame, as in release builds
   CutSession session(store, tf, {.max_bricks = o.bricks, .max_uploads = o.uploads}, uo);
+  if (incore) return replayInCore(session, path, o);
   BrickCacheOptions co;
   co.cut = uo;
   co.policy = policy;
   co.capacity = o.ram_bricks;
   co.reads_per_frame = reads;
+  co.gpu_uploads = o.uploads;
   co.grouped_reads = grouped;
   co.readahead = o.readahead;
   co.view_restricted = view_restricted;
@@ -211,6 +274,8 @@ Expected<PathRun> replayPath(const BrickStore& store, const TransferFunction& tf
     const CacheFrameStats& cs = session.lastCacheStats();
     run.miss_per_frame.push_back(cs.misses);
     run.miss_frames += cs.misses > 0;
+    noteLostUploads(run, cs.misses, delta.uploads.size(), o.uploads);
+    run.demand.push_back(double(cs.demand));
     run.deferred += cs.deferred;
     run.misses += cs.misses;
     run.uploads += delta.uploads.size();
@@ -218,6 +283,8 @@ Expected<PathRun> replayPath(const BrickStore& store, const TransferFunction& tf
     run.read_budget.push_back(double(cs.read_budget));
     run.read_ms_per_brick.push_back(cs.read_ms_per_brick);
     run.error.push_back(session.updater().lastStats().output_error);
+    noteFill(run, session.cut().size(), o.bricks);
+    run.upload_count.push_back(double(delta.uploads.size()));
     ++run.frames;
     // Pace at the recorded frame times: the loader gets the time a real frame would leave it.
     std::this_thread::sleep_until(start + std::chrono::duration_cast<Clock::duration>(
@@ -235,6 +302,7 @@ json runJson(const PathRun& r) {
   const double frames = double(std::max<std::size_t>(r.frames, 1));
   const CacheTotals& t = r.totals;
   const std::size_t half = r.miss_per_frame.size() / 2;
+  const std::size_t fill = std::min(r.fill_frame, r.error.size());
   auto share = [&](std::size_t from, std::size_t to) {
     std::size_t n = 0;
     for (std::size_t i = from; i < to; ++i) n += r.miss_per_frame[i] > 0;
@@ -250,6 +318,10 @@ json runJson(const PathRun& r) {
           {"miss_frame_share_first_half", share(0, half)},
           {"miss_frame_share_second_half", share(half, r.miss_per_frame.size())},
           {"miss_frame_share", double(r.miss_frames) / frames}, {"misses_per_frame", double(r.misses) / frames},
+          {"lost_upload_frame_share", double(r.lost_upload_frames) / frames},
+          {"uploads_short_per_frame", double(r.uploads_short) / frames},
+          {"fill_frame", r.fill_frame}, {"e_cut_mean_cold_start", mean(std::vector<double>(r.error.begin(), r.error.begin() + fill))},
+          {"e_cut_mean_after_cold_start", mean(std::vector<double>(r.error.begin() + fill, r.error.end()))},
           {"bricks_read_per_frame", double(t.bricks_read) / frames}, {"read_calls", t.read_calls},
           {"read_mb_per_s", t.read_seconds > 0 ? double(t.bytes_read) / 1e6 / t.read_seconds : 0.0},
           {"uploads_per_frame", double(r.uploads) / frames}, {"e_cut_mean", mean(r.error)},
@@ -486,13 +558,13 @@ void writeChart(const std::filesystem::path& dat, const std::string& png, const 
     << "set key outside right\nset xlabel 'frame'\nset ylabel 'E(cut)'\n"
     << "set title 'bench stream: E(cut) of the GPU cut per frame, extended cut vs LRU at the same N+'\nplot ";
   for (std::size_t i = 0; i < titles.size(); ++i)
-    s << (i ? ", " : "") << "'" << dat.string() << "' using 1:" << (2 + 3 * i) << " with lines title '" << titles[i] << "'";
+    s << (i ? ", " : "") << "'" << dat.string() << "' using 1:" << (2 + 5 * i) << " with lines title '" << titles[i] << "'";
   s << "\nset title 'splits refused because a child was not in RAM (misses) per frame'\nset ylabel 'misses'\nplot ";
   for (std::size_t i = 0; i < titles.size(); ++i)
-    s << (i ? ", " : "") << "'" << dat.string() << "' using 1:" << (3 + 3 * i) << " with lines title '" << titles[i] << "'";
+    s << (i ? ", " : "") << "'" << dat.string() << "' using 1:" << (3 + 5 * i) << " with lines title '" << titles[i] << "'";
   s << "\nset title 'read budget of the loader per frame (bricks; its latest step as of each frame)'\nset ylabel 'bricks'\nplot ";
   for (std::size_t i = 0; i < titles.size(); ++i)
-    s << (i ? ", " : "") << "'" << dat.string() << "' using 1:" << (4 + 3 * i) << " with lines title '" << titles[i] << "'";
+    s << (i ? ", " : "") << "'" << dat.string() << "' using 1:" << (4 + 5 * i) << " with lines title '" << titles[i] << "'";
   s << "\nunset multiplot\n";
   if (runGnuplot(s.str())) std::printf("chart: %s\n", png.c_str());
 }
@@ -538,19 +610,22 @@ int runBench(const StreamOptions& o) {
   std::vector<PathRun> chart_runs;
   std::printf("\n%-10s %-14s %-8s %-6s %6s %10s %10s %10s %16s %12s %12s %10s %10s %10s  %s\n", "path", "policy", "reads",
               "budget", "frames", "miss share", "misses/fr", "reads/fr", "budget p5/50/95", "E mean", "E p95", "step max",
-              "upd cpu ms", "read MB/s", "miss 1st/2nd half, MB read/page cache");
+              "upd cpu ms", "read MB/s", "miss 1st/2nd half, MB read/page cache, lost-upload frames, fill frame, E cold/after");
   struct Config {
     const xr::HeadPath* path;
     CachePolicy policy;
     bool grouped, view;
     const char* name;  // for --policies
     std::uint32_t reads = 0;  // the read budget (0: auto)
+    bool incore = false;      // no cache (replayInCore)
   };
   auto part = [&](const char* name) { return std::find(o.parts.begin(), o.parts.end(), name) != o.parts.end(); };
   std::vector<Config> configs;
   for (const xr::HeadPath* p : {&*def, &fast}) {
     if (!part("paths")) break;
     if (std::find(o.paths.begin(), o.paths.end(), p->name) == o.paths.end()) continue;
+    if (std::find(o.policies.begin(), o.policies.end(), "in-core") != o.policies.end())
+      configs.push_back(Config{p, CachePolicy::ExtendedCut, true, false, "in-core", 0, true});
     for (std::uint32_t reads : budgets)
       for (Config c : {Config{p, CachePolicy::ExtendedCut, true, false, "extended"},
                        Config{p, CachePolicy::ExtendedCut, true, true, "extended+view"},
@@ -569,13 +644,13 @@ int runBench(const StreamOptions& o) {
     for (std::size_t k = 0; k < configs.size(); ++k) {
       const Config& c = configs[k];
       const bool dropped = o.drop_caches && dropPageCache();
-      auto r = replayPath(st, *tf, *c.path, c.policy, c.grouped, c.view, c.reads, o);
+      auto r = replayPath(st, *tf, *c.path, c.policy, c.grouped, c.view, c.reads, o, c.incore);
       if (!r) return fail(r.error().message);
       json j = runJson(*r);
       j["page_cache_dropped"] = dropped;
       j["repeat"] = rep;
       std::printf("%-10s %-14s %-8s %-6s %6zu %10.3f %10.2f %10.2f %5.0f/%4.0f/%4.0f %12.6g %12.6g %10.3f %10.3f %10.1f  "
-                  "%.3f/%.3f %.0f/%.0f\n",
+                  "%.3f/%.3f %.0f/%.0f %.3f %zu %.6g/%.6g\n",
                   r->path.c_str(), r->policy.c_str(), r->reads.c_str(), r->budget.c_str(), r->frames,
                   j["miss_frame_share"].get<double>(), j["misses_per_frame"].get<double>(),
                   j["bricks_read_per_frame"].get<double>(), j["read_budget_p05"].get<double>(),
@@ -583,11 +658,13 @@ int runBench(const StreamOptions& o) {
                   j["e_cut_p95"].get<double>(), j["render_step_ms_max"].get<double>(),
                   j["cache_update_cpu_ms_mean"].get<double>(), j["read_mb_per_s"].get<double>(),
                   j["miss_frame_share_first_half"].get<double>(), j["miss_frame_share_second_half"].get<double>(),
-                  j["mb_read"].get<double>(), j["page_cache_mb_at_end"].get<double>());
+                  j["mb_read"].get<double>(), j["page_cache_mb_at_end"].get<double>(),
+                  j["lost_upload_frame_share"].get<double>(), r->fill_frame, j["e_cut_mean_cold_start"].get<double>(),
+                  j["e_cut_mean_after_cold_start"].get<double>());
       std::fflush(stdout);
       runs.push_back(j);
       per_config[k].push_back(j);
-      if (c.grouped && rep == 0 && c.reads == budgets.front()) chart_runs.push_back(std::move(r).value());
+      if (c.grouped && rep == 0 && (c.incore || c.reads == budgets.front())) chart_runs.push_back(std::move(r).value());
     }
   json medians = json::array();
   if (!configs.empty()) std::printf("\nmedians over %u repeats:\n", o.repeats);
@@ -599,15 +676,19 @@ int runBench(const StreamOptions& o) {
                             "misses_per_frame", "bricks_read_per_frame", "read_budget_mean", "read_budget_p05",
                             "read_budget_p50", "read_budget_p95", "read_ms_per_brick_p50", "e_cut_mean", "e_cut_p95",
                             "stall_ms_max", "render_step_ms_max", "cache_update_ms_mean", "cache_update_cpu_ms_mean",
-                            "read_mb_per_s", "mb_read", "page_cache_mb_at_end", "rss_mib_at_end"}) {
+                            "read_mb_per_s", "mb_read", "page_cache_mb_at_end", "rss_mib_at_end",
+                            "lost_upload_frame_share", "uploads_short_per_frame", "fill_frame", "e_cut_mean_cold_start",
+                            "e_cut_mean_after_cold_start"}) {
       std::vector<double> v;
       for (const json& j : per_config[k]) v.push_back(j[key].get<double>());
       m[key] = percentile(v, 0.5);
-      if (std::string(key) == "miss_frame_share" || std::string(key) == "e_cut_mean") m[std::string(key) + "_per_repeat"] = v;
+      const std::string name = key;
+      if (name == "miss_frame_share" || name == "lost_upload_frame_share" || name.rfind("e_cut_mean", 0) == 0)
+        m[name + "_per_repeat"] = v;
     }
     std::printf("%-10s %-14s %-8s budget %-5s miss share %.3f (first half %.3f, second %.3f), misses/fr %.2f, reads/fr "
                 "%.2f, budget mean %.1f (p5 %.0f, p50 %.0f, p95 %.0f; %.3f ms per brick), E mean %.6g p95 %.6g, stall max "
-                "%.3f ms, read %.0f MB, page cache %.0f MB\n",
+                "%.3f ms, read %.0f MB, page cache %.0f MB; lost-upload frames %.3f, E cold start %.6g after %.6g\n",
                 m["path"].get<std::string>().c_str(), m["policy"].get<std::string>().c_str(),
                 m["reads"].get<std::string>().c_str(), m["read_budget"].get<std::string>().c_str(),
                 m["miss_frame_share"].get<double>(), m["miss_frame_share_first_half"].get<double>(),
@@ -615,7 +696,9 @@ int runBench(const StreamOptions& o) {
                 m["bricks_read_per_frame"].get<double>(), m["read_budget_mean"].get<double>(),
                 m["read_budget_p05"].get<double>(), m["read_budget_p50"].get<double>(), m["read_budget_p95"].get<double>(),
                 m["read_ms_per_brick_p50"].get<double>(), m["e_cut_mean"].get<double>(), m["e_cut_p95"].get<double>(),
-                m["stall_ms_max"].get<double>(), m["mb_read"].get<double>(), m["page_cache_mb_at_end"].get<double>());
+                m["stall_ms_max"].get<double>(), m["mb_read"].get<double>(), m["page_cache_mb_at_end"].get<double>(),
+                m["lost_upload_frame_share"].get<double>(), m["e_cut_mean_cold_start"].get<double>(),
+                m["e_cut_mean_after_cold_start"].get<double>());
     medians.push_back(m);
   }
 
@@ -651,7 +734,7 @@ int runBench(const StreamOptions& o) {
                 c["s_plus_bricks_at_end"].get<double>(), c["gpu_cut_update_cpu_ms_median"].get<double>(),
                 c["gpu_cut_update_ms_median"].get<double>());
 
-  // E(cut) and misses per frame of the grouped runs, for the chart.
+  // Per frame of the grouped runs (the chart's data): E(cut), misses, read budget, demand, uploads.
   const std::filesystem::path dat = std::filesystem::path(o.out_dir) / "stream.dat";
   {
     std::ofstream f(dat);
@@ -660,8 +743,10 @@ int runBench(const StreamOptions& o) {
     for (std::size_t i = 0; i < n; ++i) {
       f << i;
       for (const PathRun& r : chart_runs)
-        if (i < r.frames) f << ' ' << r.error[i] << ' ' << r.miss_per_frame[i] << ' ' << r.read_budget[i];
-        else f << " NaN NaN NaN";
+        if (i < r.frames)
+          f << ' ' << r.error[i] << ' ' << r.miss_per_frame[i] << ' ' << r.read_budget[i] << ' ' << r.demand[i] << ' '
+            << r.upload_count[i];
+        else f << " NaN NaN NaN NaN NaN";
       f << '\n';
     }
   }
