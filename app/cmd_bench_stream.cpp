@@ -6,7 +6,8 @@
 // rule (auto by default, or fixed; --reads lists several) it reports the share of frames where the
 // cut wanted a brick not in RAM (whole path and each half: the first half holds the cold start),
 // bricks read per frame, the read budget the loader chose per frame, mean and p95 E(cut), the
-// render thread's longest stall and the disk bytes the kernel brought in. Then single-brick
+// render thread's longest stall and the disk bytes the kernel brought in, beside an in-core run
+// (no cache, every brick available: the E(cut) both policies approach). Then single-brick
 // against grouped reads of sibling groups in the cache's order (MB/s, page cache dropped, rounds
 // with the modes rotated), and the cache update's CPU cost against the volume size on virtual
 // trees (SYNTHETIC D; sizes interleaved, repeated, medians; the loader thread's CPU time beside
@@ -789,8 +790,8 @@ const BenchRegistrar reg("stream", [](CLI::App& bench, int& exit_code) {
   cmd->add_option("--parts", o->parts, "What to measure: paths, reads, cost")->delimiter(',')->capture_default_str();
   cmd->add_option("--paths", o->paths, "Head paths to replay: default, fast-roam")->delimiter(',')->capture_default_str();
   cmd->add_option("--policies", o->policies,
-                  "Runs per path: extended, extended+view, lru, extended-single (single-brick reads; default path only "
-                  "unless it is the only one)")
+                  "Runs per path: in-core (no cache: every brick available, the E(cut) bound), extended, extended+view, "
+                  "lru, extended-single (single-brick reads; default path only unless it is the only one)")
       ->delimiter(',')
       ->capture_default_str();
   cmd->add_option("--frames", o->frames, "Replay at most this many frames per path (0: all)")->capture_default_str();
