@@ -36,7 +36,7 @@ struct BenchRenderOptions {
   std::string size = "256x256";
   std::vector<std::string> phantoms{"angio", "head"};
   std::vector<std::string> only;  // configuration names to run (empty: all)
-  std::uint32_t volume = 128, budget = 32, repeats = 5;
+  std::uint32_t volume = 128, brick = kDefaultBrickSize, budget = 32, repeats = 5;
   float step = 0.5f;
   std::string dir = std::filesystem::temp_directory_path().string();
 };
@@ -64,6 +64,7 @@ struct Measured {
   // The march loops' passes each subgroup ran, summed over subgroups (what lock-step SIMD lanes
   // pay for, entry passes included), and the fraction of those lane-passes that did work.
   std::uint64_t simd_passes = 0;
+  std::uint64_t simd_entry_passes = 0;  // of simd_passes, brick entries (FrameStats)
   double lane_use = 0;
   ImageDifference de;
   BorderDifference border;
@@ -130,11 +131,12 @@ double processCpuMs() {
 Expected<std::vector<Measured>> runPhantom(const Context& ctx, const BenchRenderOptions& o, const std::string& phantom,
                                            std::uint32_t width, std::uint32_t height) {
   const std::string spec = phantom + ":" + std::to_string(o.volume);
-  const std::filesystem::path store_path = std::filesystem::path(o.dir) / ("volroam-bench-render-" + phantom + "-" +
-                                                                          std::to_string(o.volume) + ".vrs");
+  const std::filesystem::path store_path =
+      std::filesystem::path(o.dir) /
+      ("volroam-bench-render-" + phantom + "-" + std::to_string(o.volume) + "-b" + std::to_string(o.brick) + ".vrs");
   if (!std::filesystem::exists(store_path) || !BrickStore::open(store_path)) {
     VR_TRY(auto source, openVolume(spec));
-    VR_TRY_STATUS(buildBrickStore(*source, store_path));
+    VR_TRY_STATUS(buildBrickStore(*source, store_path, {.brick_size = o.brick}));
   }
   VR_TRY(auto store, BrickStore::open(store_path));
   VR_TRY(auto tf, TransferFunction::load(scenesDir() + "/tf/" + phantom + ".json"));
@@ -151,13 +153,14 @@ Expected<std::vector<Measured>> runPhantom(const Context& ctx, const BenchRender
     if (f > 0 && d.entered.empty() && d.left.empty()) break;
   }
   const std::vector<std::uint32_t> cut = session.cut();
-  int levels_lo = 99, levels_hi = -1;
-  for (std::uint32_t id : cut) {
-    levels_lo = std::min<int>(levels_lo, store->layout().node(id).level);
-    levels_hi = std::max<int>(levels_hi, store->layout().node(id).level);
-  }
-  std::printf("\n%s: %u^3, %zu nodes, cut of %zu bricks (levels %d..%d of 0..%d), %ux%u per eye, step %.3g voxels\n",
-              spec.c_str(), o.volume, store->layout().nodeCount(), cut.size(), levels_lo, levels_hi,
+  // Bricks of the cut per level: how much of it LOD-adaptive steps can take coarsely.
+  std::vector<std::size_t> per_level(store->layout().finest() + 1, 0);
+  for (std::uint32_t id : cut) ++per_level[store->layout().node(id).level];
+  std::string levels;
+  for (std::size_t l = 0; l < per_level.size(); ++l)
+    if (per_level[l]) levels += (levels.empty() ? "" : ", ") + std::to_string(per_level[l]) + " at " + std::to_string(l);
+  std::printf("\n%s: %u^3, bricks %u^3, %zu nodes, cut of %zu bricks (%s; levels 0..%d), %ux%u per eye, step %.3g voxels\n",
+              spec.c_str(), o.volume, o.brick, store->layout().nodeCount(), cut.size(), levels.c_str(),
               store->layout().finest(), width, height, static_cast<double>(o.step));
   // The side-by-side cut: the finest level where the next coarser level's brick x coordinate is
   // even, that coarser level where it is odd (one flat LOD border per pair), with its own atlas.
@@ -238,6 +241,7 @@ Expected<std::vector<Measured>> runPhantom(const Context& ctx, const BenchRender
     m.samples = counted[i].samples;
     m.samples_per_s = static_cast<double>(m.samples) / (m.raycast_ms * 1e-3);
     m.simd_passes = counted[i].simd_passes;
+    m.simd_entry_passes = counted[i].simd_entry_passes;
     const double slots = static_cast<double>(counted[i].simd_passes) * counted[i].subgroup_size;
     m.lane_use = slots > 0 ? static_cast<double>(counted[i].lane_passes) / slots : 0.0;
     m.de = compareImages(*image.image, *reference.image);
@@ -249,14 +253,15 @@ Expected<std::vector<Measured>> runPhantom(const Context& ctx, const BenchRender
 }
 
 void printTable(const std::vector<Measured>& rows) {
-  std::printf("\n%-8s %-30s %9s %9s %9s %8s %7s %11s %9s %10s %5s %8s %8s %8s %9s %8s\n", "phantom", "configuration",
-              "frame ms", "median ms", "cast ms", "CPU ms", "fps", "samples", "Msamp/s", "SIMD pass", "lanes", "dE mean",
-              "dE p95", "dE max", "border dE", "seam");
+  std::printf("\n%-8s %-30s %9s %9s %9s %8s %7s %11s %9s %10s %9s %5s %8s %8s %8s %9s %8s\n", "phantom", "configuration",
+              "frame ms", "median ms", "cast ms", "CPU ms", "fps", "samples", "Msamp/s", "SIMD pass", "of entry", "lanes",
+              "dE mean", "dE p95", "dE max", "border dE", "seam");
   for (const Measured& m : rows)
-    std::printf("%-8s %-30s %9.2f %9.2f %9.2f %8.1f %7.2f %11llu %9.1f %10llu %5.2f %8.3f %8.3f %8.2f %9.3f %8.4f\n",
+    std::printf("%-8s %-30s %9.2f %9.2f %9.2f %8.1f %7.2f %11llu %9.1f %10llu %9llu %5.2f %8.3f %8.3f %8.2f %9.3f %8.4f\n",
                 m.phantom.c_str(), m.name.c_str(), m.frame_ms, m.median_frame_ms, m.raycast_ms, m.cpu_ms, m.fps,
                 static_cast<unsigned long long>(m.samples), m.samples_per_s * 1e-6,
-                static_cast<unsigned long long>(m.simd_passes), m.lane_use, m.de.mean, m.de.p95, m.de.max,
+                static_cast<unsigned long long>(m.simd_passes), static_cast<unsigned long long>(m.simd_entry_passes),
+                m.lane_use, m.de.mean, m.de.p95, m.de.max,
                 m.border.de_mean, m.border.seam);
 }
 
@@ -365,14 +370,14 @@ int runBench(const BenchRenderOptions& o) {
   if (!o.json.empty()) {
     nlohmann::json j{{"command", commandLine()}, {"machine", machineDescription()},
                      {"device", (*ctx)->deviceDescription()}, {"size_per_eye", o.size},
-                     {"volume", o.volume}, {"budget_bricks", o.budget}, {"step_voxels", o.step},
+                     {"volume", o.volume}, {"brick_size", o.brick}, {"budget_bricks", o.budget}, {"step_voxels", o.step},
                      {"repeats", o.repeats}, {"load_average_start", load_before},
                      {"load_average_end", load_after}, {"ratios", ratio}, {"rows", nlohmann::json::array()}};
     for (const Measured& m : rows)
       j["rows"].push_back({{"phantom", m.phantom}, {"configuration", m.name}, {"plain", m.plain},
                            {"frame_ms", m.frame_ms}, {"cpu_ms", m.cpu_ms}, {"median_frame_ms", m.median_frame_ms}, {"raycast_ms", m.raycast_ms}, {"fps", m.fps},
                            {"samples", m.samples}, {"samples_per_s", m.samples_per_s},
-                           {"simd_passes", m.simd_passes}, {"lane_use", m.lane_use},
+                           {"simd_passes", m.simd_passes}, {"simd_entry_passes", m.simd_entry_passes}, {"lane_use", m.lane_use},
                            {"de_mean", m.de.mean}, {"de_p95", m.de.p95}, {"de_max", m.de.max},
                            {"border_pixels", m.border.pixels}, {"border_de_mean", m.border.de_mean},
                            {"border_de_p95", m.border.de_p95}, {"border_seam", m.border.seam}});
@@ -390,6 +395,9 @@ const BenchRegistrar reg("render", [](CLI::App& bench, int& exit_code) {
   cmd->add_option("--phantoms", o->phantoms, "Phantoms (angio, head)")->delimiter(',')->capture_default_str();
   cmd->add_option("--configs", o->only, "Only these configurations, comma-separated (default: all)")->delimiter(',');
   cmd->add_option("--volume", o->volume, "Cube edge of the phantoms in voxels")->capture_default_str()->check(CLI::Range(16u, 1024u));
+  cmd->add_option("--brick", o->brick, "Brick edge in samples, one-sample apron included (as preprocess --brick)")
+      ->capture_default_str()
+      ->check(CLI::Range(4u, 256u));
   cmd->add_option("--budget", o->budget, "N: bricks of the cut")->capture_default_str()->check(CLI::Range(1u, 1u << 16));
   cmd->add_option("--repeats", o->repeats, "Timed frames per configuration (median reported)")->capture_default_str()->check(CLI::Range(1u, 1000u));
   cmd->add_option("--step", o->step, "Base step in finest voxels")->capture_default_str()->check(CLI::Range(0.05f, 8.0f));

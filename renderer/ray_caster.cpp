@@ -354,17 +354,18 @@ void Renderer::createFrameSlots() {
   }
 }
 
-VkPipeline Renderer::pipeline(bool bricked, SamplingMode sampling, bool preint, LodTransition transition) {
-  const auto key = std::make_tuple(bricked, sampling, preint, transition);
+VkPipeline Renderer::pipeline(bool bricked, SamplingMode sampling, bool preint, LodTransition transition,
+                              bool meshes) {
+  const auto key = std::make_tuple(bricked, sampling, preint, transition, meshes);
   auto it = pipelines_.find(key);
   if (it != pipelines_.end()) return it->second.get();
-  const std::uint32_t values[4] = {bricked ? 1u : 0u, static_cast<std::uint32_t>(sampling), preint ? 1u : 0u,
-                                   static_cast<std::uint32_t>(transition)};
-  const VkSpecializationMapEntry entries[4] = {{gpu::kSpecBricked, 0, 4},
-                                               {gpu::kSpecSampling, 4, 4},
-                                               {gpu::kSpecPreint, 8, 4},
-                                               {gpu::kSpecTransition, 12, 4}};
-  const VkSpecializationInfo spec{.mapEntryCount = 4, .pMapEntries = entries, .dataSize = sizeof(values),
+  const bool display = options_.display_lut != nullptr;
+  const std::uint32_t values[6] = {bricked ? 1u : 0u, static_cast<std::uint32_t>(sampling), preint ? 1u : 0u,
+                                   static_cast<std::uint32_t>(transition), display ? 1u : 0u, meshes ? 1u : 0u};
+  const VkSpecializationMapEntry entries[6] = {{gpu::kSpecBricked, 0, 4},    {gpu::kSpecSampling, 4, 4},
+                                               {gpu::kSpecPreint, 8, 4},     {gpu::kSpecTransition, 12, 4},
+                                               {gpu::kSpecDisplay, 16, 4},   {gpu::kSpecMeshes, 20, 4}};
+  const VkSpecializationInfo spec{.mapEntryCount = 6, .pMapEntries = entries, .dataSize = sizeof(values),
                                   .pData = values};
   const VkComputePipelineCreateInfo info{
       .sType = VK_STRUCTURE_TYPE_COMPUTE_PIPELINE_CREATE_INFO,
@@ -378,7 +379,8 @@ VkPipeline Renderer::pipeline(bool bricked, SamplingMode sampling, bool preint, 
   VK_CHECK(vkCreateComputePipelines(ctx_.device(), VK_NULL_HANDLE, 1, &info, nullptr, &handle));
   ctx_.name(handle, VK_OBJECT_TYPE_PIPELINE,
             std::string("raycast/") + (bricked ? "bricked-" : "plain-") + samplingModeName(sampling) +
-                (preint ? "-preint" : "-post") + "-transition-" + lodTransitionName(transition));
+                (preint ? "-preint" : "-post") + "-transition-" + lodTransitionName(transition) +
+                (meshes ? "-meshes" : ""));
   return pipelines_.emplace(key, PipelineOwner(ctx_.device(), handle)).first->second.get();
 }
 
@@ -517,8 +519,9 @@ void Renderer::record(FrameSlot& slot, const FrameRequest& request) {
                  VK_IMAGE_LAYOUT_GENERAL, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, VK_ACCESS_SHADER_WRITE_BIT,
                  VK_IMAGE_LAYOUT_GENERAL);
   const bool preint = request.settings.classification == Classification::PreIntegrated;
-  vkCmdBindPipeline(cmd, VK_PIPELINE_BIND_POINT_COMPUTE, pipeline(!request.plain, request.settings.sampling, preint,
-                                                                request.settings.lod_transition));
+  vkCmdBindPipeline(cmd, VK_PIPELINE_BIND_POINT_COMPUTE,
+                    pipeline(!request.plain, request.settings.sampling, preint, request.settings.lod_transition,
+                             !meshes_->empty()));
   vkCmdBindDescriptorSets(cmd, VK_PIPELINE_BIND_POINT_COMPUTE, pipeline_layout_.get(), 0, 1, &slot.set, 0, nullptr);
   const std::uint32_t local = gpu::kLocalSize;
   vkCmdDispatch(cmd, (options_.width + local - 1) / local, (options_.height + local - 1) / local, 2);
@@ -561,6 +564,7 @@ void Renderer::collect(FrameSlot& slot) {
   st.samples = counters.samples_taken;
   st.lane_passes = counters.lane_passes;
   st.simd_passes = counters.simd_passes;
+  st.simd_entry_passes = counters.simd_entry_passes;
   st.subgroup_size = subgroup_size_;
   if (ctx_.timestampPeriodNs() > 0.0) {
     std::uint64_t ticks[kQueriesPerFrame];

@@ -133,6 +133,8 @@ struct FrameStats {
   // run in lock-step, and all wait while any enters a brick), summed over subgroups, so
   // simd_passes * subgroup_size lane-passes are paid for lane_passes of work.
   std::uint64_t lane_passes = 0, simd_passes = 0;
+  // The brick entry passes among simd_passes (each subgroup's largest count of its rays').
+  std::uint64_t simd_entry_passes = 0;
   std::uint32_t subgroup_size = 0;
   bool timestamps = false;     // false when the queue has no timestamps
   // GPU time; raycast_ms includes the context geometry pass.
@@ -177,7 +179,8 @@ class Renderer {
   void createTables(const TransferFunction& tf);
   void createPipelineLayout();
   void createFrameSlots();
-  VkPipeline pipeline(bool bricked, SamplingMode sampling, bool preint, LodTransition transition);
+  // One per variant (specialization constants, gpu_shared.h); `meshes`: context geometry is set.
+  VkPipeline pipeline(bool bricked, SamplingMode sampling, bool preint, LodTransition transition, bool meshes);
   void collect(FrameSlot& slot);
   void writeUniforms(FrameSlot& slot, const FrameRequest& request) const;
   void writePageTable(FrameSlot& slot, std::span<const std::uint32_t> cut) const;
@@ -197,7 +200,7 @@ class Renderer {
   DescriptorPoolOwner descriptor_pool_;
   ShaderModuleOwner shader_;
   QueryPoolOwner queries_;
-  std::map<std::tuple<bool, SamplingMode, bool, LodTransition>, PipelineOwner> pipelines_;
+  std::map<std::tuple<bool, SamplingMode, bool, LodTransition, bool>, PipelineOwner> pipelines_;
   std::vector<std::unique_ptr<FrameSlot>> slots_;
   std::uint64_t next_frame_ = 0;
   std::uint32_t subgroup_size_ = 0;

@@ -55,6 +55,12 @@ VR_CONST uint kSpecSampling = 1u;  // a SamplingMode value
 VR_CONST uint kSpecPreint = 2u;    // 1: pre-integrated classification; 0: post-classification
 // How a finer brick meets a coarser neighbour (face, edge or corner): a kTransition* value.
 VR_CONST uint kSpecTransition = 3u;
+// Per-ray work that lavapipe's gallivm would run in every subgroup even when a uniform says it is
+// off (it runs both sides of every `if`), so it is compiled out instead: 1 when the renderer has a
+// display LUT (FrameUniforms::display), 1 when context geometry is set (kBindingMeshColour/Depth:
+// without it the mesh images are not read and the ray is marched in one call, not two).
+VR_CONST uint kSpecDisplay = 4u;
+VR_CONST uint kSpecMeshes = 5u;
 
 // Each brick sampled at its own level up to its box: the field jumps at LOD borders.
 VR_CONST uint kTransitionNone = 0u;
@@ -115,12 +121,14 @@ struct GpuNode {
 // What the ray caster counts per frame (one atomic per subgroup): the volume samples taken, the
 // march loop's passes summed over rays, and summed over subgroups of each subgroup's longest ray
 // (the passes its lanes ran in lock-step). lane_passes / (simd_passes * subgroup size) is the
-// fraction of the SIMD lanes that did work.
+// fraction of the SIMD lanes that did work. simd_entry_passes: the part of simd_passes that were
+// brick entry passes (page table lookups, empty cells skipped), of the longest such count of the
+// subgroup's rays (the cost model: an entry pass and a sample pass cost differently).
 struct GpuCounters {
   uint samples_taken;
   uint lane_passes;
   uint simd_passes;
-  uint unused;
+  uint simd_entry_passes;
 };
 
 // The mesh pass (mesh_pass.cpp, mesh.frag): its per-draw descriptor set, the alpha-mode

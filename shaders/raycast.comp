@@ -15,6 +15,8 @@ layout(constant_id = kSpecBricked) const bool kBricked = true;
 layout(constant_id = kSpecSampling) const uint kSampling = kSamplingConstant;
 layout(constant_id = kSpecPreint) const bool kPreint = false;
 layout(constant_id = kSpecTransition) const uint kTransition = kTransitionNone;
+layout(constant_id = kSpecDisplay) const bool kDisplay = true;
+layout(constant_id = kSpecMeshes) const bool kMeshes = true;
 
 layout(set = 0, binding = kBindingFrame, std140) uniform FrameBlock { FrameUniforms u; };
 layout(set = 0, binding = kBindingVolume) uniform sampler3D volumeTex;
@@ -302,7 +304,7 @@ void samplePass(Segment s, vec3 o, vec3 d, bool blend, inout March m, inout vec4
 // number of them ends exactly on its exit. `passes` counts this lane's loop passes that did work,
 // `paid` the passes its subgroup ran while this lane was alive (for the longest ray: all of them).
 void marchRange(vec3 o, vec3 d, vec3 inv_d, float t0, float t1, inout vec4 acc, inout uint count,
-                inout uint passes, inout uint paid) {
+                inout uint passes, inout uint paid, inout uint entry_paid) {
   if (!(t0 < t1)) return;
   float ert = u.tf_range.z;
   vec3 dims = u.volume_dims.xyz;
@@ -394,7 +396,9 @@ void marchRange(vec3 o, vec3 d, vec3 inv_d, float t0, float t1, inout vec4 acc, 
       }
     }
     passes += entry_passes;
-    paid += subgroupMax(entry_passes);
+    uint entry_max = subgroupMax(entry_passes);
+    paid += entry_max;
+    entry_paid += entry_max;
     if (!alive) break;
     bool blend_next = mayBlend(m, s);
     // Samples of the segments' own values while no lane of the subgroup may need a blend.
@@ -446,7 +450,7 @@ void main() {
   float t1 = boxExit(o, inv_d, vec3(0.0), dims);
   // Context geometry: the ray stops at its depth, and the volume composites over its colour.
   // Depth 1 (the clear value) is no geometry, so t1 and the result are unchanged there.
-  float mesh_z = imageLoad(meshDepth, ivec3(gid.xy, int(eye))).r;
+  float mesh_z = kMeshes ? imageLoad(meshDepth, ivec3(gid.xy, int(eye))).r : 1.0;
   bool has_mesh = mesh_z < 1.0;
   if (has_mesh) {
     vec4 mesh_h = u.eye[eye].voxel_from_clip * vec4(ndc, mesh_z, 1.0);
@@ -456,22 +460,27 @@ void main() {
   uint count = 0u;
   uint passes = 0u;
   uint paid = 0u;
+  uint entry_paid = 0u;
   // Blended geometry (one layer, its nearest depth; in front of the opaque geometry by the depth
   // test): the volume in front of it, then it, then the volume behind it down to t1. Two calls,
   // not three: gallivm runs every call's loops at least once, for lanes that take it or not.
-  float blend_z = imageLoad(meshDepth, ivec3(gid.xy, int(eye + kMeshBlendLayer))).r;
+  // Without context geometry (kMeshes false) one call: the second would cost a masked pass of
+  // each loop per subgroup.
+  float blend_z = kMeshes ? imageLoad(meshDepth, ivec3(gid.xy, int(eye + kMeshBlendLayer))).r : 1.0;
   float t_blend = t1;
-  if (blend_z < 1.0) {
+  if (kMeshes && blend_z < 1.0) {
     vec4 blend_h = u.eye[eye].voxel_from_clip * vec4(ndc, blend_z, 1.0);
     t_blend = length(blend_h.xyz / blend_h.w - o);
   }
-  marchRange(o, d, inv_d, t0, min(t1, t_blend), acc, count, passes, paid);
-  if (blend_z < 1.0) {
-    acc += (1.0 - acc.a) * imageLoad(meshColour, ivec3(gid.xy, int(eye + kMeshBlendLayer)));
-    if (g_depth_t < 0.0 && acc.a >= u.depth.x) g_depth_t = t_blend;
+  marchRange(o, d, inv_d, t0, min(t1, t_blend), acc, count, passes, paid, entry_paid);
+  if (kMeshes) {
+    if (blend_z < 1.0) {
+      acc += (1.0 - acc.a) * imageLoad(meshColour, ivec3(gid.xy, int(eye + kMeshBlendLayer)));
+      if (g_depth_t < 0.0 && acc.a >= u.depth.x) g_depth_t = t_blend;
+    }
+    marchRange(o, d, inv_d, max(t0, t_blend), t1, acc, count, passes, paid, entry_paid);
+    if (has_mesh) acc += (1.0 - acc.a) * imageLoad(meshColour, ivec3(gid.xy, int(eye)));
   }
-  marchRange(o, d, inv_d, max(t0, t_blend), t1, acc, count, passes, paid);
-  if (has_mesh) acc += (1.0 - acc.a) * imageLoad(meshColour, ivec3(gid.xy, int(eye)));
   resolveDepthCrossing();
   // Depth: the opaque geometry's (1: none), or the ray's depth point when it is nearer.
   float depth = mesh_z;
@@ -481,7 +490,7 @@ void main() {
   }
   imageStore(depthImage, ivec3(gid.xy, int(eye)), vec4(depth));
   // Everything above is scene-linear, composited over black; the display transform comes last.
-  if (u.display.w > 0.0) acc.rgb = displayTransform(acc.rgb);
+  if (kDisplay) acc.rgb = displayTransform(acc.rgb);
   imageStore(outImage, ivec3(gid.xy, int(eye)), acc);
   // One atomic per subgroup. The subgroup's lanes run in lock-step, so its cost is the loop
   // passes it ran (its longest ray's `paid`): simd_passes sums those, lane_passes every ray's
@@ -489,9 +498,11 @@ void main() {
   uint group_samples = subgroupAdd(count);
   uint group_passes = subgroupAdd(passes);
   uint group_longest = subgroupMax(paid);
+  uint group_entries = subgroupMax(entry_paid);
   if (subgroupElect()) {
     atomicAdd(counters.samples_taken, group_samples);
     atomicAdd(counters.lane_passes, group_passes);
     atomicAdd(counters.simd_passes, group_longest);
+    atomicAdd(counters.simd_entry_passes, group_entries);
   }
 }
