@@ -300,6 +300,7 @@ TEST_F(RenderTest, FixedStepMarchMatchesThePerSampleStepAndCountsItsPasses) {
     SamplingMode fixed, per_sample;
   };
   for (const Case& c : {Case{SamplingMode::Constant, SamplingMode::Opacity}, Case{SamplingMode::Lod, SamplingMode::LodOpacity}}) {
+    std::uint64_t bricked_entries = 0;
     for (bool plain : {false, true}) {
       if (plain && c.fixed == SamplingMode::Lod) continue;  // one level: the same as constant
       RayCastSettings a = constantStep(0.5f), b = constantStep(0.5f);
@@ -323,6 +324,15 @@ TEST_F(RenderTest, FixedStepMarchMatchesThePerSampleStepAndCountsItsPasses) {
       EXPECT_GE(sa.lane_passes, sa.samples) << what;
       EXPECT_GE(sa.lane_passes, sa.simd_passes) << what;
       EXPECT_LE(sa.lane_passes, sa.simd_passes * sa.subgroup_size) << what;
+      // Entry passes are a part of the SIMD passes; the plain texture is entered once per ray,
+      // the cut once per brick, so the bricked frame of the same view pays more of them.
+      EXPECT_GT(sa.simd_entry_passes, 0u) << what;
+      EXPECT_LT(sa.simd_entry_passes, sa.simd_passes) << what;
+      if (plain) {
+        EXPECT_LT(sa.simd_entry_passes, bricked_entries) << what;
+      } else {
+        bricked_entries = sa.simd_entry_passes;
+      }
     }
   }
 }

@@ -214,6 +214,21 @@ TEST_F(DepthTest, GeometryInFrontOfTheVolumeWins) {
   EXPECT_GT(open, 100);
 }
 
+// Without context geometry the shader variant without the mesh reads and the second march call
+// runs (gpu_shared.h, kSpecMeshes); with geometry that covers no pixel (a quad behind the eyes)
+// the variant with them. Both must give the same frame, colour and depth, bit for bit.
+TEST_F(DepthTest, GeometryOutOfViewGivesTheFrameWithoutGeometry) {
+  const ContextModel behind = quadAt(kEyeZ + 2.0, -3.0, 3.0);
+  for (double alpha : {1.0, 0.02})
+    for (bool bricked : {false, true}) {
+      const TransferFunction tf = stepTf(alpha);
+      const StereoImage none = draw(tf, {}, bricked);
+      const StereoImage with = draw(tf, {&behind}, bricked);
+      EXPECT_EQ(with.rgba, none.rgba) << "alpha " << alpha << (bricked ? ", finest cut" : ", plain");
+      EXPECT_EQ(with.depth, none.depth) << "alpha " << alpha << (bricked ? ", finest cut" : ", plain");
+    }
+}
+
 TEST_F(DepthTest, AThresholdAboveOneWritesNoVolumeDepth) {
   const StereoImage img = draw(stepTf(1.0), {}, false, 2.0f);
   for (float z : img.depth) ASSERT_EQ(z, 1.0f);
