@@ -57,6 +57,7 @@ struct StreamOptions {
   std::vector<std::string> paths = {"default", "fast-roam"};
   std::vector<std::string> parts = {"paths", "reads", "cost"};
   std::vector<std::string> policies = {"in-core", "extended", "extended+view", "lru", "extended-single"};
+  std::vector<std::string> cost_variants = {"extended", "lru", "extended+flushed"};
   bool drop_caches = true;
   bool readahead = false;  // BrickCacheOptions::readahead
 };
@@ -443,6 +444,10 @@ VirtualTree virtualTree(double gib) {
 
 struct CostRun {
   std::vector<double> update_ms, update_cpu_ms, gpu_ms, gpu_cpu_ms;  // per step: wall and thread CPU time
+  std::uint64_t steps = 0;  // loader steps (one per frame: lockstep)
+  // Extended, means over the steps: the work each step did (the S+ updater's queue of splittable
+  // S+ nodes, keys it refined, |S+|, |C+|).
+  double splittable = 0, refinements = 0, s_plus = 0, c_plus = 0, rounds = 0;
   double ops_per_step = 0;
   std::size_t s_plus_bricks = 0;  // at the end
 };
@@ -473,7 +478,9 @@ CostRun measureCost(const VirtualTree& v, const xr::HeadPath& path, CachePolicy 
   CostRun run;
   std::uint64_t steps_before = 0;
   double update_before = 0, cpu_before = 0;
-  for (const xr::HeadPathFrame& f : path.frames) {
+  const std::size_t frames = o.frames > 0 ? std::min<std::size_t>(o.frames, path.frames.size()) : path.frames.size();
+  for (std::size_t n = 0; n < frames; ++n) {
+    const xr::HeadPathFrame& f = path.frames[n];
     const Importance imp{pointOfInterest({f.head.position, f.head.orientation}, info), 1.0, {}};
     if (flush)
       for (std::size_t i = 0; i < flush->size(); i += 64) ++(*flush)[i];
@@ -484,6 +491,13 @@ CostRun measureCost(const VirtualTree& v, const xr::HeadPath& path, CachePolicy 
     run.gpu_cpu_ms.push_back(threadCpuMs() - c0);
     run.gpu_ms.push_back(msSince(t0));
     (*cache)->endFrame(gpu, d);
+    if (const auto x = (*cache)->extendedStepStats()) {
+      run.splittable += x->splittable;
+      run.refinements += x->refinements;
+      run.rounds += x->rounds;
+      run.s_plus += double(x->s_plus);
+      run.c_plus += double(x->c_plus);
+    }
     const CacheTotals t = (*cache)->totals();
     if (t.loader_steps > steps_before) {
       run.update_ms.push_back(1e3 * (t.update_seconds - update_before));
@@ -494,6 +508,8 @@ CostRun measureCost(const VirtualTree& v, const xr::HeadPath& path, CachePolicy 
     cpu_before = t.update_cpu_seconds;
   }
   const CacheTotals t = (*cache)->totals();
+  run.steps = t.loader_steps;
+  for (double* x : {&run.splittable, &run.refinements, &run.s_plus, &run.c_plus, &run.rounds}) *x /= double(std::max<std::size_t>(frames, 1));
   run.ops_per_step = t.loader_steps ? double(t.s_plus_operations) / double(t.loader_steps) : 0.0;
   run.s_plus_bricks = (*cache)->extendedCut().size();
   return run;
@@ -501,7 +517,9 @@ CostRun measureCost(const VirtualTree& v, const xr::HeadPath& path, CachePolicy 
 
 // The cost curve: the sizes interleaved (1, 8, 64, 1, 8, 64, ...) so that load changes on the
 // shared machine spread over all sizes, `repeats` times; per size the median over the repeats of
-// each replay's median and mean step time.
+// each replay's median and mean step time, the smallest replay median (the least disturbed
+// replay), and the step time over the first size's in the same repeat (paired: a load change
+// between repeats cancels), median over the repeats.
 json measureCostCurve(const xr::HeadPath& path, const StreamOptions& o) {
   std::vector<VirtualTree> trees;
   for (double gib : o.cost_gib) trees.push_back(virtualTree(gib));
@@ -510,29 +528,48 @@ json measureCostCurve(const xr::HeadPath& path, const StreamOptions& o) {
     CachePolicy policy;
     bool flushed;
   };
-  std::vector<Variant> variants = {{CachePolicy::ExtendedCut, false}, {CachePolicy::Lru, false}};
-  if (!flush.empty()) variants.push_back({CachePolicy::ExtendedCut, true});
+  std::vector<Variant> variants;
+  for (const std::string& name : o.cost_variants) {
+    if (name == "extended") variants.push_back({CachePolicy::ExtendedCut, false});
+    if (name == "lru") variants.push_back({CachePolicy::Lru, false});
+    if (name == "extended+flushed" && !flush.empty()) variants.push_back({CachePolicy::ExtendedCut, true});
+  }
   std::vector<std::vector<CostRun>> runs(trees.size() * variants.size());
   for (std::uint32_t r = 0; r < o.cost_repeats; ++r)
     for (std::size_t t = 0; t < trees.size(); ++t)
       for (std::size_t k = 0; k < variants.size(); ++k)
         runs[t * variants.size() + k].push_back(
             measureCost(trees[t], path, variants[k].policy, o, variants[k].flushed ? &flush : nullptr));
+  auto replayMedians = [&](std::size_t t, std::size_t k) {
+    std::vector<double> v;
+    for (const CostRun& c : runs[t * variants.size() + k]) v.push_back(percentile(c.update_cpu_ms, 0.5));
+    return v;
+  };
   json out = json::array();
   for (std::size_t t = 0; t < trees.size(); ++t)
     for (std::size_t k = 0; k < variants.size(); ++k) {
-      std::vector<double> medians, means, p95s, cpu_medians, cpu_means, cpu_p95s, gpu, gpu_cpu, ops, s_plus;
+      std::vector<double> medians, means, p95s, cpu_means, cpu_p95s, gpu, gpu_cpu, ops, s_plus, paired;
+      std::vector<double> splittable, refinements, s_plus_mean, c_plus_mean, rounds;
+      const std::vector<double> cpu_medians = replayMedians(t, k), first = replayMedians(0, k);
+      for (std::size_t r = 0; r < cpu_medians.size(); ++r)
+        if (first[r] > 0) paired.push_back(cpu_medians[r] / first[r]);
+      std::uint64_t steps = 0;
       for (const CostRun& c : runs[t * variants.size() + k]) {
         s_plus.push_back(double(c.s_plus_bricks));
         medians.push_back(percentile(c.update_ms, 0.5));
         means.push_back(mean(c.update_ms));
         p95s.push_back(percentile(c.update_ms, 0.95));
-        cpu_medians.push_back(percentile(c.update_cpu_ms, 0.5));
         cpu_means.push_back(mean(c.update_cpu_ms));
         cpu_p95s.push_back(percentile(c.update_cpu_ms, 0.95));
         gpu.push_back(percentile(c.gpu_ms, 0.5));
         gpu_cpu.push_back(percentile(c.gpu_cpu_ms, 0.5));
         ops.push_back(c.ops_per_step);
+        splittable.push_back(c.splittable);
+        refinements.push_back(c.refinements);
+        s_plus_mean.push_back(c.s_plus);
+        c_plus_mean.push_back(c.c_plus);
+        rounds.push_back(c.rounds);
+        steps = c.steps;
       }
       const std::string policy = std::string(cachePolicyName(variants[k].policy)) + (variants[k].flushed ? "+flushed" : "");
       out.push_back({{"volume_gib", trees[t].gib}, {"edge", trees[t].edge}, {"nodes", trees[t].layout.nodeCount()},
@@ -542,13 +579,20 @@ json measureCostCurve(const xr::HeadPath& path, const StreamOptions& o) {
                      {"cache_update_ms_mean", percentile(means, 0.5)}, {"cache_update_ms_p95", percentile(p95s, 0.5)},
                      {"cache_update_ms_median_per_repeat", medians},
                      {"cache_update_cpu_ms_median", percentile(cpu_medians, 0.5)},
+                     {"cache_update_cpu_ms_min_of_medians", *std::min_element(cpu_medians.begin(), cpu_medians.end())},
+                     {"cache_update_cpu_over_first_size_paired_median", percentile(paired, 0.5)},
                      {"cache_update_cpu_ms_mean", percentile(cpu_means, 0.5)},
                      {"cache_update_cpu_ms_p95", percentile(cpu_p95s, 0.5)},
                      {"cache_update_cpu_ms_median_per_repeat", cpu_medians},
                      {"gpu_cut_update_cpu_ms_median", percentile(gpu_cpu, 0.5)}, {"read_budget", o.cost_reads},
                      {"s_plus_operations_per_step", percentile(ops, 0.5)},
-                     {"s_plus_bricks_at_end", percentile(s_plus, 0.5)},
-                     {"gpu_cut_update_ms_median", percentile(gpu, 0.5)}, {"frames", path.frames.size()}});
+                     {"s_plus_bricks_at_end", percentile(s_plus, 0.5)}, {"loader_steps", steps},
+                     {"s_plus_bricks_per_step", percentile(s_plus_mean, 0.5)},
+                     {"c_plus_per_step", percentile(c_plus_mean, 0.5)},
+                     {"s_plus_splittable_per_step", percentile(splittable, 0.5)},
+                     {"s_plus_refinements_per_step", percentile(refinements, 0.5)},
+                     {"s_plus_rounds_per_step", percentile(rounds, 0.5)},
+                     {"gpu_cut_update_ms_median", percentile(gpu, 0.5)}, {"frames", steps}});
     }
   return out;
 }
@@ -578,6 +622,9 @@ int runBench(const StreamOptions& o) {
     budgets.push_back(*b);
   }
   if (budgets.empty()) return fail("bench stream: --reads: no read budget given (auto or a number)");
+  for (const std::string& v : o.cost_variants)
+    if (v != "extended" && v != "lru" && v != "extended+flushed")
+      return fail("bench stream: --cost-variants: unknown variant \"" + v + "\" (expected extended, lru, extended+flushed)");
   if (o.cost_reads < 8) return fail("bench stream: --cost-reads " + std::to_string(o.cost_reads) + " is below one sibling group (8)");
   const double load_start = loadAverage();
   auto store = openOrGenerate(o);
@@ -725,15 +772,32 @@ int runBench(const StreamOptions& o) {
   std::printf("\ncache update CPU cost per frame against volume size (virtual trees, SYNTHETIC D, default path):\n");
   const json cost = part("cost") ? measureCostCurve(*def, o) : json::array();
   for (const json& c : cost)
-    std::printf("  %6.2f GiB (%5u^3, %8zu nodes, %d levels) %-16s cache update CPU ms median %.4f mean %.4f p95 %.4f, "
-                "wall median %.4f; S+ operations per step %.1f, S+ %.0f bricks; GPU cut update ms median CPU %.4f wall "
-                "%.4f\n",
+    std::printf("  %6.2f GiB (%5u^3, %8zu nodes, %d levels) %-16s cache update CPU ms median %.4f (min of the replays' "
+                "medians %.4f, over the first size paired %.2fx) mean %.4f p95 %.4f, wall median %.4f; S+ operations "
+                "per step %.1f in %.2f rounds, S+ %.0f bricks (per step %.0f, splittable %.0f, keys refined %.1f, C+ %.0f); GPU cut "
+                "update ms median CPU %.4f wall %.4f\n",
                 c["volume_gib"].get<double>(), c["edge"].get<std::uint32_t>(), c["nodes"].get<std::size_t>(),
                 c["levels"].get<int>(), c["policy"].get<std::string>().c_str(), c["cache_update_cpu_ms_median"].get<double>(),
+                c["cache_update_cpu_ms_min_of_medians"].get<double>(),
+                c["cache_update_cpu_over_first_size_paired_median"].get<double>(),
                 c["cache_update_cpu_ms_mean"].get<double>(), c["cache_update_cpu_ms_p95"].get<double>(),
                 c["cache_update_ms_median"].get<double>(), c["s_plus_operations_per_step"].get<double>(),
-                c["s_plus_bricks_at_end"].get<double>(), c["gpu_cut_update_cpu_ms_median"].get<double>(),
+                c["s_plus_rounds_per_step"].get<double>(), c["s_plus_bricks_at_end"].get<double>(), c["s_plus_bricks_per_step"].get<double>(),
+                c["s_plus_splittable_per_step"].get<double>(), c["s_plus_refinements_per_step"].get<double>(),
+                c["c_plus_per_step"].get<double>(), c["gpu_cut_update_cpu_ms_median"].get<double>(),
                 c["gpu_cut_update_ms_median"].get<double>());
+  // Flatness per variant: largest over smallest across the sizes (issue 7's target: within 1.2x).
+  for (const json& c : cost) {
+    if (c["volume_gib"] != cost.front()["volume_gib"]) continue;
+    double lo[2] = {1e300, 1e300}, hi[2] = {0, 0};
+    for (const json& d : cost)
+      if (d["policy"] == c["policy"]) {
+        const double v[2] = {d["cache_update_cpu_ms_median"].get<double>(), d["cache_update_cpu_ms_min_of_medians"].get<double>()};
+        for (int i = 0; i < 2; ++i) lo[i] = std::min(lo[i], v[i]), hi[i] = std::max(hi[i], v[i]);
+      }
+    std::printf("  %-16s largest / smallest over the sizes: %.2fx (medians), %.2fx (min of medians)\n",
+                c["policy"].get<std::string>().c_str(), lo[0] > 0 ? hi[0] / lo[0] : 0.0, lo[1] > 0 ? hi[1] / lo[1] : 0.0);
+  }
 
   // Per frame of the grouped runs (the chart's data): E(cut), misses, read budget, demand, uploads.
   const std::filesystem::path dat = std::filesystem::path(o.out_dir) / "stream.dat";
@@ -794,13 +858,17 @@ const BenchRegistrar reg("stream", [](CLI::App& bench, int& exit_code) {
                   "lru, extended-single (single-brick reads; default path only unless it is the only one)")
       ->delimiter(',')
       ->capture_default_str();
-  cmd->add_option("--frames", o->frames, "Replay at most this many frames per path (0: all)")->capture_default_str();
+  cmd->add_option("--frames", o->frames, "Replay at most this many frames per path, and in the cost curve (0: all)")->capture_default_str();
   cmd->add_option("--read-groups", o->read_groups, "Sibling groups read per pass of the read-throughput test")->capture_default_str();
   cmd->add_option("--repeats", o->repeats, "Replays of every path and policy (interleaved; the summary takes medians)")->capture_default_str();
   cmd->add_option("--cost-repeats", o->cost_repeats, "Replays per volume size of the cost curve (sizes interleaved)")->capture_default_str();
   cmd->add_option("--cost-flush-mib", o->cost_flush_mib,
                   "Cost curve: also time the extended cut with this many MiB written before each frame (CPU caches "
                   "cold; 0: not)")
+      ->capture_default_str();
+  cmd->add_option("--cost-variants", o->cost_variants,
+                  "Cost curve runs: extended, lru, extended+flushed (CPU caches cold, --cost-flush-mib)")
+      ->delimiter(',')
       ->capture_default_str();
   cmd->add_option("--read-rounds", o->read_rounds, "Rounds of the read-throughput test (each reads every mode once)")->capture_default_str();
   cmd->add_option("--cost-gib", o->cost_gib, "Virtual volume sizes (GiB of 16-bit voxels) for the cost curve")->delimiter(',')->capture_default_str();

@@ -10,9 +10,13 @@
 #include <atomic>
 #include <chrono>
 #include <cmath>
+#include <fstream>
+#include <set>
 #include <thread>
 #include <fcntl.h>
 #include <unistd.h>
+
+#include <nlohmann/json.hpp>
 
 #include "tests/test_support.h"
 #include "volume/brick_builder.h"
@@ -320,6 +324,39 @@ TEST(BrickCache, VirtualTreeNeedsNoStore) {
   EXPECT_EQ(cache->totals().bytes_read, 0u);
 }
 
+// What a step worked on, as the cost benchmark reports it: the S+ updater's own counts (LRU: none).
+TEST(BrickCache, ExtendedStepStatsDescribeTheLatestStep) {
+  auto layout = OctreeLayout::create({512, 512, 512}, 32);
+  ASSERT_TRUE(layout.ok());
+  SyntheticField field = syntheticField(*layout, 3);
+  CutTree tree = CutTree::fromLayout(*layout, std::move(field.distortion), std::move(field.transparent));
+  BrickCacheOptions o;
+  o.capacity = 600;
+  o.reads_per_frame = 64;
+  o.lockstep = true;
+  for (CachePolicy policy : {CachePolicy::ExtendedCut, CachePolicy::Lru}) {
+    o.policy = policy;
+    auto cache = makeCache(nullptr, tree, o);
+    ASSERT_TRUE(cache);
+    Session s(tree, *cache);
+    std::uint64_t ops = 0;
+    for (int frame = 0; frame < 12; ++frame) {
+      s.step(movingPi(*layout, frame), {256, 32});
+      const auto x = cache->extendedStepStats();
+      ASSERT_EQ(x.has_value(), policy == CachePolicy::ExtendedCut);
+      if (!x) continue;
+      EXPECT_EQ(x->s_plus, cache->extendedCut().size());
+      EXPECT_GE(x->rounds, 1u);
+      EXPECT_LE(x->splittable, x->s_plus + 7 * x->collapses);  // counted before the step's operations
+      EXPECT_LE(x->c_plus, x->s_plus);
+      ops += x->splits + x->collapses;
+    }
+    if (policy == CachePolicy::ExtendedCut) {
+      EXPECT_EQ(ops, cache->totals().s_plus_operations);
+    }
+  }
+}
+
 // ---- the read budget ------------------------------------------------------------------------
 
 TEST(ReadBudget, FixedIgnoresWhatItMeasures) {
@@ -573,6 +610,52 @@ TEST(BenchStreamCli, RejectsABadReadBudgetInOneLineBeforeTouchingTheStore) {
     EXPECT_EQ(std::count(r.output.begin(), r.output.end(), '\n'), 1) << "one line:\n" << r.output;
     EXPECT_FALSE(std::filesystem::exists(store));
   }
+}
+
+// `bench stream --cost-variants` names an unknown variant in one line, before the store.
+TEST(BenchStreamCli, RejectsAnUnknownCostVariantInOneLineBeforeTouchingTheStore) {
+  ScratchDir dir("bench-stream-variants");
+  const auto store = dir / "none.vrs";
+  const auto r = test::runVolroam("bench stream --parts cost --cost-variants extended,cold --store " + store.string() +
+                                  " --out-dir " + (dir / "out").string() + " --chart ''");
+  EXPECT_NE(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("--cost-variants: unknown variant \"cold\""), std::string::npos) << r.output;
+  EXPECT_EQ(std::count(r.output.begin(), r.output.end(), '\n'), 1) << "one line:\n" << r.output;
+  EXPECT_FALSE(std::filesystem::exists(store));
+}
+
+// The cost curve on tiny virtual trees: only the variants asked, --frames steps per replay (one
+// loader step per frame, lockstep), and its statistics consistent with the replays' medians.
+TEST(BenchStreamCli, CostCurveRunsTheVariantsAskedForTheFramesAsked) {
+  ScratchDir dir("bench-stream-cost");
+  const auto json_path = dir / "cost.json";
+  const auto r = test::runVolroam("bench stream --parts cost --generator angio:48 --store " + (dir / "s.vrs").string() +
+                                  " --cost-gib 0.01,0.08 --cost-variants extended,extended+flushed --cost-flush-mib 1"
+                                  " --cost-repeats 3 --frames 12 --out-dir " + (dir / "out").string() +
+                                  " --chart '' --json " + json_path.string());
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  std::ifstream in(json_path);
+  const nlohmann::json j = nlohmann::json::parse(in);
+  const nlohmann::json& cost = j.at("cache_update_cost");
+  ASSERT_EQ(cost.size(), 4u) << cost.dump(1);  // 2 sizes x 2 variants, no lru
+  std::set<std::string> policies;
+  for (const nlohmann::json& c : cost) {
+    policies.insert(c.at("policy").get<std::string>());
+    EXPECT_EQ(c.at("loader_steps").get<std::uint64_t>(), 12u) << c.dump();
+    const std::vector<double> medians = c.at("cache_update_cpu_ms_median_per_repeat").get<std::vector<double>>();
+    ASSERT_EQ(medians.size(), 3u);
+    EXPECT_EQ(c.at("cache_update_cpu_ms_min_of_medians").get<double>(), *std::min_element(medians.begin(), medians.end()));
+    EXPECT_LE(c.at("cache_update_cpu_ms_min_of_medians").get<double>(), c.at("cache_update_cpu_ms_median").get<double>());
+    EXPECT_GT(c.at("s_plus_bricks_at_end").get<double>(), 1.0) << "S+ never split";
+    EXPECT_GT(c.at("s_plus_splittable_per_step").get<double>(), 0.0);
+    EXPECT_LE(c.at("s_plus_splittable_per_step").get<double>(), c.at("s_plus_bricks_per_step").get<double>());
+    EXPECT_LE(c.at("c_plus_per_step").get<double>(), c.at("s_plus_bricks_per_step").get<double>());
+    if (c.at("volume_gib").get<double>() == 0.01) {  // the first size over itself
+      EXPECT_EQ(c.at("cache_update_cpu_over_first_size_paired_median").get<double>(), 1.0);
+    }
+  }
+  EXPECT_EQ(policies, (std::set<std::string>{"extended", "extended+flushed"}));
+  EXPECT_NE(r.output.find("largest / smallest over the sizes"), std::string::npos) << r.output;
 }
 
 }  // namespace

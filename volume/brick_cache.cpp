@@ -366,6 +366,7 @@ bool BrickCache::inSubtree(std::uint32_t b) const {
 // them), within the same read budget. At most kRounds rounds (the levels of a 2^13 volume at 32^3).
 void BrickCache::stepExtended(const Mailbox& m, std::uint32_t budget) {
   constexpr int kRounds = 8;
+  step_stats_ = {};
   std::uint32_t left = budget;
   for (int round = 0; round < kRounds && left >= 8; ++round) {
     const std::uint32_t asked = extendedRound(m, left);
@@ -385,6 +386,11 @@ std::uint32_t BrickCache::extendedRound(const Mailbox& m, std::uint32_t budget) 
   const CutDelta d = plus_->update(m.imp, {.max_bricks = static_cast<std::uint32_t>(bricks),
                                            .max_uploads = static_cast<std::uint32_t>(reads)});
   plus_ops_.fetch_add(plus_->lastStats().splits + plus_->lastStats().collapses, std::memory_order_relaxed);
+  const CutFrameStats& round = plus_->lastStats();
+  if (step_stats_.rounds++ == 0) step_stats_.splittable = round.splittable;
+  step_stats_.refinements += round.refinements;
+  step_stats_.splits += round.splits;
+  step_stats_.collapses += round.collapses;
   auto settle = [&](std::uint32_t x) {
     const bool now = inSubtree(x);
     if (now == (member_[x] != 0)) return;
@@ -479,7 +485,8 @@ void BrickCache::readNodes(const std::vector<std::uint32_t>& nodes, std::uint64_
       for (std::uint32_t n : g)
         if (!readGroup(n, 1, {n})) return;
     }
-    for (std::uint32_t n : g) last_used_[n].store(static_cast<std::uint32_t>(frame), std::memory_order_relaxed);
+    if (opt_.policy == CachePolicy::Lru)  // only LRU reads it: the extended step leaves the tree-sized array alone
+      for (std::uint32_t n : g) last_used_[n].store(static_cast<std::uint32_t>(frame), std::memory_order_relaxed);
   }
 }
 
@@ -603,6 +610,15 @@ bool BrickCache::inRam(std::uint32_t id) const {
 std::vector<std::uint32_t> BrickCache::extendedCut() const {
   std::lock_guard<std::mutex> lock(mutex_);
   return plus_ ? plus_->cut() : std::vector<std::uint32_t>{};
+}
+
+std::optional<BrickCache::ExtendedStepStats> BrickCache::extendedStepStats() const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  if (!plus_) return std::nullopt;
+  ExtendedStepStats s = step_stats_;
+  s.s_plus = plus_->cut().size();
+  s.c_plus = plus_->collapsibleCount();
+  return s;
 }
 
 Status BrickCache::checkInvariant(const CutUpdater& gpu) const {

@@ -139,6 +139,15 @@ class BrickCache : public BrickSource {
   bool inRam(std::uint32_t id) const;
   // The extended cut S+ (extended policy), after waitIdle().
   std::vector<std::uint32_t> extendedCut() const;
+  // Extended: what the loader's latest step worked on, after waitIdle() or a lockstep endFrame;
+  // nullopt for LRU. Benchmarks report the work per step beside its time.
+  struct ExtendedStepStats {
+    std::uint32_t rounds = 0;      // S+ updates in the step (it plans again after refused splits)
+    std::uint32_t splittable = 0;  // S+ nodes in the updater's split queue at the first refresh
+    std::uint32_t refinements = 0, splits = 0, collapses = 0;  // sums over the rounds
+    std::size_t s_plus = 0, c_plus = 0;  // |S+| and |C+| after the step
+  };
+  std::optional<ExtendedStepStats> extendedStepStats() const;
 
  private:
   enum : std::uint8_t { kAbsent = 0, kReady = 1, kWithdrawn = 2, kFailed = 3 };
@@ -208,6 +217,7 @@ class BrickCache : public BrickSource {
   std::uint64_t last_handover_frame_ = 0;
   std::chrono::steady_clock::time_point last_handover_time_;
   std::uint64_t read_cpu_ns_ = 0;  // CPU time inside reads (loader thread's clock)
+  ExtendedStepStats step_stats_;   // the latest extended step (extendedStepStats)
 
   // Mailbox and lifecycle.
   mutable std::mutex mutex_;
