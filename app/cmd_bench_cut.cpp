@@ -288,7 +288,7 @@ struct TimedRun {
   int frame = 11;
   std::vector<double> ms;
   // Work per timed frame, summed (CutFrameStats): what the time is spent on.
-  double refinements = 0, candidates = 0, splittable = 0, splits = 0, collapses = 0;
+  double refinements = 0, candidates = 0, splittable = 0, queued = 0, pulled = 0, splits = 0, collapses = 0;
 
   TimedRun(const CutTree& base, const Variant& v, const CutBudgets& b)
       : tree(std::make_unique<CutTree>(base)), budgets(b), dims(glm::dvec3(base.boxHi(0))) {
@@ -306,6 +306,8 @@ struct TimedRun {
       refinements += st.refinements;
       candidates += st.candidates;
       splittable += st.splittable;
+      queued += st.queued;
+      pulled += st.pulled;
       splits += st.splits;
       collapses += st.collapses;
     }
@@ -537,8 +539,8 @@ void budgetsPart(const BenchOptions& o, json& out) {
 void sizePart(const BenchOptions& o, json& out) {
   const int timed = o.quick ? 20 : 150;
   std::printf("\nUpdate time vs dataset size, N=4096 M=64, virtual volumes B=16, SYNTHETIC D, sizes interleaved\n");
-  std::printf("  %-18s %6s %9s %9s %9s %9s %8s %8s %8s %8s %8s\n", "method", "edge", "nodes", "median", "mean", "p95",
-              "splittbl", "refine/f", "cand/f", "split/f", "coll/f");
+  std::printf("  %-18s %6s %9s %9s %9s %9s %8s %8s %8s %8s %8s %8s %8s\n", "method", "edge", "nodes", "median", "mean",
+              "p95", "splittbl", "queued/f", "pulled/f", "refine/f", "cand/f", "split/f", "coll/f");
   out["time_vs_size"] = json::array();
   const std::vector<std::uint32_t> edges = !o.sizes.empty() ? o.sizes
                                            : o.quick          ? std::vector<std::uint32_t>{256, 512}
@@ -559,13 +561,15 @@ void sizePart(const BenchOptions& o, json& out) {
       const TimedRun& run = *runs[e];
       const Timing tm = summarise(run.ms);
       medians.push_back(tm.median);
-      std::printf("  %-18s %6u %9u %9.4f %9.4f %9.4f %8.0f %8.1f %8.1f %8.1f %8.1f\n", v.name().c_str(), edges[e],
-                  size_trees[e].size(), tm.median, tm.mean, tm.p95, run.perFrame(run.splittable),
-                  run.perFrame(run.refinements),
+      std::printf("  %-18s %6u %9u %9.4f %9.4f %9.4f %8.0f %8.1f %8.1f %8.1f %8.1f %8.1f %8.1f\n", v.name().c_str(),
+                  edges[e], size_trees[e].size(), tm.median, tm.mean, tm.p95, run.perFrame(run.splittable),
+                  run.perFrame(run.queued), run.perFrame(run.pulled), run.perFrame(run.refinements),
                   run.perFrame(run.candidates), run.perFrame(run.splits), run.perFrame(run.collapses));
       out["time_vs_size"].push_back({{"method", v.name()}, {"edge", edges[e]}, {"nodes", size_trees[e].size()},
                                      {"median_ms", tm.median}, {"mean_ms", tm.mean}, {"p95_ms", tm.p95},
                                      {"splittable_per_frame", run.perFrame(run.splittable)},
+                                     {"queued_per_frame", run.perFrame(run.queued)},
+                                     {"pulled_per_frame", run.perFrame(run.pulled)},
                                      {"refinements_per_frame", run.perFrame(run.refinements)},
                                      {"candidates_per_frame", run.perFrame(run.candidates)},
                                      {"splits_per_frame", run.perFrame(run.splits)},

@@ -420,6 +420,59 @@ TEST(CutUpdate, WorkCountersFollowTheCutAndTheCandidateCap) {
   }
 }
 
+// S's queue with the threshold (only nodes whose key bound reaches the previous frame's depth
+// are keyed in; the rest pulled in when a frame goes deeper) against every splittable node keyed
+// every frame: the same cut, uploads and errors frame by frame, for every method, along a PI
+// that walks, jumps and stands still, with budget changes and TF edits. With check_every_frame
+// each frame also checks every key in the queue against the exact key (never below it) and
+// every left-out node's bound against the floor (CutUpdater::checkSplitKeys).
+TEST(CutUpdate, SplitThresholdKeepsTheMethodUnchanged) {
+  Scene s = makeScene(256, 16, 6, true);
+  const SyntheticField other = syntheticField(s.layout, 31, true);
+  const SyntheticField first = syntheticField(s.layout, 6, true);
+  std::uint32_t pulled_frames = 0, left_out = 0;
+  for (int variant = 0; variant < 2 * kPriorities; ++variant) {
+    const CutPriority p = kAll[variant % kPriorities];
+    CutTree tree_a = s.tree, tree_b = s.tree;
+    CutUpdateOptions oa = checked(p, variant >= kPriorities), ob = oa;
+    ob.split_threshold = false;
+    CutUpdater a(tree_a, oa), b(tree_b, ob);
+    std::mt19937_64 rng(100 + variant);
+    std::uniform_real_distribution<double> step(-6.0, 6.0), anywhere(-40.0, 300.0);
+    glm::dvec3 pi{60.0, 120.0, 90.0};
+    for (int f = 0; f < 120; ++f) {
+      const int phase = (f / 20) % 3;  // walk, jump around, stand still
+      if (phase == 0) pi += glm::dvec3(step(rng), step(rng), step(rng));
+      if (phase == 1 && f % 4 == 0) pi = glm::dvec3(anywhere(rng), anywhere(rng), anywhere(rng));
+      const CutBudgets budgets{f < 60 ? 300u : 180u, static_cast<std::uint32_t>(f % 7 == 3 ? 2 : 16)};
+      const Importance imp{pi, 1.0};
+      CutDelta da, db;
+      if (f == 70 || f == 95) {
+        const SyntheticField& next = f == 70 ? other : first;
+        tree_a.setDistortionAndTransparency(next.distortion, next.transparent);
+        tree_b.setDistortionAndTransparency(next.distortion, next.transparent);
+        da = a.updateAfterTfChange(imp, budgets);
+        db = b.updateAfterTfChange(imp, budgets);
+      } else {
+        da = a.update(imp, budgets);
+        db = b.update(imp, budgets);
+      }
+      ASSERT_EQ(sorted(a.cut()), sorted(b.cut())) << priorityName(p) << " frame " << f;
+      ASSERT_EQ(sorted(da.uploads), sorted(db.uploads)) << priorityName(p) << " frame " << f;
+      ASSERT_EQ(a.lastStats().output_error, b.lastStats().output_error) << priorityName(p) << " frame " << f;
+      EXPECT_EQ(a.lastStats().splittable, b.lastStats().splittable);
+      EXPECT_EQ(b.lastStats().queued, b.lastStats().splittable);  // without the threshold: all keyed
+      EXPECT_EQ(b.lastStats().pulled, 0u);
+      EXPECT_LE(a.lastStats().queued + a.lastStats().pulled, a.lastStats().splittable);
+      pulled_frames += a.lastStats().pulled > 0 ? 1 : 0;
+      left_out += a.lastStats().splittable - a.lastStats().queued;
+    }
+  }
+  // Both paths ran: nodes were left out, and some frames went below the floor and pulled them in.
+  EXPECT_GT(left_out, 0u);
+  EXPECT_GT(pulled_frames, 0u);
+}
+
 TEST(CutUpdate, TfEditLeavesAValidCut) {
   Scene s = makeScene(128, 16, 4, true);
   SyntheticField other = syntheticField(s.layout, 77, true);

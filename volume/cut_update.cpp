@@ -72,6 +72,7 @@ Status CutUpdater::setCut(std::span<const std::uint32_t> cut) {
   const std::uint32_t k = tree_.size();
   cut_.clear();
   cut_rec_.clear();
+  split_cold_.clear();
   coll_.clear();
   coll_rec_.clear();
   st_.assign(k, NodeState{});
@@ -159,9 +160,15 @@ double CutUpdater::splitPriority(std::uint32_t b) const {
   return perBrick(e - childErrorSum(b), tree_.visibleChildren(b), true);
 }
 
+// The children's terms the lower bound of their errors needs, copied when b enters S. The reach:
+// the largest distance from a point of box(b) to a visible child's box (a maximum over b's
+// corners, the distance to a box being convex), so dist(PI, child) <= dist(PI, b) + reach for
+// every child; half of b's diagonal for octree children, which all touch b's centre.
 void CutUpdater::copyChildTerms(CutRec& r) const {
   r.child_distortion = 0.0;
   r.child_diag = std::numeric_limits<float>::max();
+  double reach = 0.0;
+  const glm::dvec3 lo(r.terms.lo), hi(r.terms.hi);
   const std::uint32_t first = tree_.firstChild(r.id);
   for (std::uint32_t i = 0; i < tree_.childCount(r.id); ++i) {
     const std::uint32_t c = first + i;
@@ -169,16 +176,24 @@ void CutUpdater::copyChildTerms(CutRec& r) const {
     const CutTree::ErrorTerms t = tree_.errorTerms(c);
     r.child_distortion += t.distortion;
     r.child_diag = std::min(r.child_diag, t.diag);
+    const glm::dvec3 clo(t.lo), chi(t.hi);
+    for (int corner = 0; corner < 8; ++corner) {
+      const glm::dvec3 p((corner & 1) ? hi.x : lo.x, (corner & 2) ? hi.y : lo.y, (corner & 4) ? hi.z : lo.z);
+      const glm::dvec3 d = glm::max(glm::max(clo - p, glm::dvec3(0.0)), p - chi);
+      reach = std::max(reach, std::sqrt(d.x * d.x + d.y * d.y + d.z * d.z));
+    }
   }
+  // Rounded up (a float copy), and never more than b's diagonal (the bound used before).
+  r.child_reach = std::min(static_cast<float>(reach * (1.0 + 1e-6) + 1e-6), r.terms.diag);
 }
 
-// A lower bound of sum E(c) over b's visible children from b's record alone: every child box lies
-// inside b's, so dist(PI, child) <= dist(PI, b) + diag(b) and I(c) >= d / (d + that), d = the
-// smallest child diagonal. Exact without boxes (I = 1); 0 with frusta (a child may be culled).
+// A lower bound of sum E(c) over b's visible children from b's record alone: dist(PI, child) <=
+// dist(PI, b) + reach (copyChildTerms) and I(c) >= d / (d + that), d = the smallest child
+// diagonal. Exact without boxes (I = 1); 0 with frusta (a child may be culled).
 double CutUpdater::childErrorLowerBound(const CutRec& r) const {
   if (!tree_.hasBoxes()) return r.child_distortion;
   if (!imp_.frusta.empty()) return 0.0;
-  const double far = r.dist + static_cast<double>(r.terms.diag);
+  const double far = r.dist + static_cast<double>(r.child_reach);
   const double cd = static_cast<double>(r.child_diag);
   double i = cd / (cd + far);
   if (imp_.exponent != 1.0) i = std::pow(i, imp_.exponent);
@@ -209,13 +224,18 @@ void CutUpdater::refreshRecord(CutRec& r) const {
 // top is made exact lazily (splitTop).
 double CutUpdater::splitBound(const CutRec& r) const {
   if (opt_.priority == CutPriority::Naive) return r.err;
-  const double gain = r.err - childErrorLowerBound(r);
+  return splitKey(r.err - childErrorLowerBound(r), r.visible_children, r.child_uploads);
+}
+
+// A split key from its gain (exact or a bound), m(b) and b's non-resident visible children.
+double CutUpdater::splitKey(double gain, std::uint32_t visible_children, std::uint32_t child_uploads) const {
+  if (opt_.priority == CutPriority::Naive) return gain;
   if (uploadKeys()) {
-    const double extra = static_cast<double>(r.visible_children - 1);
-    const double cost = std::max(static_cast<double>(r.child_uploads) + extra * kappa_, 0.25);
+    const double extra = static_cast<double>(visible_children - 1);
+    const double cost = std::max(static_cast<double>(child_uploads) + extra * kappa_, 0.25);
     return (gain - lambda_ * extra) / cost;
   }
-  return perBrick(gain, r.visible_children, true);
+  return perBrick(gain, visible_children, true);
 }
 
 double CutUpdater::collapseKey(const CollRec& r) const {
@@ -318,6 +338,7 @@ void CutUpdater::addToCut(std::uint32_t b) {
     r.exact = opt_.priority == CutPriority::Naive ? 1 : 0;
   }
   cut_rec_.push_back(r);
+  split_cold_.push_back(0);
   if (r.splittable) split_.push(pos, splitBound(r));
   if (!tree_.resident(b)) {
     st_[b].dl_pos = static_cast<std::uint32_t>(dl_.size());
@@ -337,11 +358,13 @@ void CutUpdater::removeFromCut(std::uint32_t b) {
   if (i != last) {
     cut_[i] = cut_[last];
     cut_rec_[i] = cut_rec_[last];
+    split_cold_[i] = split_cold_[last];
     st_[cut_[i]].cut_pos = i;
     if (split_.contains(last)) split_.rename(last, i);
   }
   cut_.pop_back();
   cut_rec_.pop_back();
+  split_cold_.pop_back();
   st_[b].cut_pos = kNoNode;
   if (st_[b].dl_pos != kNoNode) {
     const std::uint32_t j = st_[b].dl_pos;
@@ -379,9 +402,29 @@ void CutUpdater::collapse(std::uint32_t p) {
 
 // ---- the frame ---------------------------------------------------------------------------
 
-// The O(N) part of a frame: only the dense cut and C records are read and written.
+// The O(N) part of a frame: only the dense cut and C records are read and written. S's queue is
+// rebuilt from the split keys' terms gathered in cut order (one pass over the records, no
+// random access), and holds only the nodes whose key bound reaches split_floor_ (see
+// CutUpdateOptions::split_threshold): the others cost one key and one comparison.
 void CutUpdater::refreshErrors() {
-  for (CutRec& r : cut_rec_) refreshRecord(r);
+  const bool naive = opt_.priority == CutPriority::Naive;
+  const bool simple_bound = tree_.hasBoxes() && imp_.frusta.empty() && imp_.exponent == 1.0;
+  split_terms_.clear();
+  for (std::uint32_t pos = 0; pos < cut_rec_.size(); ++pos) {
+    CutRec& r = cut_rec_[pos];
+    refreshRecord(r);
+    if (!r.splittable) continue;
+    r.exact = naive ? 1 : 0;
+    double gain = r.err;
+    if (naive) {
+    } else if (simple_bound) {  // childErrorLowerBound, inline: this loop runs over every cut node
+      const double cd = static_cast<double>(r.child_diag);
+      gain -= (1.0 - 1e-6) * (cd / (cd + (r.dist + static_cast<double>(r.child_reach)))) * r.child_distortion;
+    } else {
+      gain -= childErrorLowerBound(r);
+    }
+    split_terms_.push_back({gain, pos, r.visible_children, r.child_uploads});
+  }
   for (CollRec& c : coll_rec_) {
     c.err = tree_.error(c.terms, imp_);
     c.child_sum = 0.0;
@@ -389,7 +432,7 @@ void CutUpdater::refreshErrors() {
   for (const CutRec& r : cut_rec_)
     if (r.parent_slot != kNoNode) coll_rec_[r.parent_slot].child_sum += r.err;
   collapse_.rekeyAll([&](std::uint32_t slot) { return collapseKey(coll_rec_[slot]); });
-  stats_.splittable = static_cast<std::uint32_t>(split_.size());
+  stats_.splittable = static_cast<std::uint32_t>(split_terms_.size());
   lambda_ = 0.0;
   kappa_ = 1.0 / 7.0;
   if (uploadKeys() && !collapse_.empty() &&
@@ -398,18 +441,60 @@ void CutUpdater::refreshErrors() {
   // Ours ranks S by reduction per upload without a brick price: its planner prices bricks itself
   // (a price in the queue hid splits that only pay off together, sharing one collapse).
   if (opt_.priority == CutPriority::Ours) lambda_ = 0.0;
-  const bool naive = opt_.priority == CutPriority::Naive;
-  split_.rekeyAll([&](std::uint32_t pos) {
-    CutRec& r = cut_rec_[pos];
-    r.exact = naive ? 1 : 0;
-    return splitBound(r);
-  });
+  // The floor: the lowest key the previous frame took from the top, lowered by half its
+  // magnitude and by the spread of the keys taken (PI and lambda move between frames). When this
+  // frame goes deeper, pullBelowThreshold() keys the rest in: a wrong floor costs time, never
+  // the result.
+  if (!opt_.split_threshold || !std::isfinite(frame_depth_)) {
+    split_floor_ = -kInf;
+  } else {
+    split_floor_ = frame_depth_ - 0.5 * std::abs(frame_depth_) - 0.25 * std::abs(frame_top_ - frame_depth_);
+  }
+  frame_depth_ = kInf;
+  frame_top_ = -kInf;
+  split_items_.clear();
+  split_cold_.assign(cut_.size(), 0);
+  const bool priced = uploadKeys() && !naive;
+  for (const SplitKeyTerms& t : split_terms_) {
+    // key = (gain - lambda extra) / cost with cost > 0: compared with the floor without the
+    // division, left out only when clearly below it (a relative margin for the rounding).
+    if (priced && split_floor_ > -kInf) {
+      const double extra = static_cast<double>(t.visible_children - 1);
+      const double cost = std::max(static_cast<double>(t.child_uploads) + extra * kappa_, 0.25);
+      const double num = t.gain - lambda_ * extra, lim = split_floor_ * cost;
+      if (num < lim - 1e-9 * (std::abs(lim) + std::abs(num))) {
+        split_cold_[t.pos] = 1;
+        continue;
+      }
+    }
+    const double key = splitKey(t.gain, t.visible_children, t.child_uploads);
+    if (key >= split_floor_) split_items_.push_back({key, t.pos});
+    else split_cold_[t.pos] = 1;
+  }
+  split_.assign(split_items_);
+  stats_.queued = static_cast<std::uint32_t>(split_.size());
+}
+
+// Keys every splittable cut node that is not in S's queue into it: the frame needs keys below
+// the floor. O(N), at most once per frame.
+void CutUpdater::pullBelowThreshold() {
+  split_items_.clear();
+  for (std::uint32_t pos = 0; pos < cut_rec_.size(); ++pos)
+    if (split_cold_[pos]) {
+      split_items_.push_back({splitBound(cut_rec_[pos]), pos});
+      split_cold_[pos] = 0;
+    }
+  split_.pushAll(split_items_);
+  stats_.pulled += static_cast<std::uint32_t>(split_items_.size());
+  split_floor_ = -kInf;
 }
 
 // After a TF change or a new start cut: the records' copies of D, m(b) and transparency are
 // taken again from the tree, and S's queue and C rebuilt (O(N), not a per-frame cost).
 void CutUpdater::rebuildHeaps() {
   split_.clear();
+  split_cold_.assign(cut_.size(), 0);
+  frame_depth_ = kInf;  // a new start or TF: the previous frame's depth says nothing
   while (!coll_.empty()) removeFromC(coll_.back());
   for (std::uint32_t pos = 0; pos < cut_.size(); ++pos) {
     const std::uint32_t b = cut_[pos];
@@ -545,16 +630,24 @@ void CutUpdater::restoreBudgets(const CutBudgets& budgets) {
   stats_.forced_uploads = allowance_ - budgets.max_uploads;
 }
 
+// The top of S's queue with an exact key: upper bounds on top are made exact until an exact key
+// stays there. Nodes left out at the refresh have bounds below split_floor_, so a top at or
+// above it is the top of all of S; below it they are pulled in first.
 std::uint32_t CutUpdater::splitTop() {
-  while (!split_.empty()) {
+  while (true) {
+    if (split_floor_ > -kInf && (split_.empty() || split_.topKey() < split_floor_)) pullBelowThreshold();
+    if (split_.empty()) return kNoNode;
     const std::uint32_t pos = split_.top();
     CutRec& r = cut_rec_[pos];
-    if (r.exact) return r.id;
+    if (r.exact) {
+      frame_depth_ = std::min(frame_depth_, split_.topKey());
+      frame_top_ = std::max(frame_top_, split_.topKey());
+      return r.id;
+    }
     r.exact = 1;
     ++stats_.refinements;
     split_.update(pos, splitPriority(r.id));
   }
-  return kNoNode;
 }
 
 // Rule (3): make room for splitting b by collapsing the cheapest parents of C. The collapses are
@@ -1272,7 +1365,8 @@ void CutUpdater::splitAndCollapse(const CutBudgets& budgets) {
 
 CutDelta CutUpdater::finishFrame(const CutBudgets& budgets) {
   if (opt_.check_every_frame) {
-    const Status s = checkInvariant(budgets);
+    Status s = checkInvariant(budgets);
+    if (s.ok()) s = checkSplitKeys();
     if (!s.ok()) {
       std::fprintf(stderr, "volroam: cut invariant: %s\n", s.error().message.c_str());
       VR_CHECK(false, "the cut invariant is broken after a frame");
@@ -1300,10 +1394,29 @@ CutDelta CutUpdater::finishFrame(const CutBudgets& budgets) {
   return delta;
 }
 
+// Every key in S's queue is at least the node's exact key (an upper bound, or exact), and every
+// splittable cut node left out of it has a bound below the floor: the top of the queue is the top
+// of S. Valid within the frame (the cached child uploads change at its end).
+Status CutUpdater::checkSplitKeys() const {
+  for (const auto& e : split_.entries()) {
+    const double exact = splitPriority(cut_[e.id]);
+    if (e.key < exact)
+      return makeError("split key of node " + std::to_string(cut_[e.id]) + " is below its exact key (" +
+                       std::to_string(e.key) + " < " + std::to_string(exact) + ")");
+  }
+  for (std::uint32_t pos = 0; pos < cut_.size(); ++pos) {
+    if (!split_cold_[pos]) continue;
+    const double bound = splitBound(cut_rec_[pos]);
+    if (!(bound < split_floor_) || bound < splitPriority(cut_[pos]))
+      return makeError("node " + std::to_string(cut_[pos]) + " is left out of S's queue with a bound that may reach the top");
+  }
+  return Ok{};
+}
+
 Status CutUpdater::checkInvariant(const CutBudgets& budgets) const {
   const std::uint32_t bricks = std::max({budgets.max_bricks, 1u, vetoed_floor_});
   VR_TRY_STATUS(checkCut(tree_, cut_, bricks, std::max(budgets.max_uploads, allowance_)));
-  std::size_t non_resident = 0, splittable = 0;
+  std::size_t non_resident = 0, splittable = 0, cold = 0;
   std::unordered_set<std::uint32_t> parents;
   if (cut_rec_.size() != cut_.size()) return makeError("cut records out of step with the cut");
   for (std::uint32_t pos = 0; pos < cut_.size(); ++pos) {
@@ -1321,14 +1434,17 @@ Status CutUpdater::checkInvariant(const CutBudgets& budgets) const {
     }
     if (tree_.splittable(b)) {
       ++splittable;
-      if (!split_.contains(pos)) return makeError("splittable cut node " + std::to_string(b) + " is not in S's queue");
+      if (split_.contains(pos) == (split_cold_[pos] != 0))
+        return makeError("splittable cut node " + std::to_string(b) + (split_cold_[pos] ? " is both in S's queue and left out" : " is not in S's queue"));
+      if (split_cold_[pos]) ++cold;
       if (uploadKeys() && r.child_uploads != countChildUploads(b))
         return makeError("cached child uploads of node " + std::to_string(b) + " are stale");
     }
     if (p != kNoNode) parents.insert(p);
   }
   if (non_resident != dl_.size()) return makeError("DL holds nodes that are not in the cut");
-  if (splittable != split_.size()) return makeError("S's queue holds nodes that are not in the cut");
+  if (splittable != split_.size() + cold) return makeError("S's queue holds nodes that are not in the cut");
+  if (split_cold_.size() != cut_.size()) return makeError("S's left-out flags out of step with the cut");
   std::size_t collapsible = 0;
   for (std::uint32_t p : parents) {
     std::uint32_t actual = 0;

@@ -7,6 +7,7 @@
 
 #include <cstdint>
 #include <functional>
+#include <limits>
 #include <optional>
 #include <span>
 #include <string>
@@ -67,6 +68,13 @@ struct CutUpdateOptions {
   // Safety cap on operations per frame (splits + collapses), as a multiple of N + M + 16. Only
   // the unstabilised settings (hysteresis 0, no exchange check) ever reach it.
   std::uint32_t operation_cap_factor = 4;
+  // S's queue holds, after the per-frame refresh, only the splittable cut nodes whose key bound
+  // reaches a threshold (the lowest key the previous frame took from the top, lowered by a
+  // margin); the others stay out of it, and are pulled in (one O(N) pass) only when the frame
+  // goes below the threshold, so the top is always the true top and the method is unchanged.
+  // false: every splittable cut node is keyed into the queue every frame (as before; for tests
+  // that compare the two).
+  bool split_threshold = true;
   // Run checkInvariant() after every frame: on in debug builds and with VOLROAM_DEBUG_CHECKS.
 #if !defined(NDEBUG) || (defined(VOLROAM_DEBUG_CHECKS) && VOLROAM_DEBUG_CHECKS)
   bool check_every_frame = true;
@@ -113,7 +121,9 @@ struct CutFrameStats {
   std::uint32_t forced_uploads = 0;  // uploads over M a TF change needed to cover new regions
   std::uint32_t refinements = 0;     // split keys made exact (each reads the node's children)
   std::uint32_t candidates = 0;      // splits of S the plan weighed (ours, lagrangian)
-  std::uint32_t splittable = 0;      // splittable nodes of S at the frame's refresh (its queue size)
+  std::uint32_t splittable = 0;      // splittable nodes of S at the frame's refresh
+  std::uint32_t queued = 0;          // of those, keyed into S's queue at the refresh (threshold)
+  std::uint32_t pulled = 0;          // nodes pulled into the queue later (the frame went below it)
   std::uint32_t blocked_splits = 0;  // splits CutHooks::may_split refused this frame
   StopRule stop = StopRule::ZeroError;
 };
@@ -149,6 +159,10 @@ class CutUpdater {
   // Uploads are the cut nodes not yet resident, so call it before the frame's delta is applied
   // (update() does, with check_every_frame) or pass allowance 0 afterwards.
   Status checkInvariant(const CutBudgets& budgets) const;
+  // S's queue against the exact keys (debug; run with checkInvariant at the end of every frame
+  // with check_every_frame): no key below the node's exact key, no node left out whose bound
+  // reaches the floor.
+  Status checkSplitKeys() const;
 
   // Exposed for unit tests: one Split or Collapse exactly as section 4 defines them.
   void split(std::uint32_t b);
@@ -179,6 +193,7 @@ class CutUpdater {
     std::uint32_t child_uploads = 0;     // non-resident visible children (kept while in S)
     double child_distortion = 0.0;       // sum of D(c) over the visible children
     float child_diag = 0.0f;             // the smallest visible child's diagonal
+    float child_reach = 0.0f;            // max distance from box(b) to a visible child's box
     std::uint8_t splittable = 0;
     std::uint8_t exact = 0;              // the queue key is exact (else an upper bound, refined lazily)
   };
@@ -206,6 +221,7 @@ class CutUpdater {
   std::uint32_t splitChain(std::uint32_t b);
   std::uint32_t chainChild(std::uint32_t c) const;
   std::uint32_t splitTop();
+  void pullBelowThreshold();
   bool setAside(std::uint32_t b, std::uint32_t& skips, std::uint32_t limit);
   bool mayCollapse(std::uint32_t p) const { return !hooks_.may_collapse || hooks_.may_collapse(p); }
 
@@ -219,6 +235,7 @@ class CutUpdater {
   double childErrorSum(std::uint32_t b) const;      // children not in S: fresh E(c)
   double cutChildErrorSum(std::uint32_t p) const;   // children in S: cached E(c)
   double splitBound(const CutRec& r) const;
+  double splitKey(double gain, std::uint32_t visible_children, std::uint32_t child_uploads) const;
   double childErrorLowerBound(const CutRec& r) const;
   void refreshRecord(CutRec& r) const;
   void copyChildTerms(CutRec& r) const;
@@ -249,6 +266,18 @@ class CutUpdater {
   std::vector<std::uint32_t> dl_;
   std::vector<std::uint32_t> touched_list_;
   std::vector<IndexedHeap<true>::Entry> aside_;  // splits set aside this frame (id = node id)
+  // The refresh's split keys, dense in cut order (what S's queue is built from).
+  struct SplitKeyTerms {
+    double gain;  // E(b) minus the lower bound of its children's errors (naive: E(b))
+    std::uint32_t pos, visible_children, child_uploads;
+  };
+  std::vector<SplitKeyTerms> split_terms_;
+  std::vector<IndexedHeap<true>::Entry> split_items_;
+  std::vector<std::uint8_t> split_cold_;  // per cut position: splittable, left out of S's queue
+  // Splittable cut nodes outside S's queue have a key bound below split_floor_ (-inf: none).
+  double split_floor_ = -std::numeric_limits<double>::infinity();
+  double frame_depth_ = std::numeric_limits<double>::infinity();  // lowest key splitTop returned
+  double frame_top_ = -std::numeric_limits<double>::infinity();   // highest key splitTop returned
   CutFrameStats stats_;
   std::uint32_t allowance_ = 0;     // this frame's effective upload allowance (M or forced)
   std::uint32_t frame_bricks_ = 0;  // this frame's N

@@ -71,16 +71,38 @@ class IndexedHeap {
     for (const Entry& e : items_) pos_[e.id] = kNoNode;
     items_.clear();
   }
+  // The heap becomes exactly `entries` (ids held before are dropped), then one O(n) heapify.
+  void assign(const std::vector<Entry>& entries) {
+    clear();
+    items_ = entries;
+    for (std::size_t i = 0; i < items_.size(); ++i) {
+      VR_CHECK(pos_[items_[i].id] == kNoNode, "IndexedHeap::assign: id given twice");
+      pos_[items_[i].id] = static_cast<std::uint32_t>(i);
+    }
+    heapify();
+  }
+  // Adds entries whose ids are not held, then one O(n) heapify.
+  void pushAll(const std::vector<Entry>& entries) {
+    for (const Entry& e : entries) {
+      VR_CHECK(!contains(e.id), "IndexedHeap::pushAll: id already held");
+      pos_[e.id] = static_cast<std::uint32_t>(items_.size());
+      items_.push_back(e);
+    }
+    heapify();
+  }
   // New keys for every held id, then one O(n) heapify.
   template <class KeyFn>
   void rekeyAll(KeyFn&& key_of) {
     for (Entry& e : items_) e.key = key_of(e.id);
-    if (items_.size() < 2) return;
-    for (std::size_t i = items_.size() / 2; i-- > 0;) siftDown(i);
+    heapify();
   }
 
  private:
   static bool above(double a, double b) { return kMax ? a > b : a < b; }
+  void heapify() {
+    if (items_.size() < 2) return;
+    for (std::size_t i = items_.size() / 2; i-- > 0;) siftDown(i);
+  }
   void place(std::size_t i, const Entry& e) {
     items_[i] = e;
     pos_[e.id] = static_cast<std::uint32_t>(i);
