@@ -227,6 +227,36 @@ double CutUpdater::splitBound(const CutRec& r) const {
   return splitKey(r.err - childErrorLowerBound(r), r.visible_children, r.child_uploads);
 }
 
+// Every split key is (gain - lambda * price) / cost with cost > 0; this gives price and cost.
+void CutUpdater::splitKeyForm(std::uint32_t visible_children, std::uint32_t child_uploads, double& price,
+                              double& cost) const {
+  price = 0.0;
+  cost = 1.0;
+  switch (opt_.priority) {
+    case CutPriority::Naive: return;
+    case CutPriority::Improved: cost = static_cast<double>(std::max<std::uint32_t>(visible_children, 1)); return;
+    case CutPriority::ImprovedNet:
+      cost = visible_children > 1 ? static_cast<double>(visible_children - 1) : 1.0 / kSingleChildBoost;
+      return;
+    case CutPriority::ImprovedUpload:
+    case CutPriority::Ours:
+    case CutPriority::Lagrangian:
+      price = static_cast<double>(visible_children - 1);
+      cost = std::max(static_cast<double>(child_uploads) + price * kappa_, 0.25);
+      return;
+  }
+}
+
+// splitPriority(b) for a cut node from its record (bit-identical: the same sums in the same
+// order), so a refinement reads only b's children from the tree.
+double CutUpdater::exactSplitKey(const CutRec& r) const {
+  if (opt_.priority == CutPriority::Naive) return r.err;
+  double sum = 0.0;
+  for (std::uint32_t c = r.first_child; c < r.first_child + r.child_count; ++c)
+    if (!tree_.transparent(c)) sum += tree_.error(c, imp_);
+  return splitKey(r.err - sum, r.visible_children, r.child_uploads);
+}
+
 // A split key from its gain (exact or a bound), m(b) and b's non-resident visible children.
 double CutUpdater::splitKey(double gain, std::uint32_t visible_children, std::uint32_t child_uploads) const {
   if (opt_.priority == CutPriority::Naive) return gain;
@@ -328,6 +358,9 @@ void CutUpdater::addToCut(std::uint32_t b) {
   r.terms = tree_.errorTerms(b);
   refreshRecord(r);
   r.id = b;
+  r.first_child = tree_.firstChild(b);
+  r.child_count = tree_.childCount(b);
+  r.in_dl = tree_.resident(b) ? 0 : 1;
   r.visible_children = tree_.visibleChildren(b);
   r.splittable = tree_.splittable(b) ? 1 : 0;
   const std::uint32_t p = tree_.parent(b);
@@ -408,22 +441,31 @@ void CutUpdater::collapse(std::uint32_t p) {
 // CutUpdateOptions::split_threshold): the others cost one key and one comparison.
 void CutUpdater::refreshErrors() {
   const bool naive = opt_.priority == CutPriority::Naive;
-  const bool simple_bound = tree_.hasBoxes() && imp_.frusta.empty() && imp_.exponent == 1.0;
+  const bool simple = tree_.hasBoxes() && imp_.frusta.empty() && imp_.exponent == 1.0;
   split_terms_.clear();
   for (std::uint32_t pos = 0; pos < cut_rec_.size(); ++pos) {
     CutRec& r = cut_rec_[pos];
-    refreshRecord(r);
+    if (simple) {  // refreshRecord and childErrorLowerBound inline: this loop runs over every cut node
+      const glm::dvec3 lo(r.terms.lo), hi(r.terms.hi);
+      const glm::dvec3 d = glm::max(glm::max(lo - imp_.pi, glm::dvec3(0.0)), imp_.pi - hi);
+      r.dist = std::sqrt(d.x * d.x + d.y * d.y + d.z * d.z);
+      const double diag = static_cast<double>(r.terms.diag);
+      r.err = diag / (diag + r.dist) * r.terms.distortion;
+    } else {
+      refreshRecord(r);
+    }
     if (!r.splittable) continue;
     r.exact = naive ? 1 : 0;
-    double gain = r.err;
+    SplitKeyTerms t{r.err, 1.0, 0.0, 1.0, pos, r.visible_children, r.child_uploads};
     if (naive) {
-    } else if (simple_bound) {  // childErrorLowerBound, inline: this loop runs over every cut node
-      const double cd = static_cast<double>(r.child_diag);
-      gain -= (1.0 - 1e-6) * (cd / (cd + (r.dist + static_cast<double>(r.child_reach)))) * r.child_distortion;
+    } else if (simple) {
+      t.child_diag = static_cast<double>(r.child_diag);
+      t.denom = t.child_diag + (r.dist + static_cast<double>(r.child_reach));
+      t.child_distortion = r.child_distortion;
     } else {
-      gain -= childErrorLowerBound(r);
+      t.child_diag = childErrorLowerBound(r);
     }
-    split_terms_.push_back({gain, pos, r.visible_children, r.child_uploads});
+    split_terms_.push_back(t);
   }
   for (CollRec& c : coll_rec_) {
     c.err = tree_.error(c.terms, imp_);
@@ -442,9 +484,9 @@ void CutUpdater::refreshErrors() {
   // (a price in the queue hid splits that only pay off together, sharing one collapse).
   if (opt_.priority == CutPriority::Ours) lambda_ = 0.0;
   // The floor: the lowest key the previous frame took from the top, lowered by half its
-  // magnitude and by the spread of the keys taken (PI and lambda move between frames). When this
-  // frame goes deeper, pullBelowThreshold() keys the rest in: a wrong floor costs time, never
-  // the result.
+  // magnitude and by a quarter of the spread of the keys taken (PI and lambda move between
+  // frames). When this frame goes deeper, pullBelowThreshold() keys the rest in: a floor too
+  // high costs time, never the result.
   if (!opt_.split_threshold || !std::isfinite(frame_depth_)) {
     split_floor_ = -kInf;
   } else {
@@ -454,20 +496,24 @@ void CutUpdater::refreshErrors() {
   frame_top_ = -kInf;
   split_items_.clear();
   split_cold_.assign(cut_.size(), 0);
-  const bool priced = uploadKeys() && !naive;
   for (const SplitKeyTerms& t : split_terms_) {
-    // key = (gain - lambda extra) / cost with cost > 0: compared with the floor without the
-    // division, left out only when clearly below it (a relative margin for the rounding).
-    if (priced && split_floor_ > -kInf) {
-      const double extra = static_cast<double>(t.visible_children - 1);
-      const double cost = std::max(static_cast<double>(t.child_uploads) + extra * kappa_, 0.25);
-      const double num = t.gain - lambda_ * extra, lim = split_floor_ * cost;
-      if (num < lim - 1e-9 * (std::abs(lim) + std::abs(num))) {
+    // The bound is (err - (1 - 1e-6) cd / denom * D_c - lambda price) / cost, cost > 0; below the
+    // floor is tested without its two divisions, and a node is left out only when clearly below
+    // (a relative margin for the rounding of the terms).
+    const double child = (1.0 - 1e-6) * t.child_diag * t.child_distortion;
+    if (split_floor_ > -kInf) {
+      double price = 0.0, cost = 1.0;
+      splitKeyForm(t.visible_children, t.child_uploads, price, cost);
+      const double a = lambda_ * price, lim = split_floor_ * cost;
+      const double lhs = (t.err - a - lim) * t.denom;
+      const double margin = 1e-9 * ((std::abs(t.err) + std::abs(a) + std::abs(lim)) * t.denom + std::abs(child));
+      if (lhs < child - margin) {
         split_cold_[t.pos] = 1;
         continue;
       }
     }
-    const double key = splitKey(t.gain, t.visible_children, t.child_uploads);
+    const double gain = t.err - (1.0 - 1e-6) * (t.child_diag / t.denom) * t.child_distortion;
+    const double key = splitKey(gain, t.visible_children, t.child_uploads);
     if (key >= split_floor_) split_items_.push_back({key, t.pos});
     else split_cold_[t.pos] = 1;
   }
@@ -646,7 +692,7 @@ std::uint32_t CutUpdater::splitTop() {
     }
     r.exact = 1;
     ++stats_.refinements;
-    split_.update(pos, splitPriority(r.id));
+    split_.update(pos, exactSplitKey(r));
   }
 }
 
@@ -1170,21 +1216,26 @@ bool CutUpdater::planPriced(const CutBudgets& budgets) {
   const long free_bricks = std::max(0L, max_bricks - static_cast<long>(cut_.size()));
 
   std::vector<PlanSplit> splits;
-  std::vector<IndexedHeap<true>::Entry> popped_s;
+  std::vector<IndexedHeap<true>::Entry> popped_s;  // id = cut position
+  coll_mark_.assign(coll_.size(), 0);
   const std::size_t k_split = 2 * std::size_t(room) + 8;
   while (splits.size() < k_split && popped_s.size() < 4 * k_split) {
     // In key order (reduction per upload at the queue's brick price), but past keys <= 0: a
     // split whose bricks look too dear at that price may pay at a lower one (free bricks, or
     // bricks a collapse frees anyway).
+    // The node's own data from its cut record (first child, DL membership, parent's C slot):
+    // only its children's group is read from the tree.
     const std::uint32_t b = splitTop();
     if (b == kNoNode) break;
-    popped_s.push_back({split_.topKey(), b});
+    const std::uint32_t pos = split_.top();
+    popped_s.push_back({split_.topKey(), pos});
     split_.pop();
     if (hooks_.may_split && !hooks_.may_split(b)) continue;  // the loop below counts the veto
-    PlanSplit s{b, nodeError(b), 0, 0};
+    const CutRec& rec = cut_rec_[pos];
+    PlanSplit s{b, rec.err, 0, 0};
     std::uint32_t count = 0;
-    const std::uint32_t first = tree_.firstChild(b);
-    for (std::uint32_t i = 0; i < tree_.childCount(b); ++i) {
+    const std::uint32_t first = rec.first_child;
+    for (std::uint32_t i = 0; i < rec.child_count; ++i) {
       std::uint32_t c = first + i;
       if (tree_.transparent(c)) continue;
       for (std::uint32_t next = chainChild(c); next != kNoNode; next = chainChild(c)) c = next;
@@ -1192,13 +1243,13 @@ bool CutUpdater::planPriced(const CutBudgets& budgets) {
       s.uploads += tree_.resident(c) ? 0 : 1;
       ++count;
     }
-    if (st_[b].dl_pos != kNoNode && s.uploads > 0) --s.uploads;  // b itself leaves DL
+    if (rec.in_dl && s.uploads > 0) --s.uploads;  // b itself leaves DL
     s.extra = count - 1;
     if (!(s.gain > 0.0)) continue;
     splits.push_back(s);
-    st_[tree_.parent(b) == kNoNode ? b : tree_.parent(b)].mark = 1;
+    if (rec.parent_slot != kNoNode) coll_mark_[rec.parent_slot] = 1;  // its parent is no collapse candidate
   }
-  for (const auto& e : popped_s) split_.push(st_[e.id].cut_pos, e.key);
+  for (const auto& e : popped_s) split_.push(e.id, e.key);  // positions: the cut did not change
   stats_.candidates += static_cast<std::uint32_t>(splits.size());
   if (splits.empty()) {
     stats_.stop = StopRule::ZeroError;
@@ -1211,17 +1262,16 @@ bool CutUpdater::planPriced(const CutBudgets& budgets) {
   const std::size_t pop_limit = 4 * std::size_t(room) + 32;
   while (colls.size() < room && freed < 2 * std::uint64_t(room) + 16 && !collapse_.empty() &&
          popped_c.size() < pop_limit) {
-    const std::uint32_t p = topCollapsible();
-    popped_c.push_back({collapse_.topKey(), collapse_.top()});
+    const std::uint32_t slot = collapse_.top(), p = coll_[slot];
+    popped_c.push_back({collapse_.topKey(), slot});
     collapse_.pop();
-    if (tree_.visibleChildren(p) < 2 || st_[p].mark || !mayCollapse(p)) continue;
-    const CollRec& r = coll_rec_[st_[p].c_pos];
+    const CollRec& r = coll_rec_[slot];
+    if (r.visible_children < 2 || coll_mark_[slot] || !mayCollapse(p)) continue;
     const int du = uploadChange(p);
     colls.push_back({p, r.err - r.child_sum, static_cast<std::uint32_t>(std::max(du, 0)), r.visible_children - 1});
     freed += r.visible_children - 1;
   }
   for (const auto& e : popped_c) collapse_.push(e.id, e.key);
-  for (const PlanSplit& s : splits) st_[tree_.parent(s.b) == kNoNode ? s.b : tree_.parent(s.b)].mark = 0;
 
   // The collapses: the k cheapest per freed brick (k <= kMaxCollapses, a constant), leaving
   // room - uploads(k) uploads and free + freed(k) bricks. The splits for those resources: a
@@ -1383,6 +1433,7 @@ CutDelta CutUpdater::finishFrame(const CutBudgets& budgets) {
   for (std::uint32_t u : dl_) {
     tree_.setResident(u, true);
     st_[u].dl_pos = kNoNode;
+    cut_rec_[st_[u].cut_pos].in_dl = 0;
   }
   dl_.clear();
   for (std::uint32_t l : delta.left) tree_.setResident(l, false);
@@ -1428,6 +1479,9 @@ Status CutUpdater::checkInvariant(const CutBudgets& budgets) const {
     const std::uint32_t p = tree_.parent(b);
     if (r.parent_slot != (p != kNoNode ? st_[p].c_pos : kNoNode))
       return makeError("cut record of node " + std::to_string(b) + " points at the wrong C slot");
+    if (r.in_dl != (st_[b].dl_pos != kNoNode ? 1 : 0) || r.first_child != tree_.firstChild(b) ||
+        r.child_count != tree_.childCount(b))
+      return makeError("cut record of node " + std::to_string(b) + " is stale (DL flag or children)");
     if (!tree_.resident(b)) {
       ++non_resident;
       if (st_[b].dl_pos == kNoNode) return makeError("node " + std::to_string(b) + " needs an upload but is not in DL");

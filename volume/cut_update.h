@@ -188,6 +188,8 @@ class CutUpdater {
     double err = 0.0;                    // E(b) this frame
     double dist = 0.0;                   // dist(PI, box(b)) this frame (for the children's bound)
     std::uint32_t id = kNoNode;
+    std::uint32_t first_child = kNoNode; // b's children: first_child .. + child_count (topology)
+    std::uint32_t child_count = 0;
     std::uint32_t parent_slot = kNoNode; // the parent's index in coll_ while the parent is in C
     std::uint32_t visible_children = 0;  // m(b)
     std::uint32_t child_uploads = 0;     // non-resident visible children (kept while in S)
@@ -196,6 +198,7 @@ class CutUpdater {
     float child_reach = 0.0f;            // max distance from box(b) to a visible child's box
     std::uint8_t splittable = 0;
     std::uint8_t exact = 0;              // the queue key is exact (else an upper bound, refined lazily)
+    std::uint8_t in_dl = 0;              // b is in DL (not resident on the GPU)
   };
   // Per collapsible parent (dense, parallel to coll_).
   struct CollRec {
@@ -235,7 +238,9 @@ class CutUpdater {
   double childErrorSum(std::uint32_t b) const;      // children not in S: fresh E(c)
   double cutChildErrorSum(std::uint32_t p) const;   // children in S: cached E(c)
   double splitBound(const CutRec& r) const;
+  double exactSplitKey(const CutRec& r) const;
   double splitKey(double gain, std::uint32_t visible_children, std::uint32_t child_uploads) const;
+  void splitKeyForm(std::uint32_t visible_children, std::uint32_t child_uploads, double& price, double& cost) const;
   double childErrorLowerBound(const CutRec& r) const;
   void refreshRecord(CutRec& r) const;
   void copyChildTerms(CutRec& r) const;
@@ -267,13 +272,16 @@ class CutUpdater {
   std::vector<std::uint32_t> touched_list_;
   std::vector<IndexedHeap<true>::Entry> aside_;  // splits set aside this frame (id = node id)
   // The refresh's split keys, dense in cut order (what S's queue is built from).
+  // The bound's children term is (1 - 1e-6) * child_diag / denom * child_distortion (0 for naive;
+  // without boxes or with frusta child_diag holds childErrorLowerBound and denom = D_c = 1).
   struct SplitKeyTerms {
-    double gain;  // E(b) minus the lower bound of its children's errors (naive: E(b))
+    double err, denom, child_diag, child_distortion;
     std::uint32_t pos, visible_children, child_uploads;
   };
   std::vector<SplitKeyTerms> split_terms_;
   std::vector<IndexedHeap<true>::Entry> split_items_;
   std::vector<std::uint8_t> split_cold_;  // per cut position: splittable, left out of S's queue
+  std::vector<std::uint8_t> coll_mark_;   // per C slot: parent of a plan candidate (planPriced)
   // Splittable cut nodes outside S's queue have a key bound below split_floor_ (-inf: none).
   double split_floor_ = -std::numeric_limits<double>::infinity();
   double frame_depth_ = std::numeric_limits<double>::infinity();  // lowest key splitTop returned
