@@ -58,6 +58,7 @@ struct BenchOptions {
   std::vector<std::string> parts = {"table3", "budgets", "size", "stability", "optimal"};
   std::vector<std::string> methods;  // empty: every variant
   std::vector<std::uint32_t> sizes;  // edges of the size table (empty: 256 ... 2048, quick: 256, 512)
+  std::uint32_t size_brick = 16;     // B of the size table's virtual volumes
   bool part(const char* name) const { return std::find(parts.begin(), parts.end(), name) != parts.end(); }
   bool timed(const Variant& v) const {
     return methods.empty() || std::find(methods.begin(), methods.end(), v.name()) != methods.end();
@@ -533,12 +534,13 @@ void budgetsPart(const BenchOptions& o, json& out) {
   }
 }
 
-// Against the dataset size at N = 4096, M = 64 (virtual volumes, B = 16, synthetic D), with the
+// Against the dataset size at N = 4096, M = 64 (virtual volumes, B = 16 or --size-brick, synthetic D), with the
 // work per frame beside the time: S's queue size at the O(N) refresh (splittable cut nodes), split
 // keys made exact, plan candidates, splits, collapses.
 void sizePart(const BenchOptions& o, json& out) {
   const int timed = o.quick ? 20 : 150;
-  std::printf("\nUpdate time vs dataset size, N=4096 M=64, virtual volumes B=16, SYNTHETIC D, sizes interleaved\n");
+  std::printf("\nUpdate time vs dataset size, N=4096 M=64, virtual volumes B=%u, SYNTHETIC D, sizes interleaved\n",
+              o.size_brick);
   std::printf("  %-18s %6s %9s %9s %9s %9s %8s %8s %8s %8s %8s %8s %8s\n", "method", "edge", "nodes", "median", "mean",
               "p95", "splittbl", "queued/f", "pulled/f", "refine/f", "cand/f", "split/f", "coll/f");
   out["time_vs_size"] = json::array();
@@ -548,7 +550,8 @@ void sizePart(const BenchOptions& o, json& out) {
   // The sizes interleaved: per method, one run per size, advanced in rounds of frames over every
   // size in turn, so a change of the machine's load hits all sizes alike; medians over all rounds.
   std::vector<CutTree> size_trees;
-  for (std::uint32_t edge : edges) size_trees.push_back(virtualTree(edge, 16, 13));
+  for (std::uint32_t edge : edges) size_trees.push_back(virtualTree(edge, o.size_brick, 13));
+  out["size_brick"] = o.size_brick;
   const int rounds = o.quick ? 2 : 10;
   for (const Variant& v : kVariants) {
     if (!o.timed(v)) continue;
@@ -565,7 +568,8 @@ void sizePart(const BenchOptions& o, json& out) {
                   edges[e], size_trees[e].size(), tm.median, tm.mean, tm.p95, run.perFrame(run.splittable),
                   run.perFrame(run.queued), run.perFrame(run.pulled), run.perFrame(run.refinements),
                   run.perFrame(run.candidates), run.perFrame(run.splits), run.perFrame(run.collapses));
-      out["time_vs_size"].push_back({{"method", v.name()}, {"edge", edges[e]}, {"nodes", size_trees[e].size()},
+      out["time_vs_size"].push_back({{"method", v.name()}, {"edge", edges[e]}, {"brick", o.size_brick},
+                                     {"nodes", size_trees[e].size()},
                                      {"median_ms", tm.median}, {"mean_ms", tm.mean}, {"p95_ms", tm.p95},
                                      {"splittable_per_frame", run.perFrame(run.splittable)},
                                      {"queued_per_frame", run.perFrame(run.queued)},
@@ -708,6 +712,10 @@ const BenchRegistrar reg("cut", [](CLI::App& bench, int& exit_code) {
   cmd->add_option("--sizes", o->sizes, "Volume edges of the size table (default 256,512,1024,2048)")
       ->delimiter(',')
       ->check(CLI::Range(64u, 4096u));
+  cmd->add_option("--size-brick", o->size_brick,
+                  "Brick edge B of the size table's virtual volumes (8: every size's tree exceeds N = 4096)")
+      ->check(CLI::IsMember({8u, 16u, 32u}))
+      ->capture_default_str();
   cmd->callback([o, &exit_code] { exit_code = runBench(*o); });
 });
 

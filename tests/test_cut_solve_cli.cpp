@@ -173,8 +173,8 @@ TEST(CutSolveCli, NotJsonAndMissingFields) {
 TEST(BenchCutCli, SizePartReportsTheWorkPerFrame) {
   test::ScratchDir dir("bench-cut");
   const auto out = dir / "cut.json";
-  const auto r = test::runVolroam("bench cut --quick --parts size --methods naive,lagrangian --sizes 64,128 --json " +
-                                  out.string());
+  const auto r = test::runVolroam(
+      "bench cut --quick --parts size --methods naive,lagrangian --sizes 64,128 --size-brick 8 --json " + out.string());
   ASSERT_EQ(r.exit_code, 0) << r.output;
   std::ifstream in(out);
   const json j = json::parse(in);
@@ -185,6 +185,10 @@ TEST(BenchCutCli, SizePartReportsTheWorkPerFrame) {
     EXPECT_GE(row.at("splittable_per_frame").get<double>(), 0.0);
     EXPECT_GE(row.at("refinements_per_frame").get<double>(), 0.0);
     EXPECT_LE(row.at("candidates_per_frame").get<double>(), 2.0 * 64 + 8);
+    EXPECT_EQ(row.at("brick").get<std::uint32_t>(), 8u);
+    // S's queue after the refresh plus what the frame pulled in is at most the splittable nodes.
+    EXPECT_LE(row.at("queued_per_frame").get<double>() + row.at("pulled_per_frame").get<double>(),
+              row.at("splittable_per_frame").get<double>() + 1e-9);
     if (row.at("method") == "naive") {
       EXPECT_EQ(row.at("candidates_per_frame").get<double>(), 0.0);
     }

@@ -227,26 +227,6 @@ double CutUpdater::splitBound(const CutRec& r) const {
   return splitKey(r.err - childErrorLowerBound(r), r.visible_children, r.child_uploads);
 }
 
-// Every split key is (gain - lambda * price) / cost with cost > 0; this gives price and cost.
-void CutUpdater::splitKeyForm(std::uint32_t visible_children, std::uint32_t child_uploads, double& price,
-                              double& cost) const {
-  price = 0.0;
-  cost = 1.0;
-  switch (opt_.priority) {
-    case CutPriority::Naive: return;
-    case CutPriority::Improved: cost = static_cast<double>(std::max<std::uint32_t>(visible_children, 1)); return;
-    case CutPriority::ImprovedNet:
-      cost = visible_children > 1 ? static_cast<double>(visible_children - 1) : 1.0 / kSingleChildBoost;
-      return;
-    case CutPriority::ImprovedUpload:
-    case CutPriority::Ours:
-    case CutPriority::Lagrangian:
-      price = static_cast<double>(visible_children - 1);
-      cost = std::max(static_cast<double>(child_uploads) + price * kappa_, 0.25);
-      return;
-  }
-}
-
 // splitPriority(b) for a cut node from its record (bit-identical: the same sums in the same
 // order), so a refinement reads only b's children from the tree.
 double CutUpdater::exactSplitKey(const CutRec& r) const {
@@ -441,8 +421,24 @@ void CutUpdater::collapse(std::uint32_t p) {
 // CutUpdateOptions::split_threshold): the others cost one key and one comparison.
 void CutUpdater::refreshErrors() {
   const bool naive = opt_.priority == CutPriority::Naive;
+  const bool priced = uploadKeys();  // keys need this frame's lambda: a second pass after C's refresh
   const bool simple = tree_.hasBoxes() && imp_.frusta.empty() && imp_.exponent == 1.0;
+  // The floor: the lowest key the previous frame took from the top, lowered by half its
+  // magnitude and by a quarter of the spread of the keys taken (PI and lambda move between
+  // frames). When this frame goes deeper, pullBelowThreshold() keys the rest in: a floor too
+  // high costs time, never the result.
+  if (!opt_.split_threshold || !std::isfinite(frame_depth_)) {
+    split_floor_ = -kInf;
+  } else {
+    split_floor_ = frame_depth_ - 0.5 * std::abs(frame_depth_) - 0.25 * std::abs(frame_top_ - frame_depth_);
+  }
+  frame_depth_ = kInf;
+  frame_top_ = -kInf;
   split_terms_.clear();
+  split_items_.clear();
+  split_cold_.assign(cut_.size(), 0);
+  kappa_ = 1.0 / 7.0;
+  stats_.splittable = 0;
   for (std::uint32_t pos = 0; pos < cut_rec_.size(); ++pos) {
     CutRec& r = cut_rec_[pos];
     if (simple) {  // refreshRecord and childErrorLowerBound inline: this loop runs over every cut node
@@ -455,17 +451,29 @@ void CutUpdater::refreshErrors() {
       refreshRecord(r);
     }
     if (!r.splittable) continue;
+    ++stats_.splittable;
     r.exact = naive ? 1 : 0;
+    if (naive) {  // the key is E(b), exact
+      if (r.err >= split_floor_) split_items_.push_back({r.err, pos});
+      else split_cold_[pos] = 1;
+      continue;
+    }
     SplitKeyTerms t{r.err, 1.0, 0.0, 1.0, pos, r.visible_children, r.child_uploads};
-    if (naive) {
-    } else if (simple) {
+    if (simple) {
       t.child_diag = static_cast<double>(r.child_diag);
       t.denom = t.child_diag + (r.dist + static_cast<double>(r.child_reach));
       t.child_distortion = r.child_distortion;
     } else {
       t.child_diag = childErrorLowerBound(r);
     }
-    split_terms_.push_back(t);
+    if (priced) {
+      split_terms_.push_back(t);
+      continue;
+    }
+    const double key = splitKey(t.err - (1.0 - 1e-6) * (t.child_diag / t.denom) * t.child_distortion,
+                                t.visible_children, t.child_uploads);
+    if (key >= split_floor_) split_items_.push_back({key, pos});
+    else split_cold_[pos] = 1;
   }
   for (CollRec& c : coll_rec_) {
     c.err = tree_.error(c.terms, imp_);
@@ -474,36 +482,21 @@ void CutUpdater::refreshErrors() {
   for (const CutRec& r : cut_rec_)
     if (r.parent_slot != kNoNode) coll_rec_[r.parent_slot].child_sum += r.err;
   collapse_.rekeyAll([&](std::uint32_t slot) { return collapseKey(coll_rec_[slot]); });
-  stats_.splittable = static_cast<std::uint32_t>(split_terms_.size());
   lambda_ = 0.0;
-  kappa_ = 1.0 / 7.0;
   if (uploadKeys() && !collapse_.empty() &&
       cut_.size() + 7 > frame_bricks_ && std::isfinite(collapse_.topKey()))
     lambda_ = collapse_.topKey();
   // Ours ranks S by reduction per upload without a brick price: its planner prices bricks itself
   // (a price in the queue hid splits that only pay off together, sharing one collapse).
   if (opt_.priority == CutPriority::Ours) lambda_ = 0.0;
-  // The floor: the lowest key the previous frame took from the top, lowered by half its
-  // magnitude and by a quarter of the spread of the keys taken (PI and lambda move between
-  // frames). When this frame goes deeper, pullBelowThreshold() keys the rest in: a floor too
-  // high costs time, never the result.
-  if (!opt_.split_threshold || !std::isfinite(frame_depth_)) {
-    split_floor_ = -kInf;
-  } else {
-    split_floor_ = frame_depth_ - 0.5 * std::abs(frame_depth_) - 0.25 * std::abs(frame_top_ - frame_depth_);
-  }
-  frame_depth_ = kInf;
-  frame_top_ = -kInf;
-  split_items_.clear();
-  split_cold_.assign(cut_.size(), 0);
   for (const SplitKeyTerms& t : split_terms_) {
     // The bound is (err - (1 - 1e-6) cd / denom * D_c - lambda price) / cost, cost > 0; below the
     // floor is tested without its two divisions, and a node is left out only when clearly below
     // (a relative margin for the rounding of the terms).
     const double child = (1.0 - 1e-6) * t.child_diag * t.child_distortion;
     if (split_floor_ > -kInf) {
-      double price = 0.0, cost = 1.0;
-      splitKeyForm(t.visible_children, t.child_uploads, price, cost);
+      const double price = static_cast<double>(t.visible_children - 1);
+      const double cost = std::max(static_cast<double>(t.child_uploads) + price * kappa_, 0.25);
       const double a = lambda_ * price, lim = split_floor_ * cost;
       const double lhs = (t.err - a - lim) * t.denom;
       const double margin = 1e-9 * ((std::abs(t.err) + std::abs(a) + std::abs(lim)) * t.denom + std::abs(child));

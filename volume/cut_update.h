@@ -240,7 +240,6 @@ class CutUpdater {
   double splitBound(const CutRec& r) const;
   double exactSplitKey(const CutRec& r) const;
   double splitKey(double gain, std::uint32_t visible_children, std::uint32_t child_uploads) const;
-  void splitKeyForm(std::uint32_t visible_children, std::uint32_t child_uploads, double& price, double& cost) const;
   double childErrorLowerBound(const CutRec& r) const;
   void refreshRecord(CutRec& r) const;
   void copyChildTerms(CutRec& r) const;
