@@ -270,9 +270,10 @@ class CutUpdater {
   std::vector<std::uint32_t> dl_;
   std::vector<std::uint32_t> touched_list_;
   std::vector<IndexedHeap<true>::Entry> aside_;  // splits set aside this frame (id = node id)
-  // The refresh's split keys, dense in cut order (what S's queue is built from).
-  // The bound's children term is (1 - 1e-6) * child_diag / denom * child_distortion (0 for naive;
-  // without boxes or with frusta child_diag holds childErrorLowerBound and denom = D_c = 1).
+  // The refresh's terms of the upload-priced split keys, dense in cut order: those keys need this
+  // frame's lambda, known only after C's refresh, so S's queue is built from these in a second
+  // pass. The bound's children term is (1 - 1e-6) * child_diag / denom * child_distortion (without
+  // boxes or with frusta child_diag holds childErrorLowerBound and denom = D_c = 1).
   struct SplitKeyTerms {
     double err, denom, child_diag, child_distortion;
     std::uint32_t pos, visible_children, child_uploads;
