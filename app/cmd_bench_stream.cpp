@@ -188,11 +188,20 @@ void noteLostUploads(PathRun& run, std::uint32_t misses, std::size_t uploads, st
   run.uploads_short += m - uploads;
 }
 
-PathRun replayInCore(CutSession& session, const xr::HeadPath& path, const StreamOptions& o) {
+xr::ReplaySettings replaySettings() {
   xr::ReplaySettings rs;
   rs.projection.near_metres = kNearMetres;
-  xr::ReplayPoseSource source(path, rs);
-  const std::size_t total = o.frames > 0 ? std::min<std::size_t>(o.frames, source.frameCount()) : source.frameCount();
+  return rs;
+}
+
+// --frames, when given, shortens the path.
+std::size_t framesToRun(const xr::ReplayPoseSource& source, const StreamOptions& o) {
+  return o.frames > 0 ? std::min<std::size_t>(o.frames, source.frameCount()) : source.frameCount();
+}
+
+PathRun replayInCore(CutSession& session, const xr::HeadPath& path, const StreamOptions& o) {
+  xr::ReplayPoseSource source(path, replaySettings());
+  const std::size_t total = framesToRun(source, o);
   PathRun run;
   run.path = path.name;
   run.policy = "in-core";
@@ -243,10 +252,8 @@ Expected<PathRun> replayPath(const BrickStore& store, const TransferFunction& tf
   co.view_restricted = view_restricted;
   VR_TRY(auto cache, BrickCache::create(&store, session.tree(), co));
   session.attachCache(cache.get());
-  xr::ReplaySettings rs;
-  rs.projection.near_metres = kNearMetres;
-  xr::ReplayPoseSource source(path, rs);
-  const std::size_t total = o.frames > 0 ? std::min<std::size_t>(o.frames, source.frameCount()) : source.frameCount();
+  xr::ReplayPoseSource source(path, replaySettings());
+  const std::size_t total = framesToRun(source, o);
   PathRun run;
   run.path = path.name;
   run.policy = std::string(cachePolicyName(policy)) + (view_restricted ? "+view" : "");
