@@ -597,31 +597,31 @@ void budgetFollowsTheDisk(CachePolicy policy) {
 TEST(BrickCache, ExtendedReadBudgetFollowsTheDisk) { budgetFollowsTheDisk(CachePolicy::ExtendedCut); }
 TEST(BrickCache, LruReadBudgetFollowsTheDisk) { budgetFollowsTheDisk(CachePolicy::Lru); }
 
+// `bench stream FLAGS` fails in one line naming each of `expected`, before it opens (or
+// generates) the store.
+void expectBenchStreamRejects(const std::string& name, const std::string& flags,
+                              const std::vector<std::string>& expected) {
+  ScratchDir dir(name);
+  const auto store = dir / "none.vrs";
+  const auto r = test::runVolroam("bench stream " + flags + " --store " + store.string() + " --out-dir " +
+                                  (dir / "out").string() + " --chart ''");
+  EXPECT_NE(r.exit_code, 0) << r.output;
+  for (const std::string& e : expected) EXPECT_NE(r.output.find(e), std::string::npos) << r.output;
+  EXPECT_EQ(std::count(r.output.begin(), r.output.end(), '\n'), 1) << "one line:\n" << r.output;
+  EXPECT_FALSE(std::filesystem::exists(store));
+}
+
 // `bench stream` checks its read budgets before it opens (or generates) the store.
 TEST(BenchStreamCli, RejectsABadReadBudgetInOneLineBeforeTouchingTheStore) {
-  ScratchDir dir("bench-stream-flags");
-  const auto store = dir / "none.vrs";
-  for (const std::string bad : {"auto,4", "fast", "0"}) {
-    const auto r = test::runVolroam("bench stream --reads " + bad + " --store " + store.string() + " --out-dir " +
-                                    (dir / "out").string() + " --chart ''");
-    EXPECT_NE(r.exit_code, 0) << r.output;
-    EXPECT_NE(r.output.find("bench stream: --reads: read budget"), std::string::npos) << r.output;
-    EXPECT_NE(r.output.find("expected auto or a number"), std::string::npos) << r.output;
-    EXPECT_EQ(std::count(r.output.begin(), r.output.end(), '\n'), 1) << "one line:\n" << r.output;
-    EXPECT_FALSE(std::filesystem::exists(store));
-  }
+  for (const std::string bad : {"auto,4", "fast", "0"})
+    expectBenchStreamRejects("bench-stream-flags", "--reads " + bad,
+                             {"bench stream: --reads: read budget", "expected auto or a number"});
 }
 
 // `bench stream --cost-variants` names an unknown variant in one line, before the store.
 TEST(BenchStreamCli, RejectsAnUnknownCostVariantInOneLineBeforeTouchingTheStore) {
-  ScratchDir dir("bench-stream-variants");
-  const auto store = dir / "none.vrs";
-  const auto r = test::runVolroam("bench stream --parts cost --cost-variants extended,cold --store " + store.string() +
-                                  " --out-dir " + (dir / "out").string() + " --chart ''");
-  EXPECT_NE(r.exit_code, 0) << r.output;
-  EXPECT_NE(r.output.find("--cost-variants: unknown variant \"cold\""), std::string::npos) << r.output;
-  EXPECT_EQ(std::count(r.output.begin(), r.output.end(), '\n'), 1) << "one line:\n" << r.output;
-  EXPECT_FALSE(std::filesystem::exists(store));
+  expectBenchStreamRejects("bench-stream-variants", "--parts cost --cost-variants extended,cold",
+                           {"--cost-variants: unknown variant \"cold\""});
 }
 
 // The cost curve on tiny virtual trees: only the variants asked, --frames steps per replay (one
