@@ -52,6 +52,7 @@ struct StreamOptions {
   std::vector<std::string> reads = {"auto"};  // read budgets of the path runs: auto or a number each
   std::uint32_t cost_reads = 32;              // the cost curve's fixed read budget (same work per size)
   std::uint32_t frames = 0;  // 0: whole paths
+  std::uint64_t read_seed = 7;  // which random sibling groups the reads part reads
   std::uint32_t read_groups = 400, read_rounds = 3, cost_repeats = 5, repeats = 3, cost_flush_mib = 64;
   std::vector<double> cost_gib = {1, 8, 64};
   std::vector<std::string> paths = {"default", "fast-roam"};
@@ -60,6 +61,7 @@ struct StreamOptions {
   std::vector<std::string> cost_variants = {"extended", "lru", "extended+flushed"};
   bool drop_caches = true;
   bool readahead = false;  // BrickCacheOptions::readahead
+  std::string io = "buffered";  // BrickCacheOptions::io of the path runs
 };
 
 double msSince(Clock::time_point t0) { return std::chrono::duration<double, std::milli>(Clock::now() - t0).count(); }
@@ -249,6 +251,7 @@ Expected<PathRun> replayPath(const BrickStore& store, const TransferFunction& tf
   co.gpu_uploads = o.uploads;
   co.grouped_reads = grouped;
   co.readahead = o.readahead;
+  co.io = parseIoPath(o.io).value();  // checked by the flag's validator
   co.view_restricted = view_restricted;
   VR_TRY(auto cache, BrickCache::create(&store, session.tree(), co));
   session.attachCache(cache.get());
@@ -355,26 +358,34 @@ json runJson(const PathRun& r) {
 // second read of the same blocks faster (dd iflag=direct: 324 then 695 MB/s), so reading the
 // same bricks twice would favour whichever pass went second. The mode order rotates per round;
 // the page cache's growth during a pass shows what the kernel read besides the bricks asked for.
-json measureReads(const BrickStore& store, std::uint32_t groups, std::uint32_t rounds, bool drop) {
+json measureReads(const BrickStore& store, std::uint32_t groups, std::uint32_t rounds, bool drop, std::uint64_t seed) {
   const OctreeLayout& layout = store.layout();
   std::vector<std::uint32_t> parents;
   for (std::uint32_t id = 0; id < layout.nodeCount(); ++id)
     if (layout.node(id).child_count == 8) parents.push_back(id);
-  std::mt19937_64 rng(7);
+  std::mt19937_64 rng(seed);
   std::shuffle(parents.begin(), parents.end(), rng);
   struct Mode {
     const char* name;
     bool grouped, readahead;
+    IoPath io;
   };
-  const Mode modes[] = {{"single, readahead on (OS default)", false, true},
-                        {"single, readahead off", false, false},
-                        {"grouped (8 siblings, one read)", true, false}};
-  std::vector<Scalar> buf(8 * store.brickSamples());
+  const bool direct = store.directIoStatus().ok();
+  if (!direct) std::printf("  (no O_DIRECT rows: %s)\n", store.directIoStatus().error().message.c_str());
+  std::vector<Mode> modes = {{"single, readahead on (OS default)", false, true, IoPath::Buffered},
+                             {"single, readahead off", false, false, IoPath::Buffered},
+                             {"grouped (8 siblings, one read)", true, false, IoPath::Buffered}};
+  if (direct) {
+    modes.push_back({"single, O_DIRECT", false, false, IoPath::Direct});
+    modes.push_back({"grouped, O_DIRECT", true, false, IoPath::Direct});
+  }
+  AlignedBuffer aligned(store.directAlignment());
+  auto* buf = static_cast<Scalar*>(aligned.reserve(8 * store.brickBytes()));
   std::size_t next = 0;
   json passes = json::array();
   for (std::uint32_t round = 0; round < rounds; ++round)
-    for (std::size_t k = 0; k < std::size(modes); ++k) {
-      const Mode& m = modes[(k + round) % std::size(modes)];
+    for (std::size_t k = 0; k < modes.size(); ++k) {
+      const Mode& m = modes[(k + round) % modes.size()];
       if (next + groups > parents.size()) next = 0;  // more passes than disjoint groups: reuse
       (void)store.setReadahead(m.readahead);
       const bool dropped = drop && dropPageCache();
@@ -385,17 +396,18 @@ json measureReads(const BrickStore& store, std::uint32_t groups, std::uint32_t r
         const std::uint32_t first = layout.node(parents[next + g]).first_child;
         if (m.grouped) {
           calls += 1;
-          if (store.readBricks(first, 8, buf.data())) bytes += 8 * store.brickBytes();
+          if (store.readBricks(first, 8, buf, m.io)) bytes += 8 * store.brickBytes();
         } else {
           for (std::uint32_t c = 0; c < 8; ++c, ++calls)
-            if (store.readBrick(first + c, buf.data() + c * store.brickSamples())) bytes += store.brickBytes();
+            if (store.readBricks(first + c, 1, buf + c * store.brickSamples(), m.io)) bytes += store.brickBytes();
         }
       }
       const double sec = std::chrono::duration<double>(Clock::now() - t0).count();
       const double cached_after = pageCacheBytes(store.path());
       next += groups;
       passes.push_back({{"round", round}, {"reads", m.name}, {"grouped", m.grouped}, {"readahead", m.readahead},
-                        {"read_calls", calls}, {"bytes_per_read", (m.grouped ? 8 : 1) * store.brickBytes()},
+                        {"io", ioPathName(m.io)}, {"read_calls", calls},
+                        {"bytes_per_read", (m.grouped ? 8 : 1) * store.brickBytes()},
                         {"mb", double(bytes) / 1e6}, {"seconds", sec}, {"mb_per_s", double(bytes) / 1e6 / sec},
                         {"page_cache_mb_added", cached_before >= 0 && cached_after >= 0 ? (cached_after - cached_before) / 1e6 : -1.0},
                         {"page_cache_dropped", dropped}});
@@ -406,26 +418,39 @@ json measureReads(const BrickStore& store, std::uint32_t groups, std::uint32_t r
     std::vector<double> rate, added;
     for (const json& p : passes)
       if (p["reads"] == m.name) rate.push_back(p["mb_per_s"].get<double>()), added.push_back(p["page_cache_mb_added"].get<double>());
-    summary.push_back({{"reads", m.name}, {"mb_per_s_median", percentile(rate, 0.5)}, {"mb_per_s_min", percentile(rate, 0.0)},
-                       {"mb_per_s_max", percentile(rate, 1.0)}, {"page_cache_mb_added_median", percentile(added, 0.5)},
+    summary.push_back({{"reads", m.name}, {"io", ioPathName(m.io)}, {"mb_per_s_median", percentile(rate, 0.5)},
+                       {"mb_per_s_min", percentile(rate, 0.0)}, {"mb_per_s_max", percentile(rate, 1.0)},
+                       {"page_cache_mb_added_median", percentile(added, 0.5)},
                        {"mb_asked_per_pass", double(groups) * 8.0 * double(store.brickBytes()) / 1e6}});
   }
-  // Side by side: grouped over each single mode within the same round, then the median.
+  // Side by side: a grouped mode over a single mode within the same round, then the median. The
+  // pairs on one I/O path (buffered without readahead; direct) isolate grouping.
+  struct Pair {
+    const char* key;
+    std::size_t grouped, single;
+  };
+  std::vector<Pair> pairs = {{"grouped_over_single_readahead_on", 2, 0}, {"grouped_over_single_readahead_off", 2, 1}};
+  if (direct) {
+    pairs.push_back({"direct_grouped_over_direct_single", 4, 3});
+    pairs.push_back({"direct_grouped_over_single_readahead_off", 4, 1});
+    pairs.push_back({"direct_grouped_over_single_readahead_on", 4, 0});
+  }
   json ratios = json::object();
-  for (const Mode& single : {modes[0], modes[1]}) {
+  for (const Pair& pr : pairs) {
     std::vector<double> r;
     for (std::uint32_t round = 0; round < rounds; ++round) {
       double g = 0, s1 = 0;
       for (const json& p : passes)
         if (p["round"] == round) {
-          if (p["reads"] == modes[2].name) g = p["mb_per_s"].get<double>();
-          if (p["reads"] == single.name) s1 = p["mb_per_s"].get<double>();
+          if (p["reads"] == modes[pr.grouped].name) g = p["mb_per_s"].get<double>();
+          if (p["reads"] == modes[pr.single].name) s1 = p["mb_per_s"].get<double>();
         }
       if (s1 > 0) r.push_back(g / s1);
     }
-    ratios[single.readahead ? "grouped_over_single_readahead_on" : "grouped_over_single_readahead_off"] = percentile(r, 0.5);
+    ratios[pr.key] = {{"median", percentile(r, 0.5)}, {"per_round", r}};
   }
-  return {{"passes", passes}, {"summary", summary}, {"ratio_median", ratios}, {"groups_per_pass", groups}, {"rounds", rounds}};
+  return {{"passes", passes}, {"summary", summary}, {"ratio_median", ratios}, {"groups_per_pass", groups},
+          {"rounds", rounds}, {"seed", seed}, {"direct_alignment", store.directAlignment()}};
 }
 
 // A virtual volume of `gib` GiB of 16-bit voxels: layout and tree with SYNTHETIC D.
@@ -759,10 +784,8 @@ int runBench(const StreamOptions& o) {
 
   std::printf("\nreads: %u random sibling groups (8 x %zu KiB) per pass, %u rounds, page cache dropped before each pass:\n",
               o.read_groups, st.brickBytes() / 1024, o.read_rounds);
-  const json reads = part("reads") ? measureReads(st, o.read_groups, o.read_rounds, o.drop_caches)
-                                    : json{{"passes", json::array()}, {"summary", json::array()},
-                                           {"ratio_median", {{"grouped_over_single_readahead_on", 0.0},
-                                                             {"grouped_over_single_readahead_off", 0.0}}}};
+  const json reads = part("reads") ? measureReads(st, o.read_groups, o.read_rounds, o.drop_caches, o.read_seed)
+                                    : json{{"passes", json::array()}, {"summary", json::array()}, {"ratio_median", json::object()}};
   for (const json& p : reads["passes"])
     std::printf("  round %d %-36s %6llu reads %8.1f MB in %7.3f s: %8.1f MB/s; page cache +%.1f MB%s\n", p["round"].get<int>(),
                 p["reads"].get<std::string>().c_str(), static_cast<unsigned long long>(p["read_calls"].get<std::uint64_t>()),
@@ -772,9 +795,11 @@ int runBench(const StreamOptions& o) {
     std::printf("  median %-36s %8.1f MB/s (min %.1f, max %.1f); page cache +%.1f MB for %.1f MB asked\n",
                 m["reads"].get<std::string>().c_str(), m["mb_per_s_median"].get<double>(), m["mb_per_s_min"].get<double>(),
                 m["mb_per_s_max"].get<double>(), m["page_cache_mb_added_median"].get<double>(), m["mb_asked_per_pass"].get<double>());
-  std::printf("  grouped / single, median of the per-round ratios: %.2fx (readahead on), %.2fx (readahead off)\n",
-              reads["ratio_median"]["grouped_over_single_readahead_on"].get<double>(),
-              reads["ratio_median"]["grouped_over_single_readahead_off"].get<double>());
+  for (const auto& [key, r] : reads["ratio_median"].items()) {
+    std::printf("  %-42s median of the per-round ratios %.2fx (rounds:", key.c_str(), r["median"].get<double>());
+    for (const json& x : r["per_round"]) std::printf(" %.2f", x.get<double>());
+    std::printf(")\n");
+  }
 
   std::printf("\ncache update CPU cost per frame against volume size (virtual trees, SYNTHETIC D, default path):\n");
   const json cost = part("cost") ? measureCostCurve(*def, o) : json::array();
@@ -833,7 +858,7 @@ int runBench(const StreamOptions& o) {
                     {"ram_bricks", o.ram_bricks}, {"ram_cache_gib", cache_gib}, {"read_budgets", o.reads},
                     {"cost_read_budget", o.cost_reads}, {"load_average_start", load_start},
                     {"load_average_end", loadAverage()},
-                    {"runs", runs}, {"run_medians", medians}, {"readahead", o.readahead}, {"read_throughput", reads}, {"cache_update_cost", cost}};
+                    {"runs", runs}, {"run_medians", medians}, {"readahead", o.readahead}, {"io", o.io}, {"read_throughput", reads}, {"cache_update_cost", cost}};
     if (auto s = writeJsonAtomically(o.json_path, j); !s) return fail(s.error().message);
     std::printf("wrote %s\n", o.json_path.c_str());
   }
@@ -881,6 +906,14 @@ const BenchRegistrar reg("stream", [](CLI::App& bench, int& exit_code) {
   cmd->add_option("--cost-gib", o->cost_gib, "Virtual volume sizes (GiB of 16-bit voxels) for the cost curve")->delimiter(',')->capture_default_str();
   cmd->add_flag("--readahead", o->readahead,
                 "Replay with the kernel's readahead on the store (the OS default; the cache turns it off)");
+  cmd->add_option("--read-seed", o->read_seed,
+                  "Seed of the read-throughput test's random sibling groups (another seed reads other groups: the "
+                  "virtual disk's host caches what was read before)")
+      ->capture_default_str();
+  cmd->add_option("--io", o->io,
+                  "How the path runs' loader reads the store: buffered (page cache) or direct (O_DIRECT; as --stream-io)")
+      ->check(CLI::IsMember({"buffered", "direct"}))
+      ->capture_default_str();
   cmd->add_flag("!--no-drop-caches", o->drop_caches, "Do not drop the page cache before each run");
   cmd->callback([o, &exit_code] { exit_code = runBench(*o); });
 });

@@ -20,6 +20,12 @@ void addStreamFlags(CLI::App& cmd, StreamFlags& flags) {
           },
           "auto|N", "read budget"))
       ->capture_default_str();
+  cmd.add_option("--stream-io", flags.io,
+                 "How the loader reads the store: buffered (through the page cache) or direct (O_DIRECT: the page cache "
+                 "keeps no second copy of the RAM cache's bricks; falls back to buffered, with a warning, where the "
+                 "filesystem refuses it)")
+      ->check(CLI::IsMember({"buffered", "direct"}))
+      ->capture_default_str();
 }
 
 Expected<std::unique_ptr<BrickCache>> makeStreamCache(const StreamFlags& flags, const BrickStore& store,
@@ -35,6 +41,9 @@ Expected<std::unique_ptr<BrickCache>> makeStreamCache(const StreamFlags& flags, 
   if (!reads) return makeError("--stream-reads: " + reads.error().message);
   o.reads_per_frame = *reads;
   o.gpu_uploads = gpu_uploads;
+  auto io = parseIoPath(flags.io);
+  if (!io) return makeError("--stream-io: " + io.error().message);
+  o.io = *io;
   auto cache = BrickCache::create(&store, tree, o);
   if (!cache) return makeError("--stream " + flags.mode + ": " + cache.error().message);
   return cache;

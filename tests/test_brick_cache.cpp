@@ -14,6 +14,7 @@
 #include <set>
 #include <thread>
 #include <fcntl.h>
+#include <sys/mman.h>
 #include <unistd.h>
 
 #include <nlohmann/json.hpp>
@@ -21,6 +22,7 @@
 #include "tests/test_support.h"
 #include "volume/brick_builder.h"
 #include "volume/brick_cache.h"
+#include "volume/file_io.h"
 #include "volume/procedural.h"
 #include "volume/transfer_function.h"
 
@@ -81,6 +83,40 @@ std::unique_ptr<BrickCache> makeCache(const BrickStore* store, const CutTree& tr
   return c.ok() ? std::move(c).value() : nullptr;
 }
 
+void corruptBrick(const BrickStore& store, std::uint32_t id) {
+  const int fd = ::open(store.path().c_str(), O_WRONLY);
+  ASSERT_GE(fd, 0);
+  const std::uint64_t offset = kStoreHeaderBytes + std::uint64_t(id) * store.brickBytes() + 17;
+  const char junk[3] = {'\x5a', '\x17', '\x3c'};
+  ASSERT_EQ(::pwrite(fd, junk, sizeof junk, static_cast<off_t>(offset)), 3);
+  ::close(fd);
+}
+
+// Drops the clean pages of `path` from the page cache (POSIX_FADV_DONTNEED); true when it could.
+bool dropCachedPages(const std::filesystem::path& path) {
+  const int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
+  if (fd < 0) return false;
+  const bool ok = ::posix_fadvise(fd, 0, 0, POSIX_FADV_DONTNEED) == 0;
+  ::close(fd);
+  return ok;
+}
+
+// Pages of [offset, offset + bytes) of `path` in the page cache (mincore).
+std::size_t cachedPages(const std::filesystem::path& path, std::uint64_t offset, std::size_t bytes) {
+  const int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
+  EXPECT_GE(fd, 0);
+  const std::size_t page = static_cast<std::size_t>(::sysconf(_SC_PAGESIZE));
+  const std::uint64_t lo = offset / page * page;
+  const std::size_t len = static_cast<std::size_t>(offset + bytes - lo);
+  void* map = ::mmap(nullptr, len, PROT_READ, MAP_SHARED, fd, static_cast<off_t>(lo));
+  EXPECT_NE(map, MAP_FAILED);
+  std::vector<unsigned char> in((len + page - 1) / page);
+  EXPECT_EQ(::mincore(map, len, in.data()), 0);
+  ::munmap(map, len);
+  ::close(fd);
+  return static_cast<std::size_t>(std::count_if(in.begin(), in.end(), [](unsigned char c) { return c & 1; }));
+}
+
 TEST(BrickStoreGroups, SiblingsAreOneContiguousRead) {
   Fixture f;
   const OctreeLayout& layout = f.store->layout();
@@ -120,6 +156,64 @@ TEST(BrickStoreGroups, ReadaheadOffAndOnReadTheSameBricks) {
   EXPECT_TRUE(BrickCache::create(f.store.get(), f.tree, o).ok());
 }
 
+// O_DIRECT reads (BrickStore::readBricks(..., IoPath::Direct)) return what buffered reads return, for
+// bricks whose offsets are 4096-aligned (B = 16: 8 KiB bricks) or not (B = 8: 1 KiB bricks, read
+// through the aligned bounce buffer), into aligned and unaligned memory; they see a brick damaged
+// through the page cache (its checksum fails) and a truncated file (a short read, an error).
+TEST(BrickStoreGroups, DirectReadsMatchBufferedReadsAndSeeDamage) {
+  for (std::uint32_t brick : {8u, 16u}) {
+    Fixture f(brick);
+    ASSERT_TRUE(f.store->directIoStatus().ok()) << f.store->directIoStatus().error().message;
+    EXPECT_EQ(f.store->directAlignment() % 4096, 0u);
+    const OctreeLayout& layout = f.store->layout();
+    const std::size_t n = f.store->brickSamples();
+    AlignedBuffer aligned(f.store->directAlignment());
+    auto* direct = static_cast<Scalar*>(aligned.reserve((8 * n + 1) * sizeof(Scalar)));
+    std::vector<Scalar> buffered(8 * n);
+    std::size_t groups = 0;
+    for (std::uint32_t id = 0; id < layout.nodeCount(); ++id) {
+      const OctreeNode& node = layout.node(id);
+      if (node.isLeaf()) continue;
+      ASSERT_TRUE(f.store->readBricks(node.first_child, node.child_count, buffered.data()).ok());
+      for (Scalar* out : {direct, direct + 1}) {  // aligned memory, then unaligned
+        const Status st = f.store->readBricks(node.first_child, node.child_count, out, IoPath::Direct);
+        ASSERT_TRUE(st.ok()) << "B = " << brick << " node " << id << ": " << st.error().message;
+        ASSERT_TRUE(std::equal(out, out + node.child_count * n, buffered.begin())) << "B = " << brick << " node " << id;
+      }
+      ++groups;
+    }
+    EXPECT_GT(groups, 8u);
+    // Direct reads bypass the page cache: after the file's pages are dropped, a direct read of
+    // the first group brings none of them back, a buffered read does.
+    const OctreeNode& root = layout.node(0);
+    const std::uint64_t lo = kStoreHeaderBytes + std::uint64_t(root.first_child) * f.store->brickBytes();
+    const std::size_t span = root.child_count * f.store->brickBytes();
+    ASSERT_TRUE(dropCachedPages(f.path));
+    ASSERT_EQ(cachedPages(f.path, lo, span), 0u);
+    ASSERT_TRUE(f.store->readBricks(root.first_child, root.child_count, direct, IoPath::Direct).ok());
+    EXPECT_EQ(cachedPages(f.path, lo, span), 0u) << "B = " << brick << ": the direct read went through the page cache";
+    ASSERT_TRUE(f.store->readBricks(root.first_child, root.child_count, buffered.data()).ok());
+    EXPECT_GT(cachedPages(f.path, lo, span), 0u) << "B = " << brick;
+    const std::uint32_t last = layout.nodeCount() - 1;  // the last brick, before the node table
+    ASSERT_TRUE(f.store->readBricks(last, 1, buffered.data()).ok());
+    ASSERT_TRUE(f.store->readBricks(last, 1, direct + 1, IoPath::Direct).ok());
+    EXPECT_TRUE(std::equal(direct + 1, direct + 1 + n, buffered.begin()));
+
+    corruptBrick(*f.store, last);
+    const Status damaged = f.store->readBricks(last, 1, direct, IoPath::Direct);
+    ASSERT_FALSE(damaged.ok());
+    EXPECT_NE(damaged.error().message.find("fails its checksum"), std::string::npos) << damaged.error().message;
+    std::filesystem::resize_file(f.path, kStoreHeaderBytes + f.store->brickBytes() * 3 + 100);
+    const Status cut = f.store->readBricks(1, 8, direct, IoPath::Direct);
+    ASSERT_FALSE(cut.ok());
+    EXPECT_NE(cut.error().message.find("file ended at byte"), std::string::npos) << cut.error().message;
+    EXPECT_NE(cut.error().message.find(f.path.string()), std::string::npos) << cut.error().message;
+  }
+  EXPECT_EQ(parseIoPath("direct").value(), IoPath::Direct);
+  EXPECT_EQ(parseIoPath("buffered").value(), IoPath::Buffered);
+  EXPECT_FALSE(parseIoPath("mmap").ok());
+}
+
 TEST(CutHooks, RefusedSplitsAreSetAsideAndVetoedCollapsesKept) {
   Fixture f;
   CutTree tree = f.tree;
@@ -142,10 +236,11 @@ TEST(CutHooks, RefusedSplitsAreSetAsideAndVetoedCollapsesKept) {
   EXPECT_GE(v.cut().size(), fine.size());
 }
 
-void runInvariants(CachePolicy policy, bool lockstep) {
+void runInvariants(CachePolicy policy, bool lockstep, IoPath io = IoPath::Buffered) {
   Fixture f;
   BrickCacheOptions o;
   o.policy = policy;
+  o.io = io;
   // LRU holds only what the cut asked for (no prefetch): a smaller N+ makes it evict too.
   o.capacity = policy == CachePolicy::ExtendedCut ? 80 : 50;
   o.reads_per_frame = 16;
@@ -187,6 +282,8 @@ TEST(BrickCache, ExtendedInvariantsLockstep) { runInvariants(CachePolicy::Extend
 TEST(BrickCache, ExtendedInvariantsAsync) { runInvariants(CachePolicy::ExtendedCut, false); }
 TEST(BrickCache, LruInvariantsLockstep) { runInvariants(CachePolicy::Lru, true); }
 TEST(BrickCache, LruInvariantsAsync) { runInvariants(CachePolicy::Lru, false); }
+TEST(BrickCache, ExtendedInvariantsDirectIo) { runInvariants(CachePolicy::ExtendedCut, false, IoPath::Direct); }
+TEST(BrickCache, LruInvariantsDirectIo) { runInvariants(CachePolicy::Lru, true, IoPath::Direct); }
 
 TEST(BrickCache, RejectsBudgetsThatCannotWork) {
   Fixture f;
@@ -220,16 +317,8 @@ TEST(BrickCache, LoaderShutsDownUnderLoad) {
   }
 }
 
-void corruptBrick(const BrickStore& store, std::uint32_t id) {
-  const int fd = ::open(store.path().c_str(), O_WRONLY);
-  ASSERT_GE(fd, 0);
-  const std::uint64_t offset = kStoreHeaderBytes + std::uint64_t(id) * store.brickBytes() + 17;
-  const char junk[3] = {'\x5a', '\x17', '\x3c'};
-  ASSERT_EQ(::pwrite(fd, junk, sizeof junk, static_cast<off_t>(offset)), 3);
-  ::close(fd);
-}
 
-TEST(BrickCache, CorruptedBrickMidSessionIsLoggedOnceAndItsParentKeepsRendering) {
+void corruptedBrickMidSession(IoPath io) {
   Fixture f;
   const OctreeLayout& layout = f.store->layout();
   // The visible level-2 node nearest the volume centre, and the PI right on it.
@@ -246,6 +335,7 @@ TEST(BrickCache, CorruptedBrickMidSessionIsLoggedOnceAndItsParentKeepsRendering)
   o.capacity = 400;
   o.reads_per_frame = 8;  // one sibling group: the first step reads level 1 only (no second round)
   o.lockstep = true;
+  o.io = io;
   auto cache = makeCache(f.store.get(), f.tree, o);
   ASSERT_TRUE(cache);
   Session s(f.tree, *cache);
@@ -267,11 +357,18 @@ TEST(BrickCache, CorruptedBrickMidSessionIsLoggedOnceAndItsParentKeepsRendering)
   EXPECT_FALSE(s.gpu.inCut(victim));
   EXPECT_TRUE(s.gpu.inCut(f.tree.parent(victim))) << "the parent of the damaged brick should cover its region";
   EXPECT_GT(s.gpu.cut().size(), 20u) << "the rest of the volume refines as usual";
+  EXPECT_EQ(cache->options().io, io);
 }
 
-TEST(BrickCache, TruncatedStoreEndsTheSessionWithAClearError) {
+TEST(BrickCache, CorruptedBrickMidSessionIsLoggedOnceAndItsParentKeepsRendering) {
+  corruptedBrickMidSession(IoPath::Buffered);
+}
+TEST(BrickCache, CorruptedBrickMidSessionWithDirectReads) { corruptedBrickMidSession(IoPath::Direct); }
+
+void truncatedStoreMidSession(IoPath io) {
   Fixture f;
   BrickCacheOptions o;
+  o.io = io;
   o.capacity = 160;
   o.reads_per_frame = 16;
   o.lockstep = true;
@@ -286,6 +383,11 @@ TEST(BrickCache, TruncatedStoreEndsTheSessionWithAClearError) {
   ASSERT_TRUE(e);
   EXPECT_NE(e->message.find("truncated during the session"), std::string::npos) << e->message;
   EXPECT_NE(e->message.find(f.path.string()), std::string::npos) << e->message;
+}
+
+TEST(BrickCache, TruncatedStoreEndsTheSessionWithAClearError) { truncatedStoreMidSession(IoPath::Buffered); }
+TEST(BrickCache, TruncatedStoreWithDirectReadsEndsTheSessionWithAClearError) {
+  truncatedStoreMidSession(IoPath::Direct);
 }
 
 TEST(BrickCache, RemovedStoreEndsTheSessionWithAClearError) {

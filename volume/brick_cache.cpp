@@ -58,7 +58,8 @@ BrickCache::BrickCache(const BrickStore* store, const CutTree& tree, const Brick
   brick_samples_ = store_ ? store_->brickSamples() : std::size_t(1);
   const std::uint32_t slots = std::min<std::uint32_t>(opt_.capacity, k);
   pool_.assign(std::size_t(slots) * brick_samples_, 0);
-  staging_.assign(8 * brick_samples_, 0);
+  staging_ = AlignedBuffer(store_ ? store_->directAlignment() : 4096);
+  staging_.reserve(8 * brick_samples_ * sizeof(Scalar));
   free_slots_.resize(slots);
   for (std::uint32_t i = 0; i < slots; ++i) free_slots_[i] = slots - 1 - i;
   slot_owner_.assign(slots, kNoNode);
@@ -97,7 +98,14 @@ Expected<std::unique_ptr<BrickCache>> BrickCache::create(const BrickStore* store
   if (store && store->layout().nodeCount() != tree.size())
     return makeError("brick cache: the cut tree does not match the brick store");
   if (store) VR_TRY_STATUS(store->setReadahead(options.readahead));
-  std::unique_ptr<BrickCache> c(new BrickCache(store, tree, options));
+  BrickCacheOptions effective = options;
+  if (store && options.io == IoPath::Direct)
+    if (auto d = store->directIoStatus(); !d) {
+      std::fprintf(stderr, "volroam: warning: %s; the loader reads through the page cache instead\n",
+                   d.error().message.c_str());
+      effective.io = IoPath::Buffered;
+    }
+  std::unique_ptr<BrickCache> c(new BrickCache(store, tree, effective));
   VR_TRY_STATUS(c->loadRoot());
   c->last_budget_.store(c->budget_.budget());  // what frames report until the loader's first step
   if (options.policy == CachePolicy::ExtendedCut) {
@@ -505,7 +513,7 @@ bool BrickCache::readGroup(std::uint32_t first, std::uint32_t count, const std::
     const auto t0 = Clock::now();
     const std::uint64_t cpu0 = threadCpuNs();
     if (opt_.on_read) opt_.on_read(n);
-    const Status s = store_->readBricks(id, n, out);
+    const Status s = store_->readBricks(id, n, out, opt_.io);
     read_cpu_ns_ += threadCpuNs() - cpu0;
     read_ns_.fetch_add(nanosSince(t0));
     read_calls_.fetch_add(1);
@@ -522,10 +530,10 @@ bool BrickCache::readGroup(std::uint32_t first, std::uint32_t count, const std::
     free_slots_.push_back(slot);
   } else {
     VR_CHECK(count <= 8, "readGroup: a sibling group has at most 8 bricks");
-    if (timedRead(first, count, staging_.data())) {
+    if (timedRead(first, count, stagingData())) {
       for (std::uint32_t c : wanted) {
         const std::uint32_t slot = takeSlot();
-        std::memcpy(slotData(slot), staging_.data() + std::size_t(c - first) * brick_samples_, bytes);
+        std::memcpy(slotData(slot), stagingData() + std::size_t(c - first) * brick_samples_, bytes);
         publish(c, slot);
       }
       bricks_read_.fetch_add(wanted.size());

@@ -35,6 +35,7 @@
 #include "volume/brick_store.h"
 #include "volume/cut_tree.h"
 #include "volume/cut_update.h"
+#include "volume/file_io.h"
 
 namespace volroam {
 
@@ -66,6 +67,11 @@ struct BrickCacheOptions {
   // it wants, and readahead would read bricks past them (docs/BENCHMARKS.md measured 12% more disk
   // bytes with grouped reads and 3x with single-brick reads along the default path).
   bool readahead = false;
+  // How the loader reads the store (BrickStore::readBricks): buffered (through the page cache) or
+  // direct (O_DIRECT into the loader's aligned staging buffer: the page cache keeps no second copy
+  // of the bricks this cache holds, and memory stays bounded by N+). Direct on a filesystem that
+  // refuses O_DIRECT falls back to buffered, with one warning (options() then says buffered).
+  IoPath io = IoPath::Buffered;
   CutUpdateOptions cut;                // the extended cut's update options (the GPU cut's priorities)
   // Extended: S+ also zeroes the importance outside the eyes' frusta, as the GPU cut does. Off by
   // default, so S+ keeps the surroundings of the PI for head turns.
@@ -177,6 +183,7 @@ class BrickCache : public BrickSource {
   std::uint32_t takeSlot();
   bool checkStore();
   void setFatal(const Error& e);
+  Scalar* stagingData() { return static_cast<Scalar*>(staging_.data()); }
   Scalar* slotData(std::uint32_t slot) { return pool_.data() + std::size_t(slot) * brick_samples_; }
   const Scalar* slotData(std::uint32_t slot) const { return pool_.data() + std::size_t(slot) * brick_samples_; }
   bool renderMaySplit(std::uint32_t b);
@@ -190,7 +197,7 @@ class BrickCache : public BrickSource {
   std::unique_ptr<CutUpdater> plus_;  // S+ (extended)
   std::size_t brick_samples_ = 0;
   std::vector<Scalar> pool_;          // capacity bricks
-  std::vector<Scalar> staging_;       // one sibling group
+  AlignedBuffer staging_;             // one sibling group, aligned for direct reads
   std::vector<std::uint32_t> free_slots_;
   std::vector<std::uint32_t> slot_owner_;  // loader: node in each slot (kNoNode when free)
 

@@ -2,6 +2,7 @@
 
 #include "volume/file_io.h"
 
+#include <algorithm>
 #include <cerrno>
 #include <cstring>
 #include <fcntl.h>
@@ -15,7 +16,41 @@ namespace {
 
 std::string fixedString(const char* s, std::size_t n) { return std::string(s, strnlen(s, n)); }
 
+// Opens `path` a second time with O_DIRECT (the same file as `fd`) and finds the alignment direct
+// reads need (statx's STATX_DIOALIGN where the kernel reports it, else 4096). An error says why
+// direct reads cannot be used.
+Status openDirect(const std::filesystem::path& path, int fd, int& direct_fd, std::size_t& align) {
+  direct_fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC | O_DIRECT);
+  if (direct_fd < 0) return makeError(std::string("O_DIRECT refused: ") + std::strerror(errno));
+  auto fail = [&](const std::string& what) {
+    ::close(direct_fd);
+    direct_fd = -1;
+    return makeError(what);
+  };
+  struct stat a {}, b {};
+  if (::fstat(fd, &a) != 0 || ::fstat(direct_fd, &b) != 0 || a.st_dev != b.st_dev || a.st_ino != b.st_ino)
+    return fail("the file changed while it was opened for O_DIRECT");
+  align = 4096;
+#ifdef STATX_DIOALIGN
+  struct statx sx {};
+  if (::statx(direct_fd, "", AT_EMPTY_PATH, STATX_DIOALIGN, &sx) == 0 && (sx.stx_mask & STATX_DIOALIGN)) {
+    if (sx.stx_dio_offset_align == 0) return fail("the filesystem does not support O_DIRECT on this file");
+    align = std::max<std::size_t>({align, sx.stx_dio_offset_align, sx.stx_dio_mem_align});
+  }
+#endif
+  if ((align & (align - 1)) != 0) return fail("O_DIRECT alignment " + std::to_string(align) + " is not a power of two");
+  return Ok{};
+}
+
 }  // namespace
+
+std::string_view ioPathName(IoPath io) { return io == IoPath::Direct ? "direct" : "buffered"; }
+
+Expected<IoPath> parseIoPath(std::string_view name) {
+  if (name == "buffered") return IoPath::Buffered;
+  if (name == "direct") return IoPath::Direct;
+  return makeError("unknown read path \"" + std::string(name) + "\" (expected buffered or direct)");
+}
 
 std::uint32_t crc32Bytes(const void* data, std::size_t bytes) {
   uLong crc = crc32(0L, Z_NULL, 0);
@@ -31,6 +66,7 @@ std::uint32_t crc32Bytes(const void* data, std::size_t bytes) {
 
 BrickStore::~BrickStore() {
   if (fd_ >= 0) ::close(fd_);
+  if (direct_fd_ >= 0) ::close(direct_fd_);
 }
 
 Expected<std::unique_ptr<BrickStore>> BrickStore::open(const std::filesystem::path& path) {
@@ -96,6 +132,7 @@ Expected<std::unique_ptr<BrickStore>> BrickStore::open(const std::filesystem::pa
   s->binning_ = {h.histogram_lo, h.histogram_hi, h.histogram_bins};
   s->brick_offset_ = h.brick_offset;
   s->file_bytes_ = actual_bytes;
+  if (auto d = openDirect(path, s->fd_, s->direct_fd_, s->direct_align_); !d) s->direct_error_ = d.error().message;
   VolumeInfo& info = s->info_;
   info.dims = {h.dims[0], h.dims[1], h.dims[2]};
   info.spacing = {h.spacing[0], h.spacing[1], h.spacing[2]};
@@ -132,10 +169,33 @@ std::vector<std::uint8_t> BrickStore::transparency(const TransferFunction& tf) c
 
 Status BrickStore::readBrick(std::uint32_t id, Scalar* out) const { return readBricks(id, 1, out); }
 
-Status BrickStore::readBricks(std::uint32_t first, std::uint32_t count, Scalar* out) const {
+Status BrickStore::directIoStatus() const {
+  if (direct_fd_ < 0) return makeError(path_.string() + ": direct reads: " + direct_error_);
+  return Ok{};
+}
+
+Status BrickStore::readBricks(std::uint32_t first, std::uint32_t count, Scalar* out, IoPath io) const {
   VR_CHECK(std::uint64_t(first) + count <= records_.size(), "readBricks: node id out of range");
   const std::size_t bytes = brickBytes();
-  auto r = readExactly(fd_, out, bytes * count, brick_offset_ + std::uint64_t(first) * bytes);
+  const std::uint64_t offset = brick_offset_ + std::uint64_t(first) * bytes;
+  Status r = Ok{};
+  if (io == IoPath::Buffered) {
+    r = readExactly(fd_, out, bytes * count, offset);
+  } else {
+    if (auto d = directIoStatus(); !d) return d;
+    const std::uint64_t a = direct_align_;
+    const std::uint64_t lo = offset / a * a, hi = (offset + bytes * count + a - 1) / a * a;
+    const std::size_t span = static_cast<std::size_t>(hi - lo), need = static_cast<std::size_t>(offset + bytes * count - lo);
+    if (lo == offset && span == need && reinterpret_cast<std::uintptr_t>(out) % a == 0) {
+      r = readDirect(direct_fd_, out, span, need, lo);
+    } else {  // the aligned superset into this thread's bounce buffer
+      thread_local std::unique_ptr<AlignedBuffer> bounce;
+      if (!bounce || bounce->alignment() != a) bounce = std::make_unique<AlignedBuffer>(a);
+      char* p = static_cast<char*>(bounce->reserve(span));
+      r = readDirect(direct_fd_, p, span, need, lo);
+      if (r) std::memcpy(out, p + (offset - lo), bytes * count);
+    }
+  }
   if (!r)
     return makeError(path_.string() + ": reading bricks " + std::to_string(first) + ".." +
                      std::to_string(first + count - 1) + ": " + r.error().message);

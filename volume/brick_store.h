@@ -15,6 +15,7 @@
 #include <memory>
 #include <span>
 #include <string>
+#include <string_view>
 #include <vector>
 
 #include "volume/error_metric.h"
@@ -61,6 +62,13 @@ struct StoreNodeRecord {
 static_assert(sizeof(StoreNodeRecord) == 24);
 static_assert(sizeof(StoreHeader) <= kStoreHeaderBytes);
 
+// How the store's bricks are read: through the page cache (buffered), or with O_DIRECT, from the
+// disk into the caller's memory, bypassing the page cache (no second copy of what the brick cache
+// holds; the kernel's readahead does not apply).
+enum class IoPath { Buffered, Direct };
+std::string_view ioPathName(IoPath io);
+Expected<IoPath> parseIoPath(std::string_view name);  // buffered | direct
+
 class BrickStore {
  public:
   // Validates magic, version, checksums of header/table/histograms and the file size.
@@ -86,8 +94,15 @@ class BrickStore {
 
   // Reads one brick (brickSamples() scalars) and verifies its checksum. Thread safe.
   Status readBrick(std::uint32_t id, Scalar* out) const;
-  // Reads `count` consecutive bricks (a sibling group) in one read and verifies each.
-  Status readBricks(std::uint32_t first, std::uint32_t count, Scalar* out) const;
+  // Reads `count` consecutive bricks (a sibling group) in one read and verifies each. Direct:
+  // one O_DIRECT read of the aligned span holding them, straight into `out` when `out` and the
+  // span are aligned (directAlignment()), else into a per-thread aligned buffer, then copied.
+  Status readBricks(std::uint32_t first, std::uint32_t count, Scalar* out, IoPath io = IoPath::Buffered) const;
+  // Direct reads work on this store's file: an error saying why not (the filesystem refuses
+  // O_DIRECT), then readBricks(..., Direct) fails with it too.
+  Status directIoStatus() const;
+  // The alignment of a direct read's memory, offset and length (at least 4096, the page size).
+  std::size_t directAlignment() const { return direct_align_; }
   // Kernel readahead on this store's open file: on (the OS default) or off (POSIX_FADV_RANDOM:
   // every read brings exactly the bytes asked for). The reads benchmark measures both.
   Status setReadahead(bool on) const;
@@ -99,6 +114,9 @@ class BrickStore {
   BrickStore() = default;
   std::filesystem::path path_;
   int fd_ = -1;
+  int direct_fd_ = -1;          // the same file opened with O_DIRECT; -1 when refused
+  std::string direct_error_;    // why direct_fd_ is -1
+  std::size_t direct_align_ = 4096;
   VolumeInfo info_;
   OctreeLayout layout_;
   HistogramBinning binning_;
