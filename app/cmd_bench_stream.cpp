@@ -61,7 +61,7 @@ struct StreamOptions {
   std::vector<std::string> cost_variants = {"extended", "lru", "extended+flushed"};
   bool drop_caches = true;
   bool readahead = false;  // BrickCacheOptions::readahead
-  std::string io = "buffered";  // BrickCacheOptions::io of the path runs
+  std::string io = "direct";  // BrickCacheOptions::io of the path runs
 };
 
 double msSince(Clock::time_point t0) { return std::chrono::duration<double, std::milli>(Clock::now() - t0).count(); }
@@ -911,7 +911,7 @@ const BenchRegistrar reg("stream", [](CLI::App& bench, int& exit_code) {
                   "virtual disk's host caches what was read before)")
       ->capture_default_str();
   cmd->add_option("--io", o->io,
-                  "How the path runs' loader reads the store: buffered (page cache) or direct (O_DIRECT; as --stream-io)")
+                  "How the path runs' loader reads the store: direct (O_DIRECT) or buffered (page cache); as --stream-io")
       ->check(CLI::IsMember({"buffered", "direct"}))
       ->capture_default_str();
   cmd->add_flag("!--no-drop-caches", o->drop_caches, "Do not drop the page cache before each run");

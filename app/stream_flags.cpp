@@ -21,9 +21,9 @@ void addStreamFlags(CLI::App& cmd, StreamFlags& flags) {
           "auto|N", "read budget"))
       ->capture_default_str();
   cmd.add_option("--stream-io", flags.io,
-                 "How the loader reads the store: buffered (through the page cache) or direct (O_DIRECT: the page cache "
-                 "keeps no second copy of the RAM cache's bricks; falls back to buffered, with a warning, where the "
-                 "filesystem refuses it)")
+                 "How the loader reads the store: direct (O_DIRECT: the page cache keeps no second copy of the RAM "
+                 "cache's bricks; falls back to buffered, with a warning, where the filesystem refuses it) or buffered "
+                 "(through the page cache)")
       ->check(CLI::IsMember({"buffered", "direct"}))
       ->capture_default_str();
 }

@@ -16,7 +16,7 @@ struct StreamFlags {
   std::string mode = "off";
   std::uint32_t ram_bricks = 0;  // 0: 4 N
   std::string reads = "auto";  // auto or a number of bricks per frame (volume/brick_cache_budget.h)
-  std::string io = "buffered";  // how the loader reads the store: buffered or direct (BrickCacheOptions::io)
+  std::string io = "direct";  // how the loader reads the store: buffered or direct (BrickCacheOptions::io)
 };
 
 void addStreamFlags(CLI::App& cmd, StreamFlags& flags);

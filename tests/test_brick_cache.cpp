@@ -720,6 +720,11 @@ TEST(BenchStreamCli, RejectsABadReadBudgetInOneLineBeforeTouchingTheStore) {
                              {"bench stream: --reads: read budget", "expected auto or a number"});
 }
 
+// `bench stream --io` takes direct or buffered only, checked before the store.
+TEST(BenchStreamCli, RejectsAnUnknownReadPathInOneLineBeforeTouchingTheStore) {
+  expectBenchStreamRejects("bench-stream-io", "--io mmap", {"--io", "mmap", "buffered", "direct"});
+}
+
 // `bench stream --cost-variants` names an unknown variant in one line, before the store.
 TEST(BenchStreamCli, RejectsAnUnknownCostVariantInOneLineBeforeTouchingTheStore) {
   expectBenchStreamRejects("bench-stream-variants", "--parts cost --cost-variants extended,cold",

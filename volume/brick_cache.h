@@ -67,11 +67,13 @@ struct BrickCacheOptions {
   // it wants, and readahead would read bricks past them (docs/BENCHMARKS.md measured 12% more disk
   // bytes with grouped reads and 3x with single-brick reads along the default path).
   bool readahead = false;
-  // How the loader reads the store (BrickStore::readBricks): buffered (through the page cache) or
-  // direct (O_DIRECT into the loader's aligned staging buffer: the page cache keeps no second copy
-  // of the bricks this cache holds, and memory stays bounded by N+). Direct on a filesystem that
-  // refuses O_DIRECT falls back to buffered, with one warning (options() then says buffered).
-  IoPath io = IoPath::Buffered;
+  // How the loader reads the store (BrickStore::readBricks): direct (O_DIRECT into the loader's
+  // aligned staging buffer: the page cache keeps no second copy of the bricks this cache holds, so
+  // memory stays bounded by N+) or buffered (through the page cache, the old behaviour). Direct by
+  // default: along the default path its grouped reads were as fast as buffered ones and its
+  // single-brick reads 1.8x faster (docs/BENCHMARKS.md). Direct on a filesystem that refuses
+  // O_DIRECT falls back to buffered, with one warning (options() then says buffered).
+  IoPath io = IoPath::Direct;
   CutUpdateOptions cut;                // the extended cut's update options (the GPU cut's priorities)
   // Extended: S+ also zeroes the importance outside the eyes' frusta, as the GPU cut does. Off by
   // default, so S+ keeps the surroundings of the PI for head turns.
