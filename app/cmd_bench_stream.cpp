@@ -353,7 +353,10 @@ json runJson(const PathRun& r) {
 // Single-brick against grouped reads of the bricks the cache asks for: random sibling groups of
 // 8, each group's bricks in id order (BrickCache::readNodes' order), either one read per brick
 // (with the kernel's readahead on, the OS default, or off as the cache has it) or one read per
-// group (readahead off; a random 512 KiB read is read as is either way). Every pass
+// group (readahead off; a random 512 KiB read is read as is either way), through the page cache
+// (buffered) and with O_DIRECT (the loader's default), so each I/O path has its own single against
+// grouped pair; a control reads single bricks of each group in descending order (O_DIRECT: the
+// kernel reads nothing ahead, so what differs is the host's handling of ascending reads). Every pass
 // starts from a dropped page cache and reads its own groups: the virtual disk's host serves a
 // second read of the same blocks faster (dd iflag=direct: 324 then 695 MB/s), so reading the
 // same bricks twice would favour whichever pass went second. The mode order rotates per round;
@@ -369,6 +372,7 @@ json measureReads(const BrickStore& store, std::uint32_t groups, std::uint32_t r
     const char* name;
     bool grouped, readahead;
     IoPath io;
+    bool reversed = false;  // a control: each group's bricks in descending id order (not the cache's)
   };
   const bool direct = store.directIoStatus().ok();
   if (!direct) std::printf("  (no O_DIRECT rows: %s)\n", store.directIoStatus().error().message.c_str());
@@ -378,6 +382,7 @@ json measureReads(const BrickStore& store, std::uint32_t groups, std::uint32_t r
   if (direct) {
     modes.push_back({"single, O_DIRECT", false, false, IoPath::Direct});
     modes.push_back({"grouped, O_DIRECT", true, false, IoPath::Direct});
+    modes.push_back({"single, O_DIRECT, descending (control)", false, false, IoPath::Direct, true});
   }
   AlignedBuffer aligned(store.directAlignment());
   auto* buf = static_cast<Scalar*>(aligned.reserve(8 * store.brickBytes()));
@@ -398,8 +403,10 @@ json measureReads(const BrickStore& store, std::uint32_t groups, std::uint32_t r
           calls += 1;
           if (store.readBricks(first, 8, buf, m.io)) bytes += 8 * store.brickBytes();
         } else {
-          for (std::uint32_t c = 0; c < 8; ++c, ++calls)
+          for (std::uint32_t i = 0; i < 8; ++i, ++calls) {
+            const std::uint32_t c = m.reversed ? 7 - i : i;
             if (store.readBricks(first + c, 1, buf + c * store.brickSamples(), m.io)) bytes += store.brickBytes();
+          }
         }
       }
       const double sec = std::chrono::duration<double>(Clock::now() - t0).count();
@@ -434,6 +441,7 @@ json measureReads(const BrickStore& store, std::uint32_t groups, std::uint32_t r
     pairs.push_back({"direct_grouped_over_direct_single", 4, 3});
     pairs.push_back({"direct_grouped_over_single_readahead_off", 4, 1});
     pairs.push_back({"direct_grouped_over_single_readahead_on", 4, 0});
+    pairs.push_back({"direct_grouped_over_direct_single_descending", 4, 5});
   }
   json ratios = json::object();
   for (const Pair& pr : pairs) {
