@@ -85,6 +85,14 @@ std::vector<Config> configs(float step) {
       }
   out.push_back({"plain-texture constant post", true,
                  {.base_step = step, .h_min = step, .h_max = step, .ert_threshold = kNoEarlyTermination}});
+  // The post-classified rows without the empty-space skip (one entry pass per empty grid cell):
+  // the same images, timed in the same run, so the skip's gain and Table 4 without it compare.
+  for (std::size_t i = 0; i < 6; ++i) {
+    Config c = out[i];
+    c.name += " skip:off";
+    c.settings.empty_space_skip = false;
+    out.push_back(c);
+  }
   // LOD transitions, constant sampling: on the converged cut and on the side-by-side cut, with
   // the zone at one brick, a half and a quarter.
   struct Transition {
@@ -271,6 +279,28 @@ const Measured* find(const std::vector<Measured>& rows, const std::string& phant
   return nullptr;
 }
 
+// Each method over constant sampling by four measures: frame time and CPU time (speedups),
+// volume samples taken and SIMD passes run (deterministic: what lock-step lanes pay for), for
+// the rows whose names end in `suffix`; false when the constant row is missing.
+bool methodRatios(const std::vector<Measured>& rows, const std::string& p, const std::string& suffix, nlohmann::json& r) {
+  const Measured* constant = find(rows, p, "constant post" + suffix);
+  if (!constant) return false;
+  const std::pair<const char*, const char*> methods[] = {{"ert", "constant+ert post"},
+                                                         {"adaptive_lod", "adaptive-lod post"},
+                                                         {"adaptive_opacity", "adaptive-opacity post"},
+                                                         {"adaptive_lod_ert", "adaptive-lod+ert post"}};
+  const auto over = [](double base, double value) { return value > 0 ? base / value : 0.0; };
+  for (const auto& [key, name] : methods) {
+    const Measured* m = find(rows, p, name + suffix);
+    const std::string k = key;
+    r[k + "_speedup"] = m ? over(constant->frame_ms, m->frame_ms) : 0.0;
+    r[k + "_cpu_speedup"] = m ? over(constant->cpu_ms, m->cpu_ms) : 0.0;
+    r[k + "_sample_reduction"] = m ? over(double(constant->samples), double(m->samples)) : 0.0;
+    r[k + "_simd_pass_reduction"] = m ? over(double(constant->simd_passes), double(m->simd_passes)) : 0.0;
+  }
+  return true;
+}
+
 nlohmann::json ratios(const std::vector<Measured>& rows, const std::vector<std::string>& phantoms) {
   nlohmann::json j = nlohmann::json::array();
   for (const std::string& p : phantoms) {
@@ -278,21 +308,7 @@ nlohmann::json ratios(const std::vector<Measured>& rows, const std::vector<std::
     const Measured* plain = find(rows, p, "plain-texture constant post");
     if (!constant || !plain) continue;
     nlohmann::json r{{"phantom", p}};
-    // Each method over constant sampling by four measures: frame time and CPU time (speedups),
-    // volume samples taken and SIMD passes run (deterministic: what lock-step lanes pay for).
-    const std::pair<const char*, const char*> methods[] = {{"ert", "constant+ert post"},
-                                                           {"adaptive_lod", "adaptive-lod post"},
-                                                           {"adaptive_opacity", "adaptive-opacity post"},
-                                                           {"adaptive_lod_ert", "adaptive-lod+ert post"}};
-    const auto over = [](double base, double value) { return value > 0 ? base / value : 0.0; };
-    for (const auto& [key, name] : methods) {
-      const Measured* m = find(rows, p, name);
-      const std::string k = key;
-      r[k + "_speedup"] = m ? over(constant->frame_ms, m->frame_ms) : 0.0;
-      r[k + "_cpu_speedup"] = m ? over(constant->cpu_ms, m->cpu_ms) : 0.0;
-      r[k + "_sample_reduction"] = m ? over(double(constant->samples), double(m->samples)) : 0.0;
-      r[k + "_simd_pass_reduction"] = m ? over(double(constant->simd_passes), double(m->simd_passes)) : 0.0;
-    }
+    methodRatios(rows, p, "", r);
     r["bricked_over_plain_samples_per_s"] = constant->samples_per_s / plain->samples_per_s;
     std::printf("%s: frame time over constant: ERT %.2fx, adaptive-LOD %.2fx, adaptive-opacity %.2fx, LOD+ERT %.2fx; "
                 "CPU time over constant: ERT %.2fx, LOD %.2fx, opacity %.2fx, LOD+ERT %.2fx; "
@@ -308,6 +324,31 @@ nlohmann::json ratios(const std::vector<Measured>& rows, const std::vector<std::
                 r["ert_simd_pass_reduction"].get<double>(), r["adaptive_lod_simd_pass_reduction"].get<double>(),
                 r["adaptive_opacity_simd_pass_reduction"].get<double>(), r["adaptive_lod_ert_simd_pass_reduction"].get<double>(),
                 r["bricked_over_plain_samples_per_s"].get<double>());
+    // The same without the empty-space skip, and what the skip gains per method (CPU time).
+    nlohmann::json off;
+    if (methodRatios(rows, p, " skip:off", off)) {
+      r["without_empty_space_skip"] = off;
+      std::printf("%s without the empty-space skip: CPU time over constant: ERT %.2fx, LOD %.2fx, opacity %.2fx, "
+                  "LOD+ERT %.2fx; SIMD passes over constant: ERT %.2fx, LOD %.2fx, opacity %.2fx, LOD+ERT %.2fx\n",
+                  p.c_str(), off["ert_cpu_speedup"].get<double>(), off["adaptive_lod_cpu_speedup"].get<double>(),
+                  off["adaptive_opacity_cpu_speedup"].get<double>(), off["adaptive_lod_ert_cpu_speedup"].get<double>(),
+                  off["ert_simd_pass_reduction"].get<double>(), off["adaptive_lod_simd_pass_reduction"].get<double>(),
+                  off["adaptive_opacity_simd_pass_reduction"].get<double>(),
+                  off["adaptive_lod_ert_simd_pass_reduction"].get<double>());
+      std::string gains;
+      for (const char* name : {"constant post", "constant+ert post", "adaptive-opacity post", "adaptive-opacity+ert post",
+                               "adaptive-lod post", "adaptive-lod+ert post"}) {
+        const Measured* a = find(rows, p, name);
+        const Measured* b = find(rows, p, std::string(name) + " skip:off");
+        if (!a || !b || a->cpu_ms <= 0) continue;
+        const double gain = b->cpu_ms / a->cpu_ms;
+        r["empty_space_skip_cpu_speedup"][name] = gain;
+        char buf[96];
+        std::snprintf(buf, sizeof(buf), "%s%s %.2fx", gains.empty() ? "" : ", ", name, gain);
+        gains += buf;
+      }
+      std::printf("%s: the empty-space skip's CPU-time gain: %s\n", p.c_str(), gains.c_str());
+    }
     j.push_back(r);
   }
   return j;

@@ -1,6 +1,7 @@
 #include "renderer/ray_caster.h"
 
 #include <algorithm>
+#include <array>
 #include <bit>
 #include <cmath>
 #include <cstring>
@@ -73,6 +74,9 @@ struct Renderer::FrameSlot {
   bool in_flight = false, wants_readback = false;
   std::uint32_t uploads = 0;
   FrameResult result;
+  // The page table's grid as last written into `grid` (writePageTable): a later cut that leaves
+  // the same cells empty reuses its empty boxes.
+  std::vector<std::uint32_t> cells;
 };
 
 Renderer::Renderer(const Context& ctx, const BrickStore& store, const RendererOptions& options)
@@ -405,25 +409,159 @@ void Renderer::writeUniforms(FrameSlot& slot, const FrameRequest& request) const
   u.atlas_dims = glm::vec4(glm::vec3(atlas), static_cast<float>(layout.brickSize()));
   u.preint = {tables_->preint_h0, static_cast<float>(tables_->preint_slices), static_cast<float>(tables_->preint_n), 0.0f};
   u.grid_dims = glm::ivec4(glm::ivec3(layout.levelBricks(layout.finest())), static_cast<int>(layout.interior()));
-  u.image = {static_cast<int>(options_.width), static_cast<int>(options_.height), layout.finest(), 0};
+  u.image = {static_cast<int>(options_.width), static_cast<int>(options_.height), layout.finest(),
+             s.empty_space_skip ? 1 : 0};
   u.lod = {s.transition_zone, 0.0f, 0.0f, 0.0f};
   u.display = tables_->display_params;
   u.depth = {s.depth_opacity, 0.0f, 0.0f, 0.0f};
   std::memcpy(slot.uniforms.mapped, &u, sizeof(u));
 }
 
+void writeEmptySpaceBoxes(std::span<std::uint32_t> cells, glm::u32vec3 grid) {
+  const std::size_t nx = grid.x, ny = grid.y, nz = grid.z;
+  VR_CHECK(cells.size() == nx * ny * nz, "writeEmptySpaceBoxes: the cells do not fill the grid");
+  const auto at = [&](std::size_t x, std::size_t y, std::size_t z) { return (z * ny + y) * nx + x; };
+  // 1. The chessboard distance to the nearest node cell: the shortest 26-connected path of unit
+  // steps. Its steps commute, so some shortest path takes all its steps towards cells later in
+  // raster order (z, then y, then x) first and the others after: a forward raster pass over the
+  // 13 earlier neighbours, then a backward pass over the 13 later ones, is exact (Rosenfeld and
+  // Pfaltz's two-pass chamfer with the unit 3x3x3 mask).
+  // On a grid padded by one cell on every side (padding: as far as any distance, so it never
+  // wins), so that no neighbour needs a bounds test.
+  const std::uint32_t far = std::max({grid.x, grid.y, grid.z});
+  const std::size_t px = nx + 2, py = ny + 2;
+  std::vector<std::uint32_t> padded(px * py * (nz + 2), far);
+  const auto pat = [&](std::size_t x, std::size_t y, std::size_t z) { return ((z + 1) * py + y + 1) * px + x + 1; };
+  for (std::size_t z = 0; z < nz; ++z)
+    for (std::size_t y = 0; y < ny; ++y)
+      for (std::size_t x = 0; x < nx; ++x)
+        if (cells[at(x, y, z)] < gpu::kEmptyCell) padded[pat(x, y, z)] = 0u;
+  // The 13 neighbours before a cell in raster order: 9 in the previous slice, 3 in the previous
+  // row, the previous cell (index offsets; the backward pass uses the same ones negated).
+  std::array<std::ptrdiff_t, 13> before{};
+  std::size_t m = 0;
+  for (long dz = -1; dz <= 0; ++dz)
+    for (long dy = -1; dy <= 1; ++dy)
+      for (long dx = -1; dx <= 1; ++dx)
+        if (dz < 0 || dy < 0 || (dy == 0 && dx < 0)) before[m++] = (dz * long(py) + dy) * long(px) + dx;
+  const auto pass = [&](std::ptrdiff_t sign) {
+    for (std::size_t k = 0; k < nz; ++k)
+      for (std::size_t j = 0; j < ny; ++j)
+        for (std::size_t i = 0; i < nx; ++i) {
+          const std::size_t p = sign > 0 ? pat(i, j, k) : pat(nx - 1 - i, ny - 1 - j, nz - 1 - k);
+          std::uint32_t d = padded[p];
+          if (d == 0u) continue;
+          for (std::ptrdiff_t o : before) d = std::min(d, padded[std::size_t(std::ptrdiff_t(p) + sign * o)] + 1u);
+          padded[p] = d;
+        }
+  };
+  pass(1);
+  pass(-1);
+  std::vector<std::uint32_t> dist(cells.size());
+  for (std::size_t z = 0; z < nz; ++z)
+    for (std::size_t y = 0; y < ny; ++y)
+      for (std::size_t x = 0; x < nx; ++x) dist[at(x, y, z)] = padded[pat(x, y, z)];
+  // 2. Node cells counted over any box in O(1): the summed-volume table of the node cells.
+  const std::size_t sx = nx + 1, sy = ny + 1;
+  std::vector<std::uint32_t> sum(sx * sy * (nz + 1), 0u);
+  const auto S = [&](std::size_t x, std::size_t y, std::size_t z) -> std::uint32_t& { return sum[(z * sy + y) * sx + x]; };
+  for (std::size_t z = 0; z < nz; ++z)
+    for (std::size_t y = 0; y < ny; ++y)
+      for (std::size_t x = 0; x < nx; ++x)
+        S(x + 1, y + 1, z + 1) = (dist[at(x, y, z)] == 0u ? 1u : 0u) + S(x, y + 1, z + 1) + S(x + 1, y, z + 1) +
+                                 S(x + 1, y + 1, z) - S(x, y, z + 1) - S(x, y + 1, z) - S(x + 1, y, z) + S(x, y, z);
+  // Node cells in [lo, hi) (cells, half-open); unsigned wrap-around cancels in the sum.
+  const auto nodesIn = [&](const std::size_t lo[3], const std::size_t hi[3]) {
+    return S(hi[0], hi[1], hi[2]) - S(lo[0], hi[1], hi[2]) - S(hi[0], lo[1], hi[2]) - S(hi[0], hi[1], lo[2]) +
+           S(lo[0], lo[1], hi[2]) + S(lo[0], hi[1], lo[2]) + S(hi[0], lo[1], lo[2]) - S(lo[0], lo[1], lo[2]);
+  };
+  // 3. Each empty cell's box: the empty cube of its chessboard radius, then grown face by face
+  // (-x, +x, -y, +y, -z, +z in turn, one cell at a time) while the grown box stays empty, up to
+  // kEmptyBoxMax cells from the cell on each side.
+  const std::size_t n[3] = {nx, ny, nz};
+  for (std::size_t z = 0; z < nz; ++z)
+    for (std::size_t y = 0; y < ny; ++y)
+      for (std::size_t x = 0; x < nx; ++x) {
+        const std::uint32_t d = dist[at(x, y, z)];
+        if (d == 0u) continue;
+        const std::size_t c[3] = {x, y, z};
+        const std::size_t r = std::min<std::size_t>(d - 1u, gpu::kEmptyBoxMax);
+        std::size_t lo[3], hi[3];
+        for (int a = 0; a < 3; ++a) {
+          lo[a] = c[a] - std::min(r, c[a]);
+          hi[a] = std::min(c[a] + r + 1, n[a]);
+        }
+        for (bool grew = true; grew;) {
+          grew = false;
+          for (int a = 0; a < 3; ++a) {
+            if (lo[a] > 0 && c[a] - lo[a] < gpu::kEmptyBoxMax) {
+              --lo[a];
+              if (nodesIn(lo, hi) == 0u) {
+                grew = true;
+              } else {
+                ++lo[a];
+              }
+            }
+            if (hi[a] < n[a] && hi[a] - 1 - c[a] < gpu::kEmptyBoxMax) {
+              ++hi[a];
+              if (nodesIn(lo, hi) == 0u) {
+                grew = true;
+              } else {
+                --hi[a];
+              }
+            }
+          }
+        }
+        std::uint32_t code = 0;
+        for (int a = 0; a < 3; ++a)
+          code |= std::uint32_t(c[a] - lo[a]) << (10 * a) | std::uint32_t(hi[a] - 1 - c[a]) << (10 * a + 5);
+        cells[at(x, y, z)] = gpu::kEmptyCell | code;
+      }
+}
+
 // The page table: GpuNode per cut node (slot, level, box) and the finest-brick grid, each cell
 // naming the cut node that covers it. A level-L node covers an aligned block of 2^(finest-L)
-// finest bricks per axis (all levels share the interior C), so the grid is exact. Then each
-// node's coarser neighbours: nodes are aligned to their own size, so a coarser node that reaches
-// into one of the 26 regions beside a box (each as large as the box) holds all of it, and one
-// grid lookup just outside the box finds it.
+// finest bricks per axis (all levels share the interior C), so the grid is exact; the empty cells
+// get their empty boxes (writeEmptySpaceBoxes). Then each node's coarser neighbours: nodes are aligned to
+// their own size, so a coarser node that reaches into one of the 26 regions beside a box (each as
+// large as the box) holds all of it, and one grid lookup just outside the box finds it.
 void Renderer::writePageTable(FrameSlot& slot, std::span<const std::uint32_t> cut) const {
   const OctreeLayout& layout = store_.layout();
   const glm::u32vec3 grid = layout.levelBricks(layout.finest());
   const std::uint32_t c = layout.interior();
-  auto* cells = static_cast<std::uint32_t*>(slot.grid.mapped);
-  std::fill(cells, cells + std::size_t(grid.x) * grid.y * grid.z, gpu::kEmptyCell);
+  std::vector<std::uint32_t> cells(std::size_t(grid.x) * grid.y * grid.z, gpu::kEmptyCell);
+  for (std::uint32_t i = 0; i < cut.size(); ++i) {
+    const OctreeNode& n = layout.node(cut[i]);
+    const glm::u32vec3 lo = n.voxel_lo / c, hi = (n.voxel_hi + c - 1u) / c;
+    for (std::uint32_t z = lo.z; z < hi.z; ++z)
+      for (std::uint32_t y = lo.y; y < hi.y; ++y)
+        for (std::uint32_t x = lo.x; x < hi.x; ++x) {
+          std::uint32_t& cell = cells[(std::size_t(z) * grid.y + y) * grid.x + x];
+          VR_CHECK(cell == gpu::kEmptyCell, "two cut nodes cover one finest brick: not a cut");
+          cell = i;
+        }
+  }
+  // The empty boxes depend only on which cells are empty: a grid of this or the other frame slot
+  // with the same empty cells lends its boxes (a cut that changes without changing them costs
+  // O(cells), as the grid itself); else they are computed anew.
+  const auto sameEmptyCells = [&](const std::vector<std::uint32_t>& old) {
+    if (old.size() != cells.size()) return false;
+    for (std::size_t k = 0; k < cells.size(); ++k)
+      if ((cells[k] >= gpu::kEmptyCell) != (old[k] >= gpu::kEmptyCell)) return false;
+    return true;
+  };
+  const std::vector<std::uint32_t>* donor = nullptr;
+  for (const auto& other : slots_)
+    if (!donor && sameEmptyCells(other->cells)) donor = &other->cells;
+  if (donor) {
+    for (std::size_t k = 0; k < cells.size(); ++k)
+      if (cells[k] >= gpu::kEmptyCell) cells[k] = (*donor)[k];
+  } else {
+    writeEmptySpaceBoxes(cells, grid);
+  }
+  std::memcpy(slot.grid.mapped, cells.data(), cells.size() * sizeof(std::uint32_t));
+  slot.cells = std::move(cells);
+  const std::vector<std::uint32_t>& table = slot.cells;
   auto* nodes = static_cast<gpu::GpuNode*>(slot.nodes.mapped);
   for (std::uint32_t i = 0; i < cut.size(); ++i) {
     const OctreeNode& n = layout.node(cut[i]);
@@ -433,14 +571,6 @@ void Renderer::writePageTable(FrameSlot& slot, std::span<const std::uint32_t> cu
                 .box_lo = glm::vec4(glm::vec3(n.voxel_lo), static_cast<float>(n.level)),
                 .box_hi = glm::vec4(glm::vec3(n.voxel_hi), scale),
                 .transition = glm::uvec4(0u)};
-    const glm::u32vec3 lo = n.voxel_lo / c, hi = (n.voxel_hi + c - 1u) / c;
-    for (std::uint32_t z = lo.z; z < hi.z; ++z)
-      for (std::uint32_t y = lo.y; y < hi.y; ++y)
-        for (std::uint32_t x = lo.x; x < hi.x; ++x) {
-          std::uint32_t& cell = cells[(std::size_t(z) * grid.y + y) * grid.x + x];
-          VR_CHECK(cell == gpu::kEmptyCell, "two cut nodes cover one finest brick: not a cut");
-          cell = i;
-        }
   }
   const glm::dvec3 dims(layout.dims());
   for (std::uint32_t i = 0; i < cut.size(); ++i) {
@@ -455,8 +585,8 @@ void Renderer::writePageTable(FrameSlot& slot, std::span<const std::uint32_t> cu
         q[a] = dir[a] < 0 ? n.voxel_lo[a] - 0.5 : dir[a] > 0 ? n.voxel_hi[a] + 0.5 : 0.5 * (n.voxel_lo[a] + n.voxel_hi[a]);
       if (glm::any(glm::lessThan(q, glm::dvec3(0.0))) || glm::any(glm::greaterThanEqual(q, dims))) continue;
       const glm::u32vec3 g = glm::min(glm::u32vec3(q / double(c)), grid - 1u);
-      const std::uint32_t j = cells[(std::size_t(g.z) * grid.y + g.y) * grid.x + g.x];
-      if (j == gpu::kEmptyCell || layout.node(cut[j]).level >= n.level) continue;
+      const std::uint32_t j = table[(std::size_t(g.z) * grid.y + g.y) * grid.x + g.x];
+      if (j >= gpu::kEmptyCell || layout.node(cut[j]).level >= n.level) continue;
       mask |= 1u << r;
       narrow = std::max(narrow, 0.5f * static_cast<float>(layout.scale(layout.node(cut[j]).level)));
     }

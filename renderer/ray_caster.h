@@ -32,6 +32,7 @@
 #include <tuple>
 #include <vector>
 
+#include <glm/vec3.hpp>
 #include <glm/vec4.hpp>
 
 #include "renderer/brick_atlas.h"
@@ -74,8 +75,20 @@ struct RayCastSettings {
   // opacity the point of interest's first hit uses (OpaqueHitFinder). With an early termination
   // threshold below it, rays stop before they reach it (no volume depth).
   float depth_opacity = 0.5f;
+  // Empty-space skip: a ray crosses a cube of empty page-table cells (no cut node covers them:
+  // transparent under the TF) in one entry pass (writeEmptySpaceBoxes); off, one cell per pass.
+  // The same image either way (tests/test_render.cpp, EmptySpace*); off is for measuring it.
+  bool empty_space_skip = true;
 };
 inline constexpr float kNoEarlyTermination = 2.0f;
+
+// The page table's empty-space boxes (gpu_shared.h, kEmptyCell): `cells` is the finest-brick grid
+// (x fastest, `grid` cells per axis), each cell a cut node's index or kEmptyCell. Every empty cell
+// becomes kEmptyCell | its box: a box of cells around it that holds no node cell, given by its
+// extent on each side in cells (at most kEmptyBoxMax). The box starts as the cube of the cell's
+// chessboard (L-infinity) radius (one less than its distance to the nearest node cell: two raster
+// passes) and grows face by face while it stays empty (a summed-volume table tests each step).
+void writeEmptySpaceBoxes(std::span<std::uint32_t> cells, glm::u32vec3 grid);
 
 // The reference renderer's settings: finest level everywhere (a plain texture), a small constant
 // step, post-classification, no early ray termination.

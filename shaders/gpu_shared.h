@@ -22,8 +22,13 @@ using uint = std::uint32_t;
 
 // Work-group edge of the ray caster (x and y; z is the eye layer).
 VR_CONST uint kLocalSize = 8u;
-// Grid cells that no cut node covers (transparent regions) hold this.
-VR_CONST uint kEmptyCell = 0xffffffffu;
+// Grid cells that no cut node covers (transparent regions) hold kEmptyCell | box (every value
+// from kEmptyCell up is an empty cell; node indices are below it): a box of empty cells around
+// the cell, which a ray crosses in one entry pass (FrameUniforms::image.w, the empty-space skip;
+// ray_caster.h, writeEmptySpaceBoxes). Bits 10a .. 10a + 4 hold how many cells the box reaches
+// below the cell along axis a (x, y, z), bits 10a + 5 .. 10a + 9 above it (each <= kEmptyBoxMax).
+VR_CONST uint kEmptyCell = 0x80000000u;
+VR_CONST uint kEmptyBoxMax = 31u;
 // Adaptive sampling by LOD: the step doubles per level, capped at this many base steps.
 VR_CONST float kMaxLodStepFactor = 8.0f;
 
@@ -32,7 +37,7 @@ VR_CONST uint kBindingFrame = 0u;    // uniform FrameUniforms
 VR_CONST uint kBindingVolume = 1u;   // sampler3D: brick atlas (R16_UNORM) or the plain volume
 VR_CONST uint kBindingTf = 2u;       // sampler1D: premultiplied RGBA TF over [tf_lo, tf_hi]
 VR_CONST uint kBindingPreint = 3u;   // sampler3D: pre-integration table (s_f, s_b, h slice)
-VR_CONST uint kBindingGrid = 4u;     // buffer: finest-brick cell -> cut node index
+VR_CONST uint kBindingGrid = 4u;     // buffer: finest-brick cell -> cut node index, or kEmptyCell | r
 VR_CONST uint kBindingNodes = 5u;    // buffer: GpuNode per cut node
 VR_CONST uint kBindingOutput = 6u;   // image2DArray rgba32f, layer = eye
 VR_CONST uint kBindingCounters = 7u; // buffer: uint samples taken (per frame)
@@ -100,7 +105,7 @@ struct FrameUniforms {
   vec4 atlas_dims;    // atlas texels (xyz), w: brick size B
   vec4 preint;        // x: h0 of slice 0, y: slices, z: table n, w: unused
   ivec4 grid_dims;    // finest-brick grid (xyz), w: interior C = B - 2
-  ivec4 image;        // x, y: pixels per eye, z: finest level, w: unused
+  ivec4 image;        // x, y: pixels per eye, z: finest level, w: 1 to cross empty cubes of cells in one entry pass (kEmptyCell), 0 one cell per pass
   vec4 lod;           // x: transition zone width in bricks (kTransitionZone), yzw: unused
   vec4 display;       // display LUT shaper: x knee, y max_linear, z 1 / log2(1 + max_linear / knee); w: LUT size (0: off)
   vec4 depth;         // x: accumulated opacity at which the ray's depth is taken (above 1: never); yzw unused

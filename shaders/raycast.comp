@@ -78,12 +78,13 @@ float sampleNode(uint n, vec3 p) {
   return sampleAt(c.slot_origin.xyz, c.slot_origin.w, c.box_lo.xyz, p);
 }
 
+// The index of the cut node that covers p, or kEmptyCell.
 uint cellNode(vec3 p) {
   float cell_size = float(u.grid_dims.w);
   if (any(lessThan(p, vec3(0.0))) || any(greaterThanEqual(p, u.volume_dims.xyz))) return kEmptyCell;
   ivec3 grid = u.grid_dims.xyz;
   ivec3 cell = clamp(ivec3(floor(p / cell_size)), ivec3(0), grid - 1);
-  return cells[(cell.z * grid.y + cell.y) * grid.x + cell.x];
+  return min(cells[(cell.z * grid.y + cell.y) * grid.x + cell.x], kEmptyCell);
 }
 
 ivec3 regionDirection(int i) { return ivec3(i % 3, (i / 3) % 3, i / 9) - 1; }
@@ -293,7 +294,8 @@ void samplePass(Segment s, vec3 o, vec3 d, bool blend, inout March m, inout vec4
 }
 
 // Composites the volume along [t0, t1] of the ray o + t d into acc. Loops inside a loop: brick
-// entry (the page-table lookup, the segment's box and step, skipping empty grid cells), then the
+// entry (the page-table lookup, the segment's box and step, skipping empty space: one pass per
+// box of empty grid cells, the page table's kEmptyCell | box, or per cell without the skip), then the
 // sample loop, which takes one sample per pass and is left, by the whole subgroup at once, as
 // soon as any of its lanes leaves its segment, and with an LOD transition a second sample loop
 // that blends, run while some lane of the subgroup is near a coarser neighbour. Why: Mesa's
@@ -310,8 +312,9 @@ void marchRange(vec3 o, vec3 d, vec3 inv_d, float t0, float t1, inout vec4 acc, 
   vec3 dims = u.volume_dims.xyz;
   float cell_size = float(u.grid_dims.w);
   ivec3 grid = u.grid_dims.xyz;
-  // Each entry leaves one node box (or one empty grid cell), so a ray makes at most the grid's
-  // cells of them; the bound only guards against a malformed page table.
+  // Each entry leaves one node box (or one box of empty grid cells), so a ray makes at most the
+  // grid's cells of them; the bound only guards against a malformed page table.
+  int skip = u.image.w;
   int entries_left = kBricked ? 4 * (grid.x + grid.y + grid.z) + 16 : 1;
   Segment s;
   March m;
@@ -349,9 +352,14 @@ void marchRange(vec3 o, vec3 d, vec3 inv_d, float t0, float t1, inout vec4 acc, 
         vec3 p = o + d * (m.t + 1e-3);
         ivec3 cell = clamp(ivec3(floor(p / cell_size)), ivec3(0), grid - 1);
         uint index = cells[(cell.z * grid.y + cell.y) * grid.x + cell.x];
-        vec3 lo = vec3(cell) * cell_size;
-        vec3 hi = min(lo + cell_size, dims);
-        if (index != kEmptyCell) {
+        bool empty = index >= kEmptyCell;
+        // An empty cell: the box of empty cells around it (without the skip: the cell itself).
+        uint box = empty && skip != 0 ? index - kEmptyCell : 0u;
+        ivec3 below = ivec3(uvec3(box, box >> 10u, box >> 20u) & 31u);
+        ivec3 above = ivec3(uvec3(box >> 5u, box >> 15u, box >> 25u) & 31u);
+        vec3 lo = vec3(max(cell - below, ivec3(0))) * cell_size;
+        vec3 hi = min(vec3(cell + above + 1) * cell_size, dims);
+        if (!empty) {
           GpuNode node = nodes[index];
           lo = node.box_lo.xyz;
           hi = node.box_hi.xyz;
@@ -364,7 +372,7 @@ void marchRange(vec3 o, vec3 d, vec3 inv_d, float t0, float t1, inout vec4 acc, 
           s.narrow_max = uintBitsToFloat(node.transition.y);
         }
         m.t_end = max(min(boxExit(o, inv_d, lo, hi), t1), m.t + 1e-3);
-        if (index == kEmptyCell) continue;
+        if (empty) continue;
       }
       m.ta = m.t;
       m.k = 0;

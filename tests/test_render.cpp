@@ -9,6 +9,7 @@
 #include <cmath>
 #include <filesystem>
 #include <map>
+#include <random>
 #include <memory>
 #include <string>
 #include <vector>
@@ -17,8 +18,11 @@
 #include "renderer/cut_session.h"
 #include "renderer/image_metric.h"
 #include "renderer/ray_caster.h"
+#include "shaders/gpu_shared.h"
 #include "tests/gpu_test_support.h"
 #include "tests/test_support.h"
+#include "volume/brick_builder.h"
+#include "volume/volume_source.h"
 #include "volume/brick_store.h"
 #include "volume/transfer_function.h"
 
@@ -587,6 +591,157 @@ TEST_F(RenderTest, PreintegrationBeatsPostClassificationOnASharpPeakAtCoarseStep
     if (step >= 2.0f) {
       EXPECT_LT(d_pre.mean, d_post.mean) << "step " << step;
     }
+  }
+}
+
+// The page table's empty-space boxes against brute force: random grids of several shapes and
+// densities (one node cell, none, sparse, half; one longer than kEmptyBoxMax), node cells
+// unchanged, each empty cell's box inside the grid, around the cell, free of node cells, holding
+// the cube of the cell's chessboard radius (its distance to the nearest node cell less one, capped
+// at kEmptyBoxMax), and maximal: each side at the grid's edge, at kEmptyBoxMax, or blocked by a
+// node cell one step further.
+TEST(EmptySpaceBoxes, AreEmptyMaximalAndHoldTheChessboardCube) {
+  std::mt19937 rng(5);
+  const glm::u32vec3 shapes[] = {{1, 1, 1}, {7, 1, 1}, {1, 6, 3}, {5, 5, 5}, {9, 4, 6}, {3, 8, 11}, {40, 3, 2}};
+  for (const glm::u32vec3 g : shapes)
+    for (double density : {0.0, 0.02, 0.1, 0.5}) {
+      std::vector<std::uint32_t> cells(std::size_t(g.x) * g.y * g.z, gpu::kEmptyCell);
+      std::bernoulli_distribution node(density);
+      std::uint32_t nodes = 0;
+      for (std::uint32_t& c : cells)
+        if (node(rng)) c = nodes++;
+      if (density == 0.02 && nodes == 0) cells[cells.size() / 3] = nodes++;  // a single node cell
+      const std::vector<std::uint32_t> before = cells;
+      writeEmptySpaceBoxes(cells, g);
+      const glm::ivec3 n(g);
+      const auto at = [&](glm::ivec3 p) { return (std::size_t(p.z) * g.y + std::size_t(p.y)) * g.x + std::size_t(p.x); };
+      const auto nodeIn = [&](glm::ivec3 lo, glm::ivec3 hi) {  // inclusive
+        for (int z = lo.z; z <= hi.z; ++z)
+          for (int y = lo.y; y <= hi.y; ++y)
+            for (int x = lo.x; x <= hi.x; ++x)
+              if (before[at({x, y, z})] != gpu::kEmptyCell) return true;
+        return false;
+      };
+      const int cap = static_cast<int>(gpu::kEmptyBoxMax);
+      for (int z = 0; z < n.z; ++z)
+        for (int y = 0; y < n.y; ++y)
+          for (int x = 0; x < n.x; ++x) {
+            const glm::ivec3 c(x, y, z);
+            const std::uint32_t got = cells[at(c)];
+            const std::string what = "cell " + std::to_string(x) + "," + std::to_string(y) + "," + std::to_string(z) +
+                                     " of " + std::to_string(g.x) + "x" + std::to_string(g.y) + "x" + std::to_string(g.z) +
+                                     ", density " + std::to_string(density);
+            if (before[at(c)] != gpu::kEmptyCell) {
+              ASSERT_EQ(got, before[at(c)]) << what;
+              continue;
+            }
+            ASSERT_GE(got, gpu::kEmptyCell) << what;
+            const std::uint32_t box = got - gpu::kEmptyCell;
+            ASSERT_LT(box, 1u << 30) << what;
+            glm::ivec3 lo, hi;
+            for (int a = 0; a < 3; ++a) {
+              lo[a] = c[a] - int(box >> (10 * a) & 31u);
+              hi[a] = c[a] + int(box >> (10 * a + 5) & 31u);
+            }
+            ASSERT_TRUE(glm::all(glm::greaterThanEqual(lo, glm::ivec3(0))) && glm::all(glm::lessThan(hi, n))) << what;
+            ASSERT_FALSE(nodeIn(lo, hi)) << what;
+            int radius = std::max({n.x, n.y, n.z}) - 1;  // no node cell: the whole grid
+            for (int qz = 0; qz < n.z; ++qz)
+              for (int qy = 0; qy < n.y; ++qy)
+                for (int qx = 0; qx < n.x; ++qx)
+                  if (before[at({qx, qy, qz})] != gpu::kEmptyCell)
+                    radius = std::min(radius, std::max({std::abs(x - qx), std::abs(y - qy), std::abs(z - qz)}) - 1);
+            radius = std::min(radius, cap);
+            for (int a = 0; a < 3; ++a) {
+              EXPECT_LE(lo[a], std::max(c[a] - radius, 0)) << what << ", axis " << a;
+              EXPECT_GE(hi[a], std::min(c[a] + radius, n[a] - 1)) << what << ", axis " << a;
+              glm::ivec3 lo2 = lo, hi2 = hi;
+              --lo2[a];
+              ++hi2[a];
+              const bool lo_stuck = lo[a] == 0 || c[a] - lo[a] == cap || nodeIn(lo2, hi);
+              const bool hi_stuck = hi[a] == n[a] - 1 || hi[a] - c[a] == cap || nodeIn(lo, hi2);
+              EXPECT_TRUE(lo_stuck && hi_stuck) << what << ": the box could grow along axis " << a;
+            }
+          }
+    }
+}
+
+// The phantom at 64^3 in bricks of 8 (an 11^3 grid of finest bricks, so that empty space spans
+// several cells).
+const RenderScene& smallBrickScene(const std::string& phantom) {
+  static ScratchDir dir("render-small-bricks");
+  static std::map<std::string, RenderScene> scenes;
+  auto it = scenes.find(phantom);
+  if (it != scenes.end()) return it->second;
+  const std::filesystem::path file = dir / (phantom + "-64-b8.vrs");
+  auto source = openVolume(phantom + ":64");
+  VR_CHECK(source.ok() && buildBrickStore(**source, file, {.brick_size = 8}).ok(), "small-brick test store");
+  auto store = BrickStore::open(file);
+  VR_CHECK(store.ok(), "small-brick test store opens");
+  return scenes.emplace(phantom, RenderScene{std::move(store).value(), sceneTf(phantom + ".json")}).first->second;
+}
+
+// The empty-space skip (one entry pass per box of empty cells) draws the same image as one cell
+// per pass, with the same samples and fewer entry passes where the cut leaves space empty (the
+// angiogram between its vessels): every sampling mode, pre-integration and both LOD transitions,
+// on a converged mixed-level cut, from outside and from inside the volume.
+TEST_F(RenderTest, EmptySpaceSkipDrawsTheSameImageInFewerEntryPasses) {
+  for (const char* phantom : {"angio", "head"}) {
+    const bool angio = std::string(phantom) == "angio";
+    const RenderScene& s = smallBrickScene(phantom);
+    const Pose outside = frontPose(1.0);
+    const auto cut = convergedCut(s, 160, outside);
+    auto r = makeRenderer(s, 48, 160, 160, true);
+    struct Case {
+      const char* name;
+      RayCastSettings settings;
+    };
+    RayCastSettings lod = constantStep(0.5f, 0.99f), opacity = constantStep(0.5f), preint = constantStep(0.5f);
+    lod.sampling = SamplingMode::Lod;
+    opacity.sampling = SamplingMode::LodOpacity;
+    preint.classification = Classification::PreIntegrated;
+    RayCastSettings narrow = constantStep(0.5f), zone = constantStep(0.5f);
+    narrow.lod_transition = LodTransition::Narrow;
+    zone.lod_transition = LodTransition::Zone;
+    const Case cases[] = {{"constant", constantStep(0.5f)}, {"lod+ert", lod}, {"lod+opacity", opacity},
+                          {"preint", preint}, {"narrow", narrow}, {"zone", zone}};
+    const Pose inside{glm::dvec3(0.1, -0.05, 0.2), glm::dquat(1.0, 0.0, 0.0, 0.0)};
+    for (int where = 0; where < 2; ++where)
+      for (const Case& c : cases) {
+        const Pose& pose = where == 0 ? outside : inside;
+        RayCastSettings off = c.settings;
+        off.empty_space_skip = false;
+        ASSERT_TRUE(c.settings.empty_space_skip);
+        FrameStats on_stats, off_stats;
+        const StereoImage on_image = draw(*r, cut, pose, c.settings, &on_stats);
+        const StereoImage off_image = draw(*r, cut, pose, off, &off_stats);
+        const std::string what = std::string(phantom) + " " + c.name + (where == 1 ? " inside" : " outside");
+        const double worst = maxChannelDifference(on_image, off_image);
+        std::printf("%-28s max channel change %.2g, samples %llu / %llu, entry passes %llu / %llu\n", what.c_str(), worst,
+                    static_cast<unsigned long long>(on_stats.samples), static_cast<unsigned long long>(off_stats.samples),
+                    static_cast<unsigned long long>(on_stats.simd_entry_passes),
+                    static_cast<unsigned long long>(off_stats.simd_entry_passes));
+        EXPECT_GT(meanAlpha(off_image), 0.01) << what;
+        EXPECT_LE(worst, 1e-5) << what;
+        EXPECT_EQ(on_stats.samples, off_stats.samples) << what;
+        EXPECT_LE(on_stats.simd_entry_passes, off_stats.simd_entry_passes) << what;
+        if (angio) {
+          EXPECT_LT(on_stats.simd_entry_passes, off_stats.simd_entry_passes) << what;
+        }
+        if (worst > 1e-5) writeArtefacts("empty-space-" + std::to_string(&c - cases), on_image, off_image);
+      }
+    // A later cut that leaves the same cells empty reuses the empty boxes (the frame slots' grids
+    // lend them): the same nodes in reverse order (every node index changes), and the first cut
+    // again after a cut with other empty cells, draw the first frame again.
+    const std::vector<std::uint32_t> reversed(cut.rbegin(), cut.rend());
+    const auto other = convergedCut(s, 40, outside);
+    const StereoImage first = draw(*r, cut, outside, constantStep(0.5f));
+    const StereoImage again = draw(*r, reversed, outside, constantStep(0.5f));
+    const StereoImage between = draw(*r, other, outside, constantStep(0.5f));
+    const StereoImage back = draw(*r, cut, outside, constantStep(0.5f));
+    EXPECT_EQ(maxChannelDifference(first, again), 0.0) << phantom;
+    EXPECT_EQ(maxChannelDifference(first, back), 0.0) << phantom;
+    EXPECT_GT(maxChannelDifference(first, between), 0.0) << phantom << ": the other cut must draw another frame";
   }
 }
 
