@@ -13,6 +13,7 @@
 // trees (SYNTHETIC D; sizes interleaved, repeated, medians; the loader thread's CPU time beside
 // its wall time). A gnuplot chart of E(cut), misses and the read budget per frame.
 #include <algorithm>
+#include <charconv>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -50,9 +51,12 @@ struct StreamOptions {
   std::string out_dir = "out/bench-stream";
   std::uint32_t ram_bricks = 4096, bricks = 1024, uploads = 32;
   std::vector<std::string> reads = {"auto"};  // read budgets of the path runs: auto or a number each
+  // BrickCacheOptions::startup_bricks of the path runs: N (= --bricks) or a number each.
+  std::vector<std::string> startup = {"N"};
   std::uint32_t cost_reads = 32;              // the cost curve's fixed read budget (same work per size)
   std::uint32_t frames = 0;  // 0: whole paths
   std::uint64_t read_seed = 7;  // which random sibling groups the reads part reads
+  std::uint32_t frame_detail = 0;  // per-frame data of the first this many frames in the JSON
   std::uint32_t read_groups = 400, read_rounds = 3, cost_repeats = 5, repeats = 3, cost_flush_mib = 64;
   std::vector<double> cost_gib = {1, 8, 64};
   std::vector<std::string> paths = {"default", "fast-roam"};
@@ -158,6 +162,8 @@ double pageCacheBytes(const std::filesystem::path& path) {
 
 struct PathRun {
   std::string path, policy, reads, budget;
+  std::uint32_t startup = 0;  // BrickCacheOptions::startup_bricks
+  double create_ms = 0;       // BrickCache::create (the root and the start-up read)
   std::size_t frames = 0, miss_frames = 0, misses = 0, uploads = 0, deferred = 0;
   std::vector<double> error, stall, step_ms, read_budget, read_ms_per_brick;
   std::vector<std::uint32_t> miss_per_frame;
@@ -166,6 +172,8 @@ struct PathRun {
   // uploaded M bricks only replaced the refused split by the next one of S.
   std::size_t lost_upload_frames = 0, uploads_short = 0;
   std::vector<double> demand, upload_count;  // CacheFrameStats::demand and the uploads per frame
+  std::vector<double> cut_size, loader_frame, bricks_read;  // per frame (--frame-detail)
+  std::vector<LoaderStepRecord> steps;  // the loader's steps over the first --frame-detail frames
   // The cold start: frames before the GPU cut first holds N - 7 bricks (within one split of N).
   std::size_t fill_frame = 0;
   bool filled = false;
@@ -229,6 +237,7 @@ PathRun replayInCore(CutSession& session, const xr::HeadPath& path, const Stream
     run.error.push_back(session.updater().lastStats().output_error);
     noteFill(run, session.cut().size(), o.bricks);
     run.upload_count.push_back(double(delta.uploads.size()));
+    run.cut_size.push_back(double(session.cut().size()));
     ++run.frames;
   }
   run.seconds = std::chrono::duration<double>(Clock::now() - start).count();
@@ -238,7 +247,7 @@ PathRun replayInCore(CutSession& session, const xr::HeadPath& path, const Stream
 
 Expected<PathRun> replayPath(const BrickStore& store, const TransferFunction& tf, const xr::HeadPath& path,
                              CachePolicy policy, bool grouped, bool view_restricted, std::uint32_t reads,
-                             const StreamOptions& o, bool incore = false) {
+                             std::uint32_t startup, const StreamOptions& o, bool incore = false) {
   CutUpdateOptions uo;
   uo.check_every_frame = false;  // timing: no O(N) invariant check per frame, as in release builds
   CutSession session(store, tf, {.max_bricks = o.bricks, .max_uploads = o.uploads}, uo);
@@ -253,7 +262,11 @@ Expected<PathRun> replayPath(const BrickStore& store, const TransferFunction& tf
   co.readahead = o.readahead;
   co.io = parseIoPath(o.io).value();  // checked by the flag's validator
   co.view_restricted = view_restricted;
+  co.record_steps = o.frame_detail;
+  co.startup_bricks = startup;
+  const auto t_create = Clock::now();
   VR_TRY(auto cache, BrickCache::create(&store, session.tree(), co));
+  const double create_ms = msSince(t_create);
   session.attachCache(cache.get());
   xr::ReplayPoseSource source(path, replaySettings());
   const std::size_t total = framesToRun(source, o);
@@ -262,6 +275,8 @@ Expected<PathRun> replayPath(const BrickStore& store, const TransferFunction& tf
   run.policy = std::string(cachePolicyName(policy)) + (view_restricted ? "+view" : "");
   run.reads = grouped ? "grouped" : "single";
   run.budget = readBudgetName(reads);
+  run.startup = startup;
+  run.create_ms = create_ms;
   run.load_average = loadAverage();
   std::vector<Scalar> staging(store.brickSamples());
   const auto start = Clock::now();
@@ -297,20 +312,46 @@ Expected<PathRun> replayPath(const BrickStore& store, const TransferFunction& tf
     run.error.push_back(session.updater().lastStats().output_error);
     noteFill(run, session.cut().size(), o.bricks);
     run.upload_count.push_back(double(delta.uploads.size()));
+    run.cut_size.push_back(double(session.cut().size()));
+    run.loader_frame.push_back(double(cs.loader_frame));
+    run.bricks_read.push_back(double(cs.bricks_read));
     ++run.frames;
     // Pace at the recorded frame times: the loader gets the time a real frame would leave it.
     std::this_thread::sleep_until(start + std::chrono::duration_cast<Clock::duration>(
                                               std::chrono::duration<double>(v.time - t_first + 1.0 / 30.0)));
   }
   run.seconds = std::chrono::duration<double>(Clock::now() - start).count();
+  cache->waitIdle();
   run.totals = cache->totals();
+  run.steps = cache->stepRecords();
   run.rss_mib = rssMiB();
   const double cached = pageCacheBytes(store.path());
   run.page_cache_mb = cached >= 0 ? cached / 1e6 : -1.0;
   return run;
 }
 
-json runJson(const PathRun& r) {
+// The first `n` frames one by one, and the loader's steps over them (--frame-detail): what the
+// cold start did frame by frame (loader_lag: frames since the step the loader had finished last).
+json frameDetail(const PathRun& r, std::size_t n) {
+  n = std::min(n, r.frames);
+  auto first = [&](const std::vector<double>& v) {
+    return std::vector<double>(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(std::min(n, v.size())));
+  };
+  std::vector<double> lag, misses;
+  for (std::size_t i = 0; i < std::min(n, r.loader_frame.size()); ++i) lag.push_back(double(i + 1) - r.loader_frame[i]);
+  for (std::size_t i = 0; i < n; ++i) misses.push_back(double(r.miss_per_frame[i]));
+  json steps = json::array();
+  for (const LoaderStepRecord& s : r.steps)
+    if (s.frame <= n)
+      steps.push_back({{"frame", s.frame}, {"handover_ms", 1e3 * s.handover_s}, {"wake_ms", 1e3 * (s.start_s - s.handover_s)},
+                       {"start_ms", 1e3 * s.start_s}, {"ms", 1e3 * (s.end_s - s.start_s)}, {"read_ms", 1e3 * s.read_s},
+                       {"budget", s.budget}, {"bricks", s.bricks}, {"rounds", s.rounds}});
+  return {{"e_cut", first(r.error)}, {"misses", misses}, {"demand", first(r.demand)}, {"uploads", first(r.upload_count)},
+          {"cut_size", first(r.cut_size)}, {"read_budget", first(r.read_budget)}, {"loader_lag", lag},
+          {"bricks_read", first(r.bricks_read)}, {"render_step_ms", first(r.step_ms)}, {"loader_steps", steps}};
+}
+
+json runJson(const PathRun& r, std::size_t detail) {
   const double frames = double(std::max<std::size_t>(r.frames, 1));
   const CacheTotals& t = r.totals;
   const std::size_t half = r.miss_per_frame.size() / 2;
@@ -347,7 +388,10 @@ json runJson(const PathRun& r) {
           {"s_plus_operations_per_step", t.loader_steps ? double(t.s_plus_operations) / double(t.loader_steps) : 0.0},
           {"loader_steps", t.loader_steps}, {"faults", t.faults},
           {"resident_at_end", t.resident}, {"evictions", t.evictions}, {"rss_mib_at_end", r.rss_mib},
-          {"page_cache_mb_at_end", r.page_cache_mb}, {"mb_read", double(t.bytes_read) / 1e6}};
+          {"page_cache_mb_at_end", r.page_cache_mb}, {"mb_read", double(t.bytes_read) / 1e6},
+          {"startup_bricks_option", r.startup}, {"startup_bricks_read", t.startup_bricks},
+          {"startup_read_ms", 1e3 * t.startup_seconds}, {"create_ms", r.create_ms},
+          {"first_frames", detail > 0 ? frameDetail(r, detail) : json(nullptr)}};
 }
 
 // Single-brick against grouped reads of the bricks the cache asks for: random sibling groups of
@@ -662,6 +706,16 @@ int runBench(const StreamOptions& o) {
     budgets.push_back(*b);
   }
   if (budgets.empty()) return fail("bench stream: --reads: no read budget given (auto or a number)");
+  std::vector<std::uint32_t> startups;
+  for (const std::string& v : o.startup) {
+    std::uint32_t n = 0;
+    const auto [end, ec] = std::from_chars(v.data(), v.data() + v.size(), n);
+    if (v == "N") n = o.bricks;
+    else if (ec != std::errc() || end != v.data() + v.size())
+      return fail("bench stream: --startup-bricks: \"" + v + "\" is not N or a number of bricks");
+    startups.push_back(n);
+  }
+  if (startups.empty()) return fail("bench stream: --startup-bricks: nothing given (N or a number)");
   for (const std::string& v : o.cost_variants)
     if (v != "extended" && v != "lru" && v != "extended+flushed")
       return fail("bench stream: --cost-variants: unknown variant \"" + v + "\" (expected extended, lru, extended+flushed)");
@@ -696,8 +750,8 @@ int runBench(const StreamOptions& o) {
 
   json runs = json::array();
   std::vector<PathRun> chart_runs;
-  std::printf("\n%-10s %-14s %-8s %-6s %6s %10s %10s %10s %16s %12s %12s %10s %10s %10s  %s\n", "path", "policy", "reads",
-              "budget", "frames", "miss share", "misses/fr", "reads/fr", "budget p5/50/95", "E mean", "E p95", "step max",
+  std::printf("\n%-10s %-14s %-8s %-6s %-5s %6s %10s %10s %10s %16s %12s %12s %10s %10s %10s  %s\n", "path", "policy", "reads",
+              "budget", "start", "frames", "miss share", "misses/fr", "reads/fr", "budget p5/50/95", "E mean", "E p95", "step max",
               "upd cpu ms", "read MB/s", "miss 1st/2nd half, MB read/page cache, lost-upload frames, fill frame, E cold/after");
   struct Config {
     const xr::HeadPath* path;
@@ -705,6 +759,7 @@ int runBench(const StreamOptions& o) {
     bool grouped, view;
     const char* name;  // for --policies
     std::uint32_t reads = 0;  // the read budget (0: auto)
+    std::uint32_t startup = 0;  // BrickCacheOptions::startup_bricks
     bool incore = false;      // no cache (replayInCore)
   };
   auto part = [&](const char* name) { return std::find(o.parts.begin(), o.parts.end(), name) != o.parts.end(); };
@@ -713,7 +768,8 @@ int runBench(const StreamOptions& o) {
     if (!part("paths")) break;
     if (std::find(o.paths.begin(), o.paths.end(), p->name) == o.paths.end()) continue;
     if (std::find(o.policies.begin(), o.policies.end(), "in-core") != o.policies.end())
-      configs.push_back(Config{p, CachePolicy::ExtendedCut, true, false, "in-core", 0, true});
+      configs.push_back(Config{p, CachePolicy::ExtendedCut, true, false, "in-core", 0, 0, true});
+    for (std::uint32_t startup : startups)
     for (std::uint32_t reads : budgets)
       for (Config c : {Config{p, CachePolicy::ExtendedCut, true, false, "extended"},
                        Config{p, CachePolicy::ExtendedCut, true, true, "extended+view"},
@@ -722,6 +778,7 @@ int runBench(const StreamOptions& o) {
         if (std::find(o.policies.begin(), o.policies.end(), c.name) != o.policies.end() &&
             (c.grouped || p == &*def || o.policies.size() == 1)) {
           c.reads = reads;
+          c.startup = startup;
           configs.push_back(c);
         }
   }
@@ -732,14 +789,14 @@ int runBench(const StreamOptions& o) {
     for (std::size_t k = 0; k < configs.size(); ++k) {
       const Config& c = configs[k];
       const bool dropped = o.drop_caches && dropPageCache();
-      auto r = replayPath(st, *tf, *c.path, c.policy, c.grouped, c.view, c.reads, o, c.incore);
+      auto r = replayPath(st, *tf, *c.path, c.policy, c.grouped, c.view, c.reads, c.startup, o, c.incore);
       if (!r) return fail(r.error().message);
-      json j = runJson(*r);
+      json j = runJson(*r, o.frame_detail);
       j["page_cache_dropped"] = dropped;
       j["repeat"] = rep;
-      std::printf("%-10s %-14s %-8s %-6s %6zu %10.3f %10.2f %10.2f %5.0f/%4.0f/%4.0f %12.6g %12.6g %10.3f %10.3f %10.1f  "
+      std::printf("%-10s %-14s %-8s %-6s %-5u %6zu %10.3f %10.2f %10.2f %5.0f/%4.0f/%4.0f %12.6g %12.6g %10.3f %10.3f %10.1f  "
                   "%.3f/%.3f %.0f/%.0f %.3f %zu %.6g/%.6g\n",
-                  r->path.c_str(), r->policy.c_str(), r->reads.c_str(), r->budget.c_str(), r->frames,
+                  r->path.c_str(), r->policy.c_str(), r->reads.c_str(), r->budget.c_str(), r->startup, r->frames,
                   j["miss_frame_share"].get<double>(), j["misses_per_frame"].get<double>(),
                   j["bricks_read_per_frame"].get<double>(), j["read_budget_p05"].get<double>(),
                   j["read_budget_p50"].get<double>(), j["read_budget_p95"].get<double>(), j["e_cut_mean"].get<double>(),
@@ -759,6 +816,7 @@ int runBench(const StreamOptions& o) {
   for (std::size_t k = 0; k < configs.size(); ++k) {
     json m = {{"path", per_config[k][0]["path"]}, {"policy", per_config[k][0]["policy"]},
               {"reads", per_config[k][0]["reads"]}, {"read_budget", per_config[k][0]["read_budget"]},
+              {"startup_bricks_option", per_config[k][0]["startup_bricks_option"]},
               {"repeats", o.repeats}};
     for (const char* key : {"miss_frame_share", "miss_frame_share_first_half", "miss_frame_share_second_half",
                             "misses_per_frame", "bricks_read_per_frame", "read_budget_mean", "read_budget_p05",
@@ -766,20 +824,22 @@ int runBench(const StreamOptions& o) {
                             "stall_ms_max", "render_step_ms_max", "cache_update_ms_mean", "cache_update_cpu_ms_mean",
                             "read_mb_per_s", "mb_read", "page_cache_mb_at_end", "rss_mib_at_end",
                             "lost_upload_frame_share", "uploads_short_per_frame", "fill_frame", "e_cut_mean_cold_start",
-                            "e_cut_mean_after_cold_start"}) {
+                            "e_cut_mean_after_cold_start", "startup_bricks_read", "startup_read_ms"}) {
       std::vector<double> v;
       for (const json& j : per_config[k]) v.push_back(j[key].get<double>());
       m[key] = percentile(v, 0.5);
       const std::string name = key;
-      if (name == "miss_frame_share" || name == "lost_upload_frame_share" || name.rfind("e_cut_mean", 0) == 0)
+      if (name == "miss_frame_share" || name == "lost_upload_frame_share" || name.rfind("e_cut_mean", 0) == 0 ||
+          name == "e_cut_p95" || name == "startup_read_ms")
         m[name + "_per_repeat"] = v;
     }
-    std::printf("%-10s %-14s %-8s budget %-5s miss share %.3f (first half %.3f, second %.3f), misses/fr %.2f, reads/fr "
+    std::printf("%-10s %-14s %-8s budget %-5s start %u (%.0f bricks, %.0f ms) miss share %.3f (first half %.3f, second %.3f), misses/fr %.2f, reads/fr "
                 "%.2f, budget mean %.1f (p5 %.0f, p50 %.0f, p95 %.0f; %.3f ms per brick), E mean %.6g p95 %.6g, stall max "
                 "%.3f ms, read %.0f MB, page cache %.0f MB; lost-upload frames %.3f, E cold start %.6g after %.6g\n",
                 m["path"].get<std::string>().c_str(), m["policy"].get<std::string>().c_str(),
                 m["reads"].get<std::string>().c_str(), m["read_budget"].get<std::string>().c_str(),
-                m["miss_frame_share"].get<double>(), m["miss_frame_share_first_half"].get<double>(),
+                m["startup_bricks_option"].get<std::uint32_t>(), m["startup_bricks_read"].get<double>(),
+                m["startup_read_ms"].get<double>(), m["miss_frame_share"].get<double>(), m["miss_frame_share_first_half"].get<double>(),
                 m["miss_frame_share_second_half"].get<double>(), m["misses_per_frame"].get<double>(),
                 m["bricks_read_per_frame"].get<double>(), m["read_budget_mean"].get<double>(),
                 m["read_budget_p05"].get<double>(), m["read_budget_p50"].get<double>(), m["read_budget_p95"].get<double>(),
@@ -899,6 +959,15 @@ const BenchRegistrar reg("stream", [](CLI::App& bench, int& exit_code) {
       ->delimiter(',')
       ->capture_default_str();
   cmd->add_option("--frames", o->frames, "Replay at most this many frames per path, and in the cost curve (0: all)")->capture_default_str();
+  cmd->add_option("--startup-bricks", o->startup,
+                  "The cache's start-up read before the first frame: whole levels below the root within this many "
+                  "bricks (N: --bricks, as run --stream; 0: the root only); a list runs each")
+      ->delimiter(',')
+      ->capture_default_str();
+  cmd->add_option("--frame-detail", o->frame_detail,
+                  "Per-frame data of each path run's first this many frames in the JSON (E(cut), misses, demand, "
+                  "uploads, cut size, read budget, loader lag, bricks read) and the loader's steps over them (0: none)")
+      ->capture_default_str();
   cmd->add_option("--read-groups", o->read_groups, "Sibling groups read per pass of the read-throughput test")->capture_default_str();
   cmd->add_option("--repeats", o->repeats, "Replays of every path and policy (interleaved; the summary takes medians)")->capture_default_str();
   cmd->add_option("--cost-repeats", o->cost_repeats, "Replays per volume size of the cost curve (sizes interleaved)")->capture_default_str();

@@ -5,7 +5,8 @@ namespace volroam::app {
 void addStreamFlags(CLI::App& cmd, StreamFlags& flags) {
   cmd.add_option("--stream", flags.mode,
                  "Stream bricks through a RAM cache filled by a loader thread: extended (the extended cut), lru "
-                 "(demand paging), off (read bricks from the store when uploading)")
+                 "(demand paging), off (read bricks from the store when uploading). Before the first frame the cache "
+                 "reads the top levels of the octree, as many whole levels as fit in N bricks")
       ->check(CLI::IsMember({"extended", "lru", "off"}))
       ->capture_default_str();
   cmd.add_option("--ram-bricks", flags.ram_bricks, "N+: bricks the RAM cache holds (0: 4 N)")->capture_default_str();
@@ -44,6 +45,7 @@ Expected<std::unique_ptr<BrickCache>> makeStreamCache(const StreamFlags& flags, 
   auto io = parseIoPath(flags.io);
   if (!io) return makeError("--stream-io: " + io.error().message);
   o.io = *io;
+  o.startup_bricks = gpu_bricks;  // the start-up read: the top levels within the GPU cut's N
   auto cache = BrickCache::create(&store, tree, o);
   if (!cache) return makeError("--stream " + flags.mode + ": " + cache.error().message);
   return cache;

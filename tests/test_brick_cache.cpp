@@ -2,7 +2,8 @@
 // cache invariants (rooted subtree, S within S+, capacity) under a moving PI for both policies,
 // bricks served from RAM equal to the store's, loader shutdown under load, bricks corrupted
 // mid-session (logged once, the parent keeps rendering), a store truncated or removed
-// mid-session (a clear fatal error), and the read budget: the auto rule on its own, a cache whose
+// mid-session (a clear fatal error), the start-up read of the top levels (both policies, its
+// cap, a corrupted brick in it), and the read budget: the auto rule on its own, a cache whose
 // disk turns slow (the budget follows it, for both policies), and the bounds it keeps.
 #include <gtest/gtest.h>
 
@@ -284,6 +285,145 @@ TEST(BrickCache, LruInvariantsLockstep) { runInvariants(CachePolicy::Lru, true);
 TEST(BrickCache, LruInvariantsAsync) { runInvariants(CachePolicy::Lru, false); }
 TEST(BrickCache, ExtendedInvariantsDirectIo) { runInvariants(CachePolicy::ExtendedCut, false, IoPath::Direct); }
 TEST(BrickCache, LruInvariantsDirectIo) { runInvariants(CachePolicy::Lru, true, IoPath::Direct); }
+
+void corruptBrick(const BrickStore& store, std::uint32_t id);
+
+// The visible nodes of each level (a level's nodes are one id range).
+std::vector<std::vector<std::uint32_t>> visibleLevels(const OctreeLayout& layout, const CutTree& tree) {
+  std::vector<std::vector<std::uint32_t>> levels(static_cast<std::size_t>(layout.levelCount()));
+  for (int l = 0; l < layout.levelCount(); ++l)
+    for (std::uint32_t id = layout.levelBegin(l); id < layout.levelBegin(l + 1); ++id)
+      if (!tree.transparent(id)) levels[static_cast<std::size_t>(l)].push_back(id);
+  return levels;
+}
+
+// The start-up read (BrickCacheOptions::startup_bricks): create() holds the whole top levels
+// that fit (never part of a level, at most N+ / 2), the same bricks for both policies, before the
+// loader's first step; the extended cut's S+ is their deepest level; the invariants hold; the GPU
+// cut's first frame splits into them while the loader is held up (without them the first frame's
+// splits are all refused: the loader starts after the first hand-over).
+TEST(BrickCache, StartupReadHoldsTheTopLevelsForBothPolicies) {
+  Fixture f;
+  const OctreeLayout& layout = f.store->layout();
+  const auto levels = visibleLevels(layout, f.tree);
+  ASSERT_GE(levels.size(), 4u);
+  ASSERT_EQ(levels[0].size(), 1u);
+  // Room for levels 0-2 and part of level 3: only 0-2 are read.
+  const std::uint32_t top = static_cast<std::uint32_t>(levels[0].size() + levels[1].size() + levels[2].size());
+  ASSERT_GT(levels[3].size(), 1u);
+  for (CachePolicy policy : {CachePolicy::ExtendedCut, CachePolicy::Lru}) {
+    for (std::uint32_t startup : {0u, top + 1}) {
+      SCOPED_TRACE(std::string(cachePolicyName(policy)) + " startup " + std::to_string(startup));
+      BrickCacheOptions o;
+      o.policy = policy;
+      o.capacity = 400;
+      o.reads_per_frame = 8;
+      o.startup_bricks = startup;
+      std::atomic<bool> hold{false};
+      o.on_read = [&](std::uint32_t) {  // after create(): a loader that gets the CPU late
+        while (hold.load()) std::this_thread::sleep_for(std::chrono::milliseconds(1));
+      };
+      auto cache = makeCache(f.store.get(), f.tree, o);
+      ASSERT_TRUE(cache);
+      hold.store(true);
+      const CacheTotals t = cache->totals();
+      EXPECT_EQ(t.startup_bricks, startup ? top : 1u);
+      EXPECT_EQ(t.resident, startup ? top : 1u);
+      EXPECT_EQ(t.loader_steps, 0u);
+      for (int l = 0; l < 4; ++l)
+        for (std::uint32_t id : levels[static_cast<std::size_t>(l)])
+          ASSERT_EQ(cache->inRam(id), l == 0 || (startup > 0 && l < 3)) << "level " << l << " node " << id;
+      if (policy == CachePolicy::ExtendedCut) {
+        std::vector<std::uint32_t> s_plus = cache->extendedCut(), expected;
+        for (int l = 0; l < 3; ++l)
+          for (std::uint32_t id : levels[static_cast<std::size_t>(l)])
+            if (startup > 0 ? (l == 2 || !f.tree.splittable(id)) : l == 0) expected.push_back(id);
+        std::sort(s_plus.begin(), s_plus.end());
+        EXPECT_EQ(s_plus, expected);
+      }
+      Session s(f.tree, *cache);
+      ASSERT_TRUE(cache->checkInvariant(s.gpu).ok()) << cache->checkInvariant(s.gpu).error().message;
+      const CacheFrameStats first = s.step({glm::dvec3(layout.dims()) * 0.5, 1.0, {}}, {64, 16});
+      if (startup > 0) {  // (splits of level-2 nodes are refused: level 3 is not read yet)
+        EXPECT_GT(s.gpu.cut().size(), levels[1].size()) << "the root and a level-1 node split from RAM";
+      } else {
+        EXPECT_GT(first.misses, 0u);
+        EXPECT_EQ(s.gpu.cut().size(), 1u);
+      }
+      hold.store(false);
+      for (int frame = 0; frame < 20; ++frame) s.step(movingPi(layout, frame), {64, 16});
+      cache->waitIdle();
+      const Status inv = cache->checkInvariant(s.gpu);
+      EXPECT_TRUE(inv.ok()) << inv.error().message;
+    }
+  }
+}
+
+// The start-up read stops at N+ / 2 (whole levels only), whatever it is asked.
+TEST(BrickCache, StartupReadKeepsHalfTheCapacityFree) {
+  Fixture f;
+  const auto levels = visibleLevels(f.store->layout(), f.tree);
+  std::uint32_t held = 0, within = 0;
+  const std::uint32_t capacity = 2 * static_cast<std::uint32_t>(levels[0].size() + levels[1].size() + levels[2].size()) + 2;
+  for (const auto& level : levels) {
+    held += static_cast<std::uint32_t>(level.size());
+    if (held <= capacity / 2) within = held;
+  }
+  for (CachePolicy policy : {CachePolicy::ExtendedCut, CachePolicy::Lru}) {
+    BrickCacheOptions o;
+    o.policy = policy;
+    o.capacity = capacity;
+    o.reads_per_frame = 8;
+    o.startup_bricks = 1u << 30;
+    auto cache = makeCache(f.store.get(), f.tree, o);
+    ASSERT_TRUE(cache);
+    EXPECT_EQ(cache->totals().startup_bricks, within) << cachePolicyName(policy);
+    EXPECT_LE(cache->totals().resident, capacity / 2);
+  }
+}
+
+// A brick of the start-up levels that fails its checksum: logged once, create() succeeds, the
+// brick stays out of the cut and its parent renders; the invariants hold for both policies.
+TEST(BrickCache, CorruptedBrickInTheStartupReadIsLoggedOnceAndSkipped) {
+  Fixture f;
+  const OctreeLayout& layout = f.store->layout();
+  const auto levels = visibleLevels(layout, f.tree);
+  std::uint32_t victim = kNoNode;
+  for (std::uint32_t id : levels[2])
+    if (f.tree.splittable(id)) victim = id;
+  ASSERT_NE(victim, kNoNode);
+  corruptBrick(*f.store, victim);
+  const std::uint32_t top = static_cast<std::uint32_t>(levels[0].size() + levels[1].size() + levels[2].size());
+  for (CachePolicy policy : {CachePolicy::ExtendedCut, CachePolicy::Lru}) {
+    SCOPED_TRACE(cachePolicyName(policy));
+    BrickCacheOptions o;
+    o.policy = policy;
+    o.capacity = 400;
+    o.reads_per_frame = 16;
+    o.startup_bricks = top;
+    o.lockstep = true;
+    testing::internal::CaptureStderr();
+    auto cache = makeCache(f.store.get(), f.tree, o);
+    ASSERT_TRUE(cache);
+    EXPECT_FALSE(cache->inRam(victim));
+    EXPECT_EQ(cache->totals().faults, 1u);
+    Session s(f.tree, *cache);
+    const Importance imp{0.5 * (f.tree.boxLo(victim) + f.tree.boxHi(victim)), 1.0, {}};
+    for (int frame = 0; frame < 30; ++frame) {
+      s.step(imp);
+      ASSERT_FALSE(cache->fatalError());
+      const Status inv = cache->checkInvariant(s.gpu);
+      ASSERT_TRUE(inv.ok()) << inv.error().message;
+    }
+    const std::string log = testing::internal::GetCapturedStderr();
+    std::size_t lines = 0;
+    for (std::size_t p = log.find("fails its checksum"); p != std::string::npos; p = log.find("fails its checksum", p + 1)) ++lines;
+    EXPECT_EQ(lines, 1u) << log;
+    EXPECT_EQ(cache->totals().faults, 1u);
+    EXPECT_FALSE(s.gpu.inCut(victim));
+    EXPECT_TRUE(s.gpu.inCut(f.tree.parent(victim))) << "the parent of the damaged brick should cover its region";
+  }
+}
 
 TEST(BrickCache, RejectsBudgetsThatCannotWork) {
   Fixture f;
@@ -729,6 +869,12 @@ TEST(BenchStreamCli, RejectsAnUnknownReadPathInOneLineBeforeTouchingTheStore) {
 TEST(BenchStreamCli, RejectsAnUnknownCostVariantInOneLineBeforeTouchingTheStore) {
   expectBenchStreamRejects("bench-stream-variants", "--parts cost --cost-variants extended,cold",
                            {"--cost-variants: unknown variant \"cold\""});
+}
+
+// `bench stream --startup-bricks` takes N or numbers, and names a bad one in one line.
+TEST(BenchStreamCli, RejectsABadStartupReadInOneLineBeforeTouchingTheStore) {
+  expectBenchStreamRejects("bench-stream-startup", "--startup-bricks N,many",
+                           {"--startup-bricks: \"many\" is not N or a number of bricks"});
 }
 
 // The cost curve on tiny virtual trees: only the variants asked, --frames steps per replay (one

@@ -52,7 +52,7 @@ Expected<CachePolicy> parseCachePolicy(std::string_view name) {
 }
 
 BrickCache::BrickCache(const BrickStore* store, const CutTree& tree, const BrickCacheOptions& options)
-    : store_(store), opt_(options), tree_(tree), budget_(budgetSettings(options)) {
+    : store_(store), opt_(options), tree_(tree), budget_(budgetSettings(options)), created_(Clock::now()) {
   const std::uint32_t k = tree_.size();
   for (std::uint32_t b = 0; b < k; ++b) tree_.setResident(b, false);
   brick_samples_ = store_ ? store_->brickSamples() : std::size_t(1);
@@ -106,13 +106,18 @@ Expected<std::unique_ptr<BrickCache>> BrickCache::create(const BrickStore* store
       effective.io = IoPath::Buffered;
     }
   std::unique_ptr<BrickCache> c(new BrickCache(store, tree, effective));
+  const auto t0 = Clock::now();
   VR_TRY_STATUS(c->loadRoot());
+  VR_TRY_STATUS(c->loadTop());
+  c->startup_seconds_ = double(nanosSince(t0)) * 1e-9;
+  c->startup_bricks_ = c->bricks_read_.load();
   c->last_budget_.store(c->budget_.budget());  // what frames report until the loader's first step
   if (options.policy == CachePolicy::ExtendedCut) {
     c->plus_ = std::make_unique<CutUpdater>(c->tree_, options.cut);
     BrickCache* self = c.get();
     c->plus_->setHooks({.may_split = [self](std::uint32_t b) { return self->loaderMaySplit(b); },
                         .may_collapse = [self](std::uint32_t p) { return self->loaderMayCollapse(p); }});
+    if (!c->startup_cut_.empty()) VR_TRY_STATUS(c->plus_->setCut(c->startup_cut_));
   }
   c->loader_ = std::thread([self = c.get()] { self->loaderMain(); });
   return c;
@@ -141,6 +146,51 @@ Status BrickCache::loadRoot() {
   member_[root] = 1;
   subtree_count_ = 1;
   bricks_read_.fetch_add(1);
+  return Ok{};
+}
+
+// The start-up read: whole levels below the root while they fit in startup_bricks (and N+ / 2),
+// each sibling group in one read, before the loader starts and before the first frame. The GPU
+// cut's cold start is upload-bound (M per frame, every refused split's uploads are lost for good),
+// so the bricks its first frames split into must not wait for the loader's first steps, which a
+// loaded machine schedules late. PI-agnostic, so the same for both policies: LRU finds them as
+// the least recently used, the extended cut's S+ starts as their leaves.
+Status BrickCache::loadTop() {
+  if (tree_.size() == 0 || tree_.transparent(tree_.root())) return Ok{};
+  const std::uint64_t limit = std::min<std::uint64_t>(opt_.startup_bricks, opt_.capacity / 2);
+  std::vector<std::uint32_t> level{tree_.root()}, next, all;
+  std::uint64_t held = 1;
+  std::vector<std::uint32_t> leaves;  // S+: the deepest level read and the unsplittable nodes above it
+  while (true) {
+    next.clear();
+    for (std::uint32_t b : level) {
+      const std::uint32_t first = tree_.firstChild(b);
+      for (std::uint32_t i = 0; i < tree_.childCount(b); ++i)
+        if (!tree_.transparent(first + i)) next.push_back(first + i);
+    }
+    if (next.empty() || held + next.size() > limit) break;
+    for (std::uint32_t b : level)
+      if (!tree_.splittable(b)) leaves.push_back(b);
+    held += next.size();
+    all.insert(all.end(), next.begin(), next.end());
+    level.swap(next);
+  }
+  if (all.empty()) return Ok{};
+  leaves.insert(leaves.end(), level.begin(), level.end());
+  const std::uint64_t ns0 = read_ns_.load(), bricks0 = bricks_read_.load();
+  readNodes(all, 0);
+  budget_.observeReads(double(read_ns_.load() - ns0) * 1e-9, bricks_read_.load() - bricks0);
+  per_brick_ns_.store(static_cast<std::uint64_t>(budget_.secondsPerBrick() * 1e9));
+  if (has_fatal_.load()) {
+    std::lock_guard<std::mutex> lock(mutex_);
+    return *fatal_;
+  }
+  for (std::uint32_t b : all) {
+    member_[b] = 1;
+    if (state_[b].load() == kReady) tree_.setResident(b, true);
+  }
+  subtree_count_ += static_cast<std::uint32_t>(all.size());
+  if (opt_.policy == CachePolicy::ExtendedCut) startup_cut_ = std::move(leaves);
   return Ok{};
 }
 
@@ -220,6 +270,8 @@ CacheFrameStats BrickCache::endFrame(const CutUpdater& gpu, const CutDelta& delt
   s.demand = m.demand;
   s.read_budget = last_budget_.load(std::memory_order_relaxed);
   s.read_ms_per_brick = double(per_brick_ns_.load(std::memory_order_relaxed)) * 1e-6;
+  s.loader_frame = done_frame_seen_.load(std::memory_order_relaxed);
+  s.bricks_read = bricks_read_.load(std::memory_order_relaxed);
   // try_lock: the loader holds the mutex only to swap the mailbox, but a preempted loader must
   // not hold up a frame; a frame that finds it taken hands its importance over with the next one.
   std::unique_lock<std::mutex> lock(mutex_, std::try_to_lock);
@@ -270,6 +322,7 @@ void BrickCache::loaderMain() {
     {
       std::lock_guard<std::mutex> lock(mutex_);
       done_frame_ = m.frame;
+      done_frame_seen_.store(m.frame, std::memory_order_relaxed);
       busy_ = false;
     }
     idle_.notify_all();
@@ -317,6 +370,7 @@ std::uint32_t BrickCache::planReads(const Mailbox& m) {
 void BrickCache::step(const Mailbox& m) {
   const std::uint32_t reads = planReads(m);
   const auto t0 = Clock::now();
+  const std::uint64_t bricks_at_start = bricks_read_.load();
   const std::uint64_t cpu0 = threadCpuNs();
   const std::uint64_t read_before = read_ns_.load(), read_cpu_before = read_cpu_ns_, bricks_before = bricks_read_.load();
   if (checkStore()) {
@@ -333,6 +387,15 @@ void BrickCache::step(const Mailbox& m) {
   atomicMax(max_update_cpu_ns_, update_cpu);
   budget_.observeReads(double(reading) * 1e-9, bricks_read_.load() - bricks_before);
   per_brick_ns_.store(static_cast<std::uint64_t>(budget_.secondsPerBrick() * 1e9), std::memory_order_relaxed);
+  if (step_records_.size() < opt_.record_steps) {
+    auto since = [&](Clock::time_point t) { return std::chrono::duration<double>(t - created_).count(); };
+    const LoaderStepRecord rec{.frame = m.frame, .handover_s = since(m.time), .start_s = since(t0),
+                               .end_s = since(Clock::now()), .read_s = double(reading) * 1e-9, .budget = reads,
+                               .bricks = static_cast<std::uint32_t>(bricks_read_.load() - bricks_at_start),
+                               .rounds = opt_.policy == CachePolicy::ExtendedCut ? step_stats_.rounds : 1u};
+    std::lock_guard<std::mutex> lock(mutex_);
+    step_records_.push_back(rec);
+  }
   steps_.fetch_add(1);
 }
 
@@ -599,6 +662,8 @@ CacheTotals BrickCache::totals() const {
   t.faults = faults_.load();
   t.evictions = evictions_.load();
   t.loader_steps = steps_.load();
+  t.startup_bricks = startup_bricks_;
+  t.startup_seconds = startup_seconds_;
   t.s_plus_operations = plus_ops_.load();
   t.read_seconds = double(read_ns_.load()) * 1e-9;
   t.update_seconds = double(update_ns_.load()) * 1e-9;
@@ -627,6 +692,11 @@ std::optional<BrickCache::ExtendedStepStats> BrickCache::extendedStepStats() con
   s.s_plus = plus_->cut().size();
   s.c_plus = plus_->collapsibleCount();
   return s;
+}
+
+std::vector<LoaderStepRecord> BrickCache::stepRecords() const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  return step_records_;
 }
 
 Status BrickCache::checkInvariant(const CutUpdater& gpu) const {

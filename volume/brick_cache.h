@@ -63,6 +63,12 @@ struct BrickCacheOptions {
   // first budget (ReadBudgetSettings::gpu_uploads). 0: unknown (no floor beyond one sibling group).
   std::uint32_t gpu_uploads = 0;
   bool grouped_reads = true;           // one read per sibling group (false: one per brick)
+  // The start-up read: create() reads the top of the tree before it returns (before the first
+  // frame), as many whole levels below the root as fit in this many bricks, at most N+ / 2;
+  // typically N, the GPU cut's size, so that the cold start's first frames split into bricks
+  // already in RAM whenever the loader thread gets the CPU (docs/BENCHMARKS.md, Streaming). The
+  // same bricks for every policy; extended: S+ starts as the deepest level read. 0: the root only.
+  std::uint32_t startup_bricks = 0;
   // The kernel's readahead on the store's file. Off by default: the loader reads exactly the bricks
   // it wants, and readahead would read bricks past them (docs/BENCHMARKS.md measured 12% more disk
   // bytes with grouped reads and 3x with single-brick reads along the default path).
@@ -84,6 +90,8 @@ struct BrickCacheOptions {
   // endFrame waits until the loader has finished that frame's step: deterministic for tests, and
   // then the render thread DOES wait for I/O (counted as stall). Off in every real run.
   bool lockstep = false;
+  // Benchmarks: the loader keeps a record of its first `record_steps` steps (stepRecords()).
+  std::uint32_t record_steps = 0;
 };
 
 struct CacheFrameStats {
@@ -95,11 +103,27 @@ struct CacheFrameStats {
   std::uint32_t read_budget = 0;  // the read budget of the loader's latest step (fixed or auto)
   double read_ms_per_brick = 0.0; // the loader's running average of its read time per brick
   std::uint32_t demand = 0;  // bricks not in RAM that this frame's refused splits needed
+  // The loader as this frame ended: the latest frame whose step it had finished (frames before the
+  // first step: 0) and the bricks it had read since the cache was created (the start-up included).
+  std::uint64_t loader_frame = 0;
+  std::uint64_t bricks_read = 0;
+};
+
+// One loader step, for benchmarks (BrickCacheOptions::record_steps). Times in seconds since the
+// cache was created.
+struct LoaderStepRecord {
+  std::uint64_t frame = 0;       // the hand-over it worked on (the newest; older ones were skipped)
+  double handover_s = 0.0;       // when the render thread handed that frame over
+  double start_s = 0.0, end_s = 0.0;
+  double read_s = 0.0;           // inside reads
+  std::uint32_t budget = 0, bricks = 0, rounds = 0;
 };
 
 struct CacheTotals {
   std::uint64_t bricks_read = 0, read_calls = 0, bytes_read = 0, faults = 0, evictions = 0;
   std::uint64_t loader_steps = 0;
+  std::uint64_t startup_bricks = 0;  // read by create() (the root and the start-up levels)
+  double startup_seconds = 0.0;      // create()'s reads, wall
   std::uint64_t s_plus_operations = 0;  // extended: splits + collapses of S+ over all steps
   double read_seconds = 0.0;    // loader thread inside reads
   double update_seconds = 0.0;  // loader thread in the cache update (everything but reads), wall
@@ -116,7 +140,10 @@ class BrickCache : public BrickSource {
  public:
   // `tree` is the GPU cut's tree (D and transparency; copied). `store` null: a virtual volume whose
   // bricks read as zeros, to time the cache update on trees larger than the disk. Reads the root
-  // synchronously, then starts the loader thread. An error for budgets that cannot work.
+  // and the start-up levels (BrickCacheOptions::startup_bricks) synchronously, then starts the
+  // loader thread. An error for budgets that cannot work, a root that cannot be read, or a store
+  // that failed during the start-up read (a brick that fails its read is logged and skipped, as
+  // mid-session).
   static Expected<std::unique_ptr<BrickCache>> create(const BrickStore* store, const CutTree& tree,
                                                       const BrickCacheOptions& options);
   ~BrickCache() override;  // stops the loader between two reads and joins it
@@ -156,6 +183,8 @@ class BrickCache : public BrickSource {
     std::size_t s_plus = 0, c_plus = 0;  // |S+| and |C+| after the step
   };
   std::optional<ExtendedStepStats> extendedStepStats() const;
+  // The loader's first BrickCacheOptions::record_steps steps, after waitIdle().
+  std::vector<LoaderStepRecord> stepRecords() const;
 
  private:
   enum : std::uint8_t { kAbsent = 0, kReady = 1, kWithdrawn = 2, kFailed = 3 };
@@ -169,6 +198,7 @@ class BrickCache : public BrickSource {
 
   BrickCache(const BrickStore* store, const CutTree& tree, const BrickCacheOptions& options);
   Status loadRoot();
+  Status loadTop();  // the start-up levels (BrickCacheOptions::startup_bricks), after loadRoot
   void loaderMain();
   void step(const Mailbox& m);
   std::uint32_t planReads(const Mailbox& m);
@@ -227,6 +257,8 @@ class BrickCache : public BrickSource {
   std::chrono::steady_clock::time_point last_handover_time_;
   std::uint64_t read_cpu_ns_ = 0;  // CPU time inside reads (loader thread's clock)
   ExtendedStepStats step_stats_;   // the latest extended step (extendedStepStats)
+  std::vector<LoaderStepRecord> step_records_;  // record_steps (guarded by mutex_ for readers)
+  std::chrono::steady_clock::time_point created_;
 
   // Mailbox and lifecycle.
   mutable std::mutex mutex_;
@@ -245,6 +277,10 @@ class BrickCache : public BrickSource {
       steps_{0}, plus_ops_{0}, read_ns_{0}, update_ns_{0}, max_update_ns_{0}, update_cpu_ns_{0},
       max_update_cpu_ns_{0}, budget_sum_{0}, per_brick_ns_{0};
   std::atomic<std::uint32_t> resident_{0}, last_budget_{0};
+  std::atomic<std::uint64_t> done_frame_seen_{0};
+  std::uint64_t startup_bricks_ = 0;  // written by create() before the loader starts
+  double startup_seconds_ = 0.0;
+  std::vector<std::uint32_t> startup_cut_;  // extended: S+ after the start-up read  // done_frame_, readable without the mutex
 };
 
 }  // namespace volroam
