@@ -200,9 +200,12 @@ TEST(ReplayCli, StreamsThroughTheRamCacheAndSurvivesCorruptedBricks) {
   writeScene(dir, 50.0);
   auto r = runVolroam("replay " + (dir / "s.json").string() + " --out " + (dir / "plain").string() + " --no-png");
   ASSERT_EQ(r.exit_code, 0) << r.output;  // builds the store
-  {  // head:64 with B = 32: node 0 is the root, 1..8 level 1, 9..35 the finest level: damage all of those
+  // head:64 with B = 32: node 0 is the root, 1..8 level 1, 9..35 the finest level (16 visible).
+  // N+ = 32: the start-up read holds levels 0 and 1 (at most N+ / 2 = 16 bricks, whole levels),
+  // the loader reads the finest level mid-replay: damage the first half of it.
+  {
     std::fstream f(dir / "head.vrs", std::ios::in | std::ios::out | std::ios::binary);
-    for (int id = 9; id < 36; ++id) {
+    for (int id = 9; id < 22; ++id) {
       f.seekp(4096 + id * 65536 + 100);
       f.write("\x5a\x17\x3c", 3);
     }
@@ -210,7 +213,7 @@ TEST(ReplayCli, StreamsThroughTheRamCacheAndSurvivesCorruptedBricks) {
   for (const std::string mode : {"extended", "lru"}) {
     const auto out = dir / mode;
     r = runVolroam("replay " + (dir / "s.json").string() + " --out " + out.string() +
-                   " --no-png --pi gaze --stream " + mode + " --ram-bricks 40 --stream-reads 8");
+                   " --no-png --pi gaze --stream " + mode + " --ram-bricks 32 --stream-reads 8");
     ASSERT_EQ(r.exit_code, 0) << r.output;
     std::set<std::string> bricks;
     std::size_t logged = 0;

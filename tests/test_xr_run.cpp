@@ -122,7 +122,9 @@ TEST(RunCli, StreamFlagsBuildTheRamCacheTheFrameLoopUses) {
     const auto stats = dir / (mode + ".csv");
     // extended with the default read budget (auto), lru with a fixed one
     const std::string reads = mode == "lru" ? " --stream-reads 8" : "";
-    const auto r = runVolroam("run " + (dir / "s.json").string() + " --stream " + mode + " --ram-bricks 40" + reads +
+    // N+ = 32: the start-up read holds the two coarse levels (at most N+ / 2 bricks), the loader
+    // reads the finest level (16 visible bricks) as the frames go.
+    const auto r = runVolroam("run " + (dir / "s.json").string() + " --stream " + mode + " --ram-bricks 32" + reads +
                               " --stats " + stats.string());
     ASSERT_EQ(r.exit_code, 0) << r.output;
     EXPECT_NE(r.output.find("headless replay: stream " + mode + ": "), std::string::npos) << r.output;
