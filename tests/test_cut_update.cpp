@@ -430,7 +430,7 @@ TEST(CutUpdate, SplitThresholdKeepsTheMethodUnchanged) {
   Scene s = makeScene(256, 16, 6, true);
   const SyntheticField other = syntheticField(s.layout, 31, true);
   const SyntheticField first = syntheticField(s.layout, 6, true);
-  std::uint32_t pulled_frames = 0, left_out = 0;
+  std::uint32_t pulled_frames = 0, left_out = 0, left_out_early = 0, guess_missed = 0;
   for (int variant = 0; variant < 2 * kPriorities; ++variant) {
     const CutPriority p = kAll[variant % kPriorities];
     CutTree tree_a = s.tree, tree_b = s.tree;
@@ -466,11 +466,25 @@ TEST(CutUpdate, SplitThresholdKeepsTheMethodUnchanged) {
       EXPECT_LE(a.lastStats().queued + a.lastStats().pulled, a.lastStats().splittable);
       pulled_frames += a.lastStats().pulled > 0 ? 1 : 0;
       left_out += a.lastStats().splittable - a.lastStats().queued;
+      // Upload-priced keys: the refresh's first test (at a guess of lambda) leaves nodes out
+      // early; the rest wait for lambda; a frame whose lambda fell under the guess tests all again.
+      EXPECT_LE(a.lastStats().retested, a.lastStats().splittable);
+      if (p == CutPriority::ImprovedUpload || p == CutPriority::Ours || p == CutPriority::Lagrangian) {
+        left_out_early += a.lastStats().splittable - a.lastStats().retested;
+        const bool all_again = a.lastStats().retested == a.lastStats().splittable &&
+                               a.lastStats().queued < a.lastStats().splittable;
+        guess_missed += all_again ? 1 : 0;
+      } else {
+        EXPECT_EQ(a.lastStats().retested, 0u);
+      }
     }
   }
-  // Both paths ran: nodes were left out, and some frames went below the floor and pulled them in.
+  // Every path ran: nodes were left out (some at the first test), some frames went below the
+  // floor and pulled them in, and some frames' lambda fell under the guess.
   EXPECT_GT(left_out, 0u);
   EXPECT_GT(pulled_frames, 0u);
+  EXPECT_GT(left_out_early, 0u);
+  EXPECT_GT(guess_missed, 0u);
 }
 
 TEST(CutUpdate, TfEditLeavesAValidCut) {

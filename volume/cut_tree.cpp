@@ -133,10 +133,7 @@ double CutTree::importanceOf(glm::vec3 lo_f, glm::vec3 hi_f, float diag_f, const
       std::all_of(imp.frusta.begin(), imp.frusta.end(),
                   [&](const Frustum& f) { return boxOutsideFrustum(lo, hi, f); }))
     return 0.0;
-  const glm::dvec3 d = glm::max(glm::max(lo - imp.pi, glm::dvec3(0.0)), imp.pi - hi);
-  const double dist = std::sqrt(d.x * d.x + d.y * d.y + d.z * d.z);
-  const double diag = static_cast<double>(diag_f);
-  const double i = diag / (diag + dist);
+  const double i = distanceImportance(lo_f, hi_f, diag_f, imp.pi);
   return imp.exponent == 1.0 ? i : std::pow(i, imp.exponent);
 }
 

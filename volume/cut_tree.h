@@ -5,11 +5,13 @@
 #pragma once
 
 #include <array>
+#include <cmath>
 #include <cstdint>
 #include <span>
 #include <string>
 #include <vector>
 
+#include <glm/common.hpp>
 #include <glm/vec3.hpp>
 #include <glm/vec4.hpp>
 #include <nlohmann/json_fwd.hpp>
@@ -80,7 +82,10 @@ class CutTree {
   double importance(std::uint32_t b, const Importance& imp) const;
   // E(b) = I(b) * D(b).
   double error(std::uint32_t b, const Importance& imp) const {
-    return has_boxes_ ? importance(b, imp) * hot_[b].distortion : hot_[b].distortion;
+    const Hot& h = hot_[b];
+    if (!has_boxes_) return h.distortion;
+    if (imp.frusta.empty() && imp.exponent == 1.0) return distanceImportance(h.lo, h.hi, h.diag, imp.pi) * h.distortion;
+    return importanceOf(h.lo, h.hi, h.diag, imp) * h.distortion;
   }
   // What E(b) needs, as a copy: the updater keeps these in dense arrays indexed by cut position
   // (copied once when a node enters the cut), so its per-frame pass never touches tree-sized
@@ -96,9 +101,20 @@ class CutTree {
   }
   // E(b) from a copy of its terms; equal to error(b, imp) while D(b) is unchanged.
   double error(const ErrorTerms& t, const Importance& imp) const {
-    return has_boxes_ ? importanceOf(t.lo, t.hi, t.diag, imp) * t.distortion : t.distortion;
+    if (!has_boxes_) return t.distortion;
+    if (imp.frusta.empty() && imp.exponent == 1.0) return distanceImportance(t.lo, t.hi, t.diag, imp.pi) * t.distortion;
+    return importanceOf(t.lo, t.hi, t.diag, imp) * t.distortion;
   }
   static double importanceOf(glm::vec3 lo, glm::vec3 hi, float diag, const Importance& imp);
+  // diag / (diag + dist(pi, box)): I(b) with exponent 1 and no frusta, inline for the hot paths
+  // (importanceOf computes it the same way).
+  static double distanceImportance(glm::vec3 lo_f, glm::vec3 hi_f, float diag_f, glm::dvec3 pi) {
+    const glm::dvec3 lo(lo_f), hi(hi_f);
+    const glm::dvec3 d = glm::max(glm::max(lo - pi, glm::dvec3(0.0)), pi - hi);
+    const double dist = std::sqrt(d.x * d.x + d.y * d.y + d.z * d.z);
+    const double diag = static_cast<double>(diag_f);
+    return diag / (diag + dist);
+  }
   glm::dvec3 boxLo(std::uint32_t b) const { return glm::dvec3(hot_[b].lo); }
   glm::dvec3 boxHi(std::uint32_t b) const { return glm::dvec3(hot_[b].hi); }
 

@@ -176,12 +176,15 @@ void CutUpdater::copyChildTerms(CutRec& r) const {
     const CutTree::ErrorTerms t = tree_.errorTerms(c);
     r.child_distortion += t.distortion;
     r.child_diag = std::min(r.child_diag, t.diag);
+    // The farthest corner of box(b) from the child's box, axis by axis: the squared distance is a
+    // sum over the axes and each axis picks lo or hi on its own, so the corner of the largest
+    // per-axis terms is the farthest (the same value, bit for bit, as the maximum over all eight
+    // corners: float addition and sqrt are monotone).
     const glm::dvec3 clo(t.lo), chi(t.hi);
-    for (int corner = 0; corner < 8; ++corner) {
-      const glm::dvec3 p((corner & 1) ? hi.x : lo.x, (corner & 2) ? hi.y : lo.y, (corner & 4) ? hi.z : lo.z);
-      const glm::dvec3 d = glm::max(glm::max(clo - p, glm::dvec3(0.0)), p - chi);
-      reach = std::max(reach, std::sqrt(d.x * d.x + d.y * d.y + d.z * d.z));
-    }
+    const glm::dvec3 dlo = glm::max(glm::max(clo - lo, glm::dvec3(0.0)), lo - chi);
+    const glm::dvec3 dhi = glm::max(glm::max(clo - hi, glm::dvec3(0.0)), hi - chi);
+    const glm::dvec3 d = glm::max(dlo, dhi);
+    reach = std::max(reach, std::sqrt(d.x * d.x + d.y * d.y + d.z * d.z));
   }
   // Rounded up (a float copy), and never more than b's diagonal (the bound used before).
   r.child_reach = std::min(static_cast<float>(reach * (1.0 + 1e-6) + 1e-6), r.terms.diag);
@@ -415,10 +418,38 @@ void CutUpdater::collapse(std::uint32_t p) {
 
 // ---- the frame ---------------------------------------------------------------------------
 
-// The O(N) part of a frame: only the dense cut and C records are read and written. S's queue is
-// rebuilt from the split keys' terms gathered in cut order (one pass over the records, no
-// random access), and holds only the nodes whose key bound reaches split_floor_ (see
-// CutUpdateOptions::split_threshold): the others cost one key and one comparison.
+// The terms of b's key bound (see SplitKeyTerms), from its cut record.
+inline CutUpdater::SplitKeyTerms CutUpdater::splitKeyTerms(const CutRec& r, bool simple) const {
+  SplitKeyTerms t{r.err, 1.0, 0.0, 1.0, r.visible_children, r.child_uploads};
+  if (simple) {
+    t.child_diag = static_cast<double>(r.child_diag);
+    t.denom = t.child_diag + (r.dist + static_cast<double>(r.child_reach));
+    t.child_distortion = r.child_distortion;
+  } else {
+    t.child_diag = childErrorLowerBound(r);
+  }
+  return t;
+}
+
+// The upload-priced bound (err - (1 - 1e-6) cd / denom * D_c - lambda (m - 1)) / cost (cost > 0)
+// clearly below split_floor_, tested without its two divisions (a relative margin for the
+// rounding of the terms). Monotone in lambda: true at some lambda, true at every larger one (the
+// left side falls by denom * (m - 1) per unit of lambda, the margin grows by at most 1e-9 of it).
+inline bool CutUpdater::pricedBelowFloor(const SplitKeyTerms& t, double lambda) const {
+  const double child = (1.0 - 1e-6) * t.child_diag * t.child_distortion;
+  const double price = static_cast<double>(t.visible_children - 1);
+  const double cost = std::max(static_cast<double>(t.child_uploads) + price * kappa_, 0.25);
+  const double a = lambda * price, lim = split_floor_ * cost;
+  const double lhs = (t.err - a - lim) * t.denom;
+  const double margin = 1e-9 * ((std::abs(t.err) + std::abs(a) + std::abs(lim)) * t.denom + std::abs(child));
+  return lhs < child - margin;
+}
+
+// The O(N) part of a frame: only the dense cut and C records are read and written, in one pass
+// over the cut records (no random access) plus, for the upload-priced keys, a short pass over
+// the few splittable nodes the first pass could not leave out. S's queue holds only the nodes
+// whose key bound reaches split_floor_ (see CutUpdateOptions::split_threshold): the others cost
+// one bound and one comparison, about what a leaf costs.
 void CutUpdater::refreshErrors() {
   const bool naive = opt_.priority == CutPriority::Naive;
   const bool priced = uploadKeys();  // keys need this frame's lambda: a second pass after C's refresh
@@ -434,14 +465,28 @@ void CutUpdater::refreshErrors() {
   }
   frame_depth_ = kInf;
   frame_top_ = -kInf;
-  split_terms_.clear();
   split_items_.clear();
+  split_pos_.clear();
   split_cold_.assign(cut_.size(), 0);
   kappa_ = 1.0 / 7.0;
   stats_.splittable = 0;
+  for (CollRec& c : coll_rec_) c.child_sum = 0.0;
+  // The upload-priced keys need this frame's lambda, known only after C's refresh (below). The
+  // floor test is monotone in lambda (a node below the floor at some lambda is below it at every
+  // larger lambda), so the pass over the cut tests it at a guess a little under the previous
+  // frame's lambda; the nodes that pass go through the test again with the true lambda, and a
+  // frame whose lambda falls under the guess tests every splittable node again. Either way a
+  // node is left out exactly when the test at the true lambda says so.
+  const double lambda_guess = lambda_ - 0.05 * std::abs(lambda_);
+  const bool test_early = priced && split_floor_ > -kInf;
+  split_pos_.resize(cut_rec_.size());
+  std::uint32_t n_pos = 0;
+  const auto below = [this](const SplitKeyTerms& t, double lambda) { return pricedBelowFloor(t, lambda); };
+  // One pass over every cut node: E(b) and dist(PI, b), C's sums of its children's errors (in cut
+  // order, as before), and the split keys (or, priced, the floor test at the guess).
   for (std::uint32_t pos = 0; pos < cut_rec_.size(); ++pos) {
     CutRec& r = cut_rec_[pos];
-    if (simple) {  // refreshRecord and childErrorLowerBound inline: this loop runs over every cut node
+    if (simple) {  // refreshRecord inline: this loop runs over every cut node
       const glm::dvec3 lo(r.terms.lo), hi(r.terms.hi);
       const glm::dvec3 d = glm::max(glm::max(lo - imp_.pi, glm::dvec3(0.0)), imp_.pi - hi);
       r.dist = std::sqrt(d.x * d.x + d.y * d.y + d.z * d.z);
@@ -450,37 +495,27 @@ void CutUpdater::refreshErrors() {
     } else {
       refreshRecord(r);
     }
+    if (r.parent_slot != kNoNode) coll_rec_[r.parent_slot].child_sum += r.err;
     if (!r.splittable) continue;
     ++stats_.splittable;
     r.exact = naive ? 1 : 0;
+    if (priced) {
+      if (test_early && below(splitKeyTerms(r, simple), lambda_guess)) split_cold_[pos] = 1;
+      else split_pos_[n_pos++] = pos;
+      continue;
+    }
     if (naive) {  // the key is E(b), exact
       if (r.err >= split_floor_) split_items_.push_back({r.err, pos});
       else split_cold_[pos] = 1;
       continue;
     }
-    SplitKeyTerms t{r.err, 1.0, 0.0, 1.0, pos, r.visible_children, r.child_uploads};
-    if (simple) {
-      t.child_diag = static_cast<double>(r.child_diag);
-      t.denom = t.child_diag + (r.dist + static_cast<double>(r.child_reach));
-      t.child_distortion = r.child_distortion;
-    } else {
-      t.child_diag = childErrorLowerBound(r);
-    }
-    if (priced) {
-      split_terms_.push_back(t);
-      continue;
-    }
+    const SplitKeyTerms t = splitKeyTerms(r, simple);
     const double key = splitKey(t.err - (1.0 - 1e-6) * (t.child_diag / t.denom) * t.child_distortion,
                                 t.visible_children, t.child_uploads);
     if (key >= split_floor_) split_items_.push_back({key, pos});
     else split_cold_[pos] = 1;
   }
-  for (CollRec& c : coll_rec_) {
-    c.err = tree_.error(c.terms, imp_);
-    c.child_sum = 0.0;
-  }
-  for (const CutRec& r : cut_rec_)
-    if (r.parent_slot != kNoNode) coll_rec_[r.parent_slot].child_sum += r.err;
+  for (CollRec& c : coll_rec_) c.err = tree_.error(c.terms, imp_);
   collapse_.rekeyAll([&](std::uint32_t slot) { return collapseKey(coll_rec_[slot]); });
   lambda_ = 0.0;
   if (uploadKeys() && !collapse_.empty() &&
@@ -489,26 +524,26 @@ void CutUpdater::refreshErrors() {
   // Ours ranks S by reduction per upload without a brick price: its planner prices bricks itself
   // (a price in the queue hid splits that only pay off together, sharing one collapse).
   if (opt_.priority == CutPriority::Ours) lambda_ = 0.0;
-  for (const SplitKeyTerms& t : split_terms_) {
-    // The bound is (err - (1 - 1e-6) cd / denom * D_c - lambda price) / cost, cost > 0; below the
-    // floor is tested without its two divisions, and a node is left out only when clearly below
-    // (a relative margin for the rounding of the terms).
-    const double child = (1.0 - 1e-6) * t.child_diag * t.child_distortion;
-    if (split_floor_ > -kInf) {
-      const double price = static_cast<double>(t.visible_children - 1);
-      const double cost = std::max(static_cast<double>(t.child_uploads) + price * kappa_, 0.25);
-      const double a = lambda_ * price, lim = split_floor_ * cost;
-      const double lhs = (t.err - a - lim) * t.denom;
-      const double margin = 1e-9 * ((std::abs(t.err) + std::abs(a) + std::abs(lim)) * t.denom + std::abs(child));
-      if (lhs < child - margin) {
-        split_cold_[t.pos] = 1;
-        continue;
+  if (test_early && lambda_ < lambda_guess) {  // the guess was too high: every splittable node again
+    n_pos = 0;
+    for (std::uint32_t pos = 0; pos < cut_rec_.size(); ++pos)
+      if (cut_rec_[pos].splittable) {
+        split_cold_[pos] = 0;
+        split_pos_[n_pos++] = pos;
       }
+  }
+  stats_.retested = n_pos;
+  for (std::uint32_t i = 0; i < n_pos; ++i) {
+    const std::uint32_t pos = split_pos_[i];
+    const SplitKeyTerms t = splitKeyTerms(cut_rec_[pos], simple);
+    if (split_floor_ > -kInf && below(t, lambda_)) {
+      split_cold_[pos] = 1;
+      continue;
     }
     const double gain = t.err - (1.0 - 1e-6) * (t.child_diag / t.denom) * t.child_distortion;
     const double key = splitKey(gain, t.visible_children, t.child_uploads);
-    if (key >= split_floor_) split_items_.push_back({key, t.pos});
-    else split_cold_[t.pos] = 1;
+    if (key >= split_floor_) split_items_.push_back({key, pos});
+    else split_cold_[pos] = 1;
   }
   split_.assign(split_items_);
   stats_.queued = static_cast<std::uint32_t>(split_.size());

@@ -124,6 +124,7 @@ struct CutFrameStats {
   std::uint32_t splittable = 0;      // splittable nodes of S at the frame's refresh
   std::uint32_t queued = 0;          // of those, keyed into S's queue at the refresh (threshold)
   std::uint32_t pulled = 0;          // nodes pulled into the queue later (the frame went below it)
+  std::uint32_t retested = 0;        // upload-priced keys: splittable nodes whose floor test waited for lambda
   std::uint32_t blocked_splits = 0;  // splits CutHooks::may_split refused this frame
   StopRule stop = StopRule::ZeroError;
 };
@@ -270,15 +271,19 @@ class CutUpdater {
   std::vector<std::uint32_t> dl_;
   std::vector<std::uint32_t> touched_list_;
   std::vector<IndexedHeap<true>::Entry> aside_;  // splits set aside this frame (id = node id)
-  // The refresh's terms of the upload-priced split keys, dense in cut order: those keys need this
-  // frame's lambda, known only after C's refresh, so S's queue is built from these in a second
-  // pass. The bound's children term is (1 - 1e-6) * child_diag / denom * child_distortion (without
-  // boxes or with frusta child_diag holds childErrorLowerBound and denom = D_c = 1).
+  // The terms of a split key's bound, from the node's cut record: (err - (1 - 1e-6) * child_diag /
+  // denom * child_distortion) is the gain's bound (without boxes or with frusta child_diag holds
+  // childErrorLowerBound and denom = D_c = 1).
   struct SplitKeyTerms {
     double err, denom, child_diag, child_distortion;
-    std::uint32_t pos, visible_children, child_uploads;
+    std::uint32_t visible_children, child_uploads;
   };
-  std::vector<SplitKeyTerms> split_terms_;
+  SplitKeyTerms splitKeyTerms(const CutRec& r, bool simple) const;
+  bool pricedBelowFloor(const SplitKeyTerms& t, double lambda) const;
+  // The refresh's splittable cut positions, in cut order, whose upload-priced keys need this
+  // frame's lambda (known only after C's refresh): keyed in a second, short pass (the first
+  // n entries, n counted by the refresh; sized to the cut, never shrunk).
+  std::vector<std::uint32_t> split_pos_;
   std::vector<IndexedHeap<true>::Entry> split_items_;
   std::vector<std::uint8_t> split_cold_;  // per cut position: splittable, left out of S's queue
   std::vector<std::uint8_t> coll_mark_;   // per C slot: parent of a plan candidate (planPriced)
