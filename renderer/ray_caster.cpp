@@ -476,7 +476,7 @@ void writeEmptySpaceBoxes(std::span<std::uint32_t> cells, glm::u32vec3 grid) {
            S(lo[0], lo[1], hi[2]) + S(lo[0], hi[1], lo[2]) + S(hi[0], lo[1], lo[2]) - S(lo[0], lo[1], lo[2]);
   };
   // 3. Each empty cell's box: the empty cube of its chessboard radius, then grown face by face
-  // (-x, +x, -y, +y, -z, +z in turn, one cell at a time) while the grown box stays empty, up to
+  // (-x, +x, -y, +y, -z, +z in turn) while the grown box stays empty, up to
   // kEmptyBoxMax cells from the cell on each side.
   const std::size_t n[3] = {nx, ny, nz};
   for (std::size_t z = 0; z < nz; ++z)
@@ -491,27 +491,33 @@ void writeEmptySpaceBoxes(std::span<std::uint32_t> cells, glm::u32vec3 grid) {
           lo[a] = c[a] - std::min(r, c[a]);
           hi[a] = std::min(c[a] + r + 1, n[a]);
         }
-        for (bool grew = true; grew;) {
-          grew = false;
-          for (int a = 0; a < 3; ++a) {
-            if (lo[a] > 0 && c[a] - lo[a] < gpu::kEmptyBoxMax) {
-              --lo[a];
-              if (nodesIn(lo, hi) == 0u) {
-                grew = true;
-              } else {
-                ++lo[a];
+        // Steps of 16, 8, 4, 2 cells, then single cells until no face grows (so the box is
+        // maximal): large empty regions take a few tests per face rather than one per cell.
+        for (std::size_t step = 16; step >= 1; step /= 2)
+          for (bool grew = true; grew;) {
+            grew = false;
+            for (int a = 0; a < 3; ++a) {
+              const std::size_t down = std::min({step, lo[a], gpu::kEmptyBoxMax - (c[a] - lo[a])});
+              if (down > 0) {
+                lo[a] -= down;
+                if (nodesIn(lo, hi) == 0u) {
+                  grew = true;
+                } else {
+                  lo[a] += down;
+                }
+              }
+              const std::size_t up = std::min({step, n[a] - hi[a], gpu::kEmptyBoxMax - (hi[a] - 1 - c[a])});
+              if (up > 0) {
+                hi[a] += up;
+                if (nodesIn(lo, hi) == 0u) {
+                  grew = true;
+                } else {
+                  hi[a] -= up;
+                }
               }
             }
-            if (hi[a] < n[a] && hi[a] - 1 - c[a] < gpu::kEmptyBoxMax) {
-              ++hi[a];
-              if (nodesIn(lo, hi) == 0u) {
-                grew = true;
-              } else {
-                --hi[a];
-              }
-            }
+            if (step > 1) grew = false;  // one round per coarse step; single cells until stuck
           }
-        }
         std::uint32_t code = 0;
         for (int a = 0; a < 3; ++a)
           code |= std::uint32_t(c[a] - lo[a]) << (10 * a) | std::uint32_t(hi[a] - 1 - c[a]) << (10 * a + 5);

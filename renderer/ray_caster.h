@@ -87,7 +87,8 @@ inline constexpr float kNoEarlyTermination = 2.0f;
 // becomes kEmptyCell | its box: a box of cells around it that holds no node cell, given by its
 // extent on each side in cells (at most kEmptyBoxMax). The box starts as the cube of the cell's
 // chessboard (L-infinity) radius (one less than its distance to the nearest node cell: two raster
-// passes) and grows face by face while it stays empty (a summed-volume table tests each step).
+// passes) and grows face by face while it stays empty, in steps of 16, 8, 4, 2 cells and then single
+// cells until no face can grow (a summed-volume table tests each step).
 void writeEmptySpaceBoxes(std::span<std::uint32_t> cells, glm::u32vec3 grid);
 
 // The reference renderer's settings: finest level everywhere (a plain texture), a small constant
