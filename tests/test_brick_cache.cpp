@@ -84,6 +84,19 @@ std::unique_ptr<BrickCache> makeCache(const BrickStore* store, const CutTree& tr
   return c.ok() ? std::move(c).value() : nullptr;
 }
 
+// A store-less tree (a store-less cache reads in no time): 512^3 in bricks of 32, synthetic D.
+struct VirtualTree {
+  OctreeLayout layout;
+  CutTree tree;
+};
+VirtualTree virtualTree() {
+  auto layout = OctreeLayout::create({512, 512, 512}, 32);
+  EXPECT_TRUE(layout.ok());
+  SyntheticField field = syntheticField(*layout, 3);
+  CutTree tree = CutTree::fromLayout(*layout, std::move(field.distortion), std::move(field.transparent));
+  return {std::move(layout).value(), std::move(tree)};
+}
+
 void corruptBrick(const BrickStore& store, std::uint32_t id) {
   const int fd = ::open(store.path().c_str(), O_WRONLY);
   ASSERT_GE(fd, 0);
@@ -549,10 +562,9 @@ TEST(BrickCache, RemovedStoreEndsTheSessionWithAClearError) {
 }
 
 TEST(BrickCache, VirtualTreeNeedsNoStore) {
-  auto layout = OctreeLayout::create({512, 512, 512}, 32);
-  ASSERT_TRUE(layout.ok());
-  SyntheticField field = syntheticField(*layout, 3);
-  CutTree tree = CutTree::fromLayout(*layout, std::move(field.distortion), std::move(field.transparent));
+  const VirtualTree v = virtualTree();
+  const OctreeLayout* layout = &v.layout;
+  const CutTree& tree = v.tree;
   BrickCacheOptions o;
   o.capacity = 600;
   o.reads_per_frame = 64;
@@ -568,10 +580,9 @@ TEST(BrickCache, VirtualTreeNeedsNoStore) {
 
 // What a step worked on, as the cost benchmark reports it: the S+ updater's own counts (LRU: none).
 TEST(BrickCache, ExtendedStepStatsDescribeTheLatestStep) {
-  auto layout = OctreeLayout::create({512, 512, 512}, 32);
-  ASSERT_TRUE(layout.ok());
-  SyntheticField field = syntheticField(*layout, 3);
-  CutTree tree = CutTree::fromLayout(*layout, std::move(field.distortion), std::move(field.transparent));
+  const VirtualTree v = virtualTree();
+  const OctreeLayout* layout = &v.layout;
+  const CutTree& tree = v.tree;
   BrickCacheOptions o;
   o.capacity = 600;
   o.reads_per_frame = 64;
@@ -760,10 +771,9 @@ TEST(BrickCache, RejectsReadBudgetSettingsThatCannotWork) {
 // Auto on a store-less cache (reads take no time): the cap, bounded by the capacity; every step
 // reads at most its budget; a fixed budget is what it says.
 TEST(BrickCache, ReadBudgetKeepsItsBounds) {
-  auto layout = OctreeLayout::create({512, 512, 512}, 32);
-  ASSERT_TRUE(layout.ok());
-  SyntheticField field = syntheticField(*layout, 3);
-  const CutTree tree = CutTree::fromLayout(*layout, std::move(field.distortion), std::move(field.transparent));
+  const VirtualTree v = virtualTree();
+  const OctreeLayout* layout = &v.layout;
+  const CutTree& tree = v.tree;
   for (const auto& [capacity, fixed] : {std::pair{600u, 0u}, std::pair{100u, 0u}, std::pair{600u, 16u}}) {
     BrickCacheOptions o;
     o.capacity = capacity;
