@@ -97,6 +97,15 @@ VirtualTree virtualTree() {
   return {std::move(layout).value(), std::move(tree)};
 }
 
+// Lockstep options for it: N+ = 600, 64 reads per frame.
+BrickCacheOptions virtualTreeOptions() {
+  BrickCacheOptions o;
+  o.capacity = 600;
+  o.reads_per_frame = 64;
+  o.lockstep = true;
+  return o;
+}
+
 void corruptBrick(const BrickStore& store, std::uint32_t id) {
   const int fd = ::open(store.path().c_str(), O_WRONLY);
   ASSERT_GE(fd, 0);
@@ -565,10 +574,7 @@ TEST(BrickCache, VirtualTreeNeedsNoStore) {
   const VirtualTree v = virtualTree();
   const OctreeLayout* layout = &v.layout;
   const CutTree& tree = v.tree;
-  BrickCacheOptions o;
-  o.capacity = 600;
-  o.reads_per_frame = 64;
-  o.lockstep = true;
+  BrickCacheOptions o = virtualTreeOptions();
   auto cache = makeCache(nullptr, tree, o);
   ASSERT_TRUE(cache);
   Session s(tree, *cache);
@@ -583,10 +589,7 @@ TEST(BrickCache, ExtendedStepStatsDescribeTheLatestStep) {
   const VirtualTree v = virtualTree();
   const OctreeLayout* layout = &v.layout;
   const CutTree& tree = v.tree;
-  BrickCacheOptions o;
-  o.capacity = 600;
-  o.reads_per_frame = 64;
-  o.lockstep = true;
+  BrickCacheOptions o = virtualTreeOptions();
   for (CachePolicy policy : {CachePolicy::ExtendedCut, CachePolicy::Lru}) {
     o.policy = policy;
     auto cache = makeCache(nullptr, tree, o);
