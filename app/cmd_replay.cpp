@@ -214,6 +214,9 @@ int runReplay(const ReplayOptions& o) {
     summary["stream_ram_bricks"] = cache->capacity();
     summary["stream_miss_frame_share"] = double(miss_frames) / double(rows.size());
     summary["stream_bricks_read"] = t.bricks_read;
+    summary["stream_startup"] = o.stream.startup;  // --stream-startup
+    summary["stream_startup_bricks"] = t.startup_bricks;  // read before the first frame (the root included)
+    summary["stream_startup_ms"] = 1e3 * t.startup_seconds;
     summary["stream_faults"] = t.faults;
     summary["stream_stall_ms_max"] = percentile(stall, 1.0);
     summary["stream_read_budget"] = o.stream.reads;

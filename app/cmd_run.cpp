@@ -190,7 +190,8 @@ double p95Of(const std::vector<FrameRow>& rows, double (*field)(const FrameRow&)
 }
 
 // The summary every mode prints: frames, cut updates per frame, GPU ms; stats.csv on request.
-int report(const RunOptions& o, const std::string& mode, const FrameLoopResult& r, double seconds, Recorder& rec) {
+int report(const RunOptions& o, const std::string& mode, const FrameLoopResult& r, double seconds, Recorder& rec,
+           const BrickCache* cache) {
   const auto& rows = r.rows;
   std::size_t changed = 0, invalid = 0;
   for (const FrameRow& row : rows) {
@@ -215,9 +216,12 @@ int report(const RunOptions& o, const std::string& mode, const FrameLoopResult& 
       stall = std::max(stall, row.stall_ms);
       budget += row.read_budget;
     }
-    std::printf("%s: stream %s: %zu bricks read by the loader (read budget %s: %.1f bricks per frame on average), a "
-                "split refused (child not in RAM) in %zu of %zu frames, longest stall on the cache %.3f ms\n",
-                mode.c_str(), o.stream.mode.c_str(), read, o.stream.reads.c_str(),
+    const CacheTotals t = cache ? cache->totals() : CacheTotals{};
+    std::printf("%s: stream %s: %llu bricks read before the first frame (--stream-startup %s) in %.0f ms, %zu bricks "
+                "read by the loader (read budget %s: %.1f bricks per frame on average), a split refused (child not in "
+                "RAM) in %zu of %zu frames, longest stall on the cache %.3f ms\n",
+                mode.c_str(), o.stream.mode.c_str(), static_cast<unsigned long long>(t.startup_bricks),
+                o.stream.startup.c_str(), 1e3 * t.startup_seconds, read, o.stream.reads.c_str(),
                 rows.empty() ? 0.0 : budget / double(rows.size()), miss_frames, rows.size(), stall);
   }
   if (g_interrupted.load()) std::printf("%s: interrupted, stopped cleanly\n", mode.c_str());
@@ -290,7 +294,7 @@ int runXr(const RunOptions& o, bool& unavailable) {
               static_cast<unsigned long long>(st.frames_dropped), st.display_period_ms,
               xr.lost() ? "; the session was lost" : "");
   if (ctx.validationErrors() > 0) return fail(std::to_string(ctx.validationErrors()) + " Vulkan validation errors");
-  return report(o, "xr", *ran, seconds, rec);
+  return report(o, "xr", *ran, seconds, rec, setup->cache.get());
 }
 
 int runDesktop(const RunOptions& o, bool& unavailable) {
@@ -321,7 +325,7 @@ int runDesktop(const RunOptions& o, bool& unavailable) {
   if (!ran) return fail(ran.error().message);
   std::printf("desktop: window resized %u times%s\n", (*window)->resizes(),
               (*window)->closed() ? ", closed" : "");
-  return report(o, "desktop", *ran, secondsSince(t0), rec);
+  return report(o, "desktop", *ran, secondsSince(t0), rec, (*setup)->cache.get());
 }
 
 int runHeadless(const RunOptions& o) {
@@ -341,7 +345,7 @@ int runHeadless(const RunOptions& o) {
   const auto t0 = Clock::now();
   auto ran = runFrameLoop(**setup, source, sink, {.max_frames = o.frames});
   if (!ran) return fail(ran.error().message);
-  return report(o, "headless replay", *ran, secondsSince(t0), rec);
+  return report(o, "headless replay", *ran, secondsSince(t0), rec, (*setup)->cache.get());
 }
 
 int runAuto(const RunOptions& o) {

@@ -1,6 +1,17 @@
 #include "app/stream_flags.h"
 
+#include <charconv>
+
 namespace volroam::app {
+
+Expected<std::uint32_t> parseStartupBricks(const std::string& value, std::uint32_t gpu_bricks) {
+  if (value == "N") return gpu_bricks;
+  std::uint32_t n = 0;
+  const auto [end, ec] = std::from_chars(value.data(), value.data() + value.size(), n);
+  if (value.empty() || ec != std::errc() || end != value.data() + value.size())
+    return makeError("\"" + value + "\": expected N (the GPU cut's bricks) or a number of bricks (0: the root only)");
+  return n;
+}
 
 void addStreamFlags(CLI::App& cmd, StreamFlags& flags) {
   cmd.add_option("--stream", flags.mode,
@@ -27,6 +38,17 @@ void addStreamFlags(CLI::App& cmd, StreamFlags& flags) {
                  "(through the page cache)")
       ->check(CLI::IsMember({"buffered", "direct"}))
       ->capture_default_str();
+  cmd.add_option("--stream-startup", flags.startup,
+                 "The start-up read before the first frame: as many whole levels below the root as fit in N (the GPU "
+                 "cut's bricks, the default) or in this many bricks, at most N+ / 2 (0: the root only; the loader "
+                 "thread then reads everything else as the frames go)")
+      ->check(CLI::Validator(
+          [](std::string& v) {
+            auto n = parseStartupBricks(v, 0);
+            return n ? std::string() : n.error().message;
+          },
+          "N|B", "start-up bricks"))
+      ->capture_default_str();
 }
 
 Expected<std::unique_ptr<BrickCache>> makeStreamCache(const StreamFlags& flags, const BrickStore& store,
@@ -45,7 +67,9 @@ Expected<std::unique_ptr<BrickCache>> makeStreamCache(const StreamFlags& flags, 
   auto io = parseIoPath(flags.io);
   if (!io) return makeError("--stream-io: " + io.error().message);
   o.io = *io;
-  o.startup_bricks = gpu_bricks;  // the start-up read: the top levels within the GPU cut's N
+  auto startup = parseStartupBricks(flags.startup, gpu_bricks);  // the start-up read's levels
+  if (!startup) return makeError("--stream-startup: " + startup.error().message);
+  o.startup_bricks = *startup;
   auto cache = BrickCache::create(&store, tree, o);
   if (!cache) return makeError("--stream " + flags.mode + ": " + cache.error().message);
   return cache;

@@ -235,6 +235,26 @@ TEST(ReplayCli, StreamsThroughTheRamCacheAndSurvivesCorruptedBricks) {
     EXPECT_EQ(summary["stream"], mode);
     EXPECT_EQ(summary["stream_faults"].get<std::size_t>(), logged);
     EXPECT_GT(summary["final_cut_bricks"].get<int>(), 1) << "the undamaged regions refine";
+    EXPECT_EQ(summary["stream_startup"], "N");
+    EXPECT_GT(summary["stream_startup_bricks"].get<int>(), 1) << "the default start-up read holds levels below the root";
+  }
+  // --stream-startup 0: the root only before the first frame; the loader reads the rest.
+  r = runVolroam("replay " + (dir / "s.json").string() + " --out " + (dir / "root-only").string() +
+                 " --no-png --pi gaze --stream extended --ram-bricks 32 --stream-reads 8 --stream-startup 0");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  {
+    const auto summary = nlohmann::json::parse(slurp(dir / "root-only" / "summary.json"));
+    EXPECT_EQ(summary["stream_startup_bricks"].get<int>(), 1);
+    EXPECT_GT(summary["stream_bricks_read"].get<int>(), 1) << "the loader read below the root";
+  }
+  for (const std::string bad : {"-1", "all", "n", "4294967296"}) {
+    r = runVolroam("replay " + (dir / "s.json").string() + " --out " + (dir / "bad").string() +
+                   " --pi gaze --stream extended --stream-startup " + bad);
+    EXPECT_NE(r.exit_code, 0) << bad;
+    EXPECT_NE(r.output.find("--stream-startup"), std::string::npos) << r.output;
+    EXPECT_NE(r.output.find("\"" + bad + "\": expected N"), std::string::npos) << r.output;
+    EXPECT_EQ(std::count(r.output.begin(), r.output.end(), '\n'), 1) << "one line:\n" << r.output;
+    EXPECT_FALSE(std::filesystem::exists(dir / "bad")) << "nothing written";
   }
   r = runVolroam("replay " + (dir / "s.json").string() + " --out " + (dir / "bad").string() + " --pi gaze --stream fifo");
   EXPECT_NE(r.exit_code, 0);

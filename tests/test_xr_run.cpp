@@ -150,6 +150,21 @@ TEST(RunCli, StreamFlagsBuildTheRamCacheTheFrameLoopUses) {
     EXPECT_EQ(frames, 6u);
     EXPECT_GT(read, 0u) << "the loader read bricks for the frame loop";
     EXPECT_NE(r.output.find(std::to_string(read) + " bricks read by the loader"), std::string::npos) << r.output;
+    EXPECT_NE(r.output.find("bricks read before the first frame (--stream-startup N)"), std::string::npos) << r.output;
+    EXPECT_EQ(r.output.find(": 1 bricks read before the first frame"), std::string::npos)
+        << "the default start-up read holds levels below the root:\n" << r.output;
+  }
+  {  // --stream-startup 0: the root only before the first frame
+    const auto r = runVolroam("run " + (dir / "s.json").string() + " --stream extended --ram-bricks 32 --stream-startup 0");
+    ASSERT_EQ(r.exit_code, 0) << r.output;
+    EXPECT_NE(r.output.find(": 1 bricks read before the first frame (--stream-startup 0)"), std::string::npos) << r.output;
+  }
+  for (const std::string bad : {"-1", "all", "12x"}) {
+    const auto r = runVolroam("run " + (dir / "s.json").string() + " --stream extended --stream-startup " + bad);
+    EXPECT_NE(r.exit_code, 0) << bad;
+    EXPECT_NE(r.output.find("--stream-startup"), std::string::npos) << r.output;
+    EXPECT_NE(r.output.find("\"" + bad + "\": expected N"), std::string::npos) << r.output;
+    EXPECT_EQ(std::count(r.output.begin(), r.output.end(), '\n'), 1) << "one line:\n" << r.output;
   }
   auto r = runVolroam("run " + (dir / "s.json").string() + " --stream fifo");
   EXPECT_NE(r.exit_code, 0);
