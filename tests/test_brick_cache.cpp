@@ -237,6 +237,61 @@ TEST(BrickStoreGroups, DirectReadsMatchBufferedReadsAndSeeDamage) {
   EXPECT_FALSE(parseIoPath("mmap").ok());
 }
 
+// The fallback from O_DIRECT to buffered reads (BrickCache::create, BrickStore::directIoStatus):
+// on a filesystem that refuses O_DIRECT the cache warns once, names the reason, reads through the
+// page cache (options().io says buffered) and serves the same bricks. tmpfs refused O_DIRECT
+// before Linux 6.6; where it accepts it (or no tmpfs is mounted at /dev/shm) the test skips.
+TEST(BrickCache, DirectReadsFallBackToBufferedWhereTheFilesystemRefusesThem) {
+  const std::filesystem::path shm = "/dev/shm";
+  std::error_code ec;
+  if (!std::filesystem::is_directory(shm, ec)) GTEST_SKIP() << "no /dev/shm to hold a store on tmpfs";
+  const std::filesystem::path dir = shm / ("volroam-test-direct-" + std::to_string(::getpid()));
+  std::filesystem::create_directories(dir);
+  struct Remove {
+    std::filesystem::path p;
+    ~Remove() {
+      std::error_code e;
+      std::filesystem::remove_all(p, e);
+    }
+  } remove{dir};
+  auto source = makeProcedural({"angio", 64, 1});
+  ASSERT_TRUE(source.ok());
+  BuildOptions build;
+  build.brick_size = 8;
+  ASSERT_TRUE(buildBrickStore(**source, dir / "s.vrs", build).ok());
+  auto store = BrickStore::open(dir / "s.vrs");
+  ASSERT_TRUE(store.ok()) << store.error().message;
+  if ((*store)->directIoStatus().ok())
+    GTEST_SKIP() << "tmpfs at /dev/shm accepts O_DIRECT on this kernel: the fallback is not exercised";
+  auto tf = TransferFunction::load(std::string(VOLROAM_SOURCE_DIR) + "/scenes/tf/angio.json");
+  ASSERT_TRUE(tf.ok());
+  const CutTree tree = CutTree::fromLayout((*store)->layout(), (*store)->distortions(*tf), (*store)->transparency(*tf));
+  BrickCacheOptions o;
+  o.capacity = 80;
+  o.reads_per_frame = 16;
+  o.lockstep = true;
+  o.io = IoPath::Direct;
+  testing::internal::CaptureStderr();
+  auto cache = makeCache(store->get(), tree, o);
+  const std::string err = testing::internal::GetCapturedStderr();
+  ASSERT_TRUE(cache);
+  EXPECT_EQ(cache->options().io, IoPath::Buffered);
+  EXPECT_NE(err.find("direct reads"), std::string::npos) << err;
+  EXPECT_NE(err.find("through the page cache instead"), std::string::npos) << err;
+  EXPECT_EQ(std::count(err.begin(), err.end(), '\n'), 1) << "one warning:\n" << err;
+  Session s(tree, *cache);
+  std::vector<Scalar> a((*store)->brickSamples()), b(a.size());
+  for (int frame = 0; frame < 20; ++frame) s.step(movingPi((*store)->layout(), frame), {32, 8});
+  EXPECT_GT(s.gpu.cut().size(), 1u);
+  for (std::uint32_t node : s.gpu.cut()) {
+    ASSERT_TRUE(cache->copyBrick(node, a.data()).ok()) << node;
+    ASSERT_TRUE((*store)->readBrick(node, b.data()).ok());
+    ASSERT_EQ(a, b) << node;
+  }
+  const Status inv = cache->checkInvariant(s.gpu);
+  EXPECT_TRUE(inv.ok()) << inv.error().message;
+}
+
 TEST(CutHooks, RefusedSplitsAreSetAsideAndVetoedCollapsesKept) {
   Fixture f;
   CutTree tree = f.tree;
