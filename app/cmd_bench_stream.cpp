@@ -65,6 +65,10 @@ struct StreamOptions {
   std::vector<std::string> cost_variants = {"extended", "lru", "extended+flushed"};
   bool drop_caches = true;
   bool readahead = false;  // BrickCacheOptions::readahead
+  // A control: the GPU cut of the path runs sets an unaffordable split aside and goes on with the
+  // next one (CutUpdateOptions::skip_unaffordable) instead of ending the frame (the default rule,
+  // which a refused split does not follow: it is set aside). S+ keeps the default rule.
+  bool gpu_skip_unaffordable = false;
   std::string io = "direct";  // BrickCacheOptions::io of the path runs
 };
 
@@ -250,7 +254,9 @@ Expected<PathRun> replayPath(const BrickStore& store, const TransferFunction& tf
                              std::uint32_t startup, const StreamOptions& o, bool incore = false) {
   CutUpdateOptions uo;
   uo.check_every_frame = false;  // timing: no O(N) invariant check per frame, as in release builds
-  CutSession session(store, tf, {.max_bricks = o.bricks, .max_uploads = o.uploads}, uo);
+  CutUpdateOptions gpu = uo;
+  gpu.skip_unaffordable = o.gpu_skip_unaffordable;
+  CutSession session(store, tf, {.max_bricks = o.bricks, .max_uploads = o.uploads}, gpu);
   if (incore) return replayInCore(session, path, o);
   BrickCacheOptions co;
   co.cut = uo;
@@ -926,7 +932,7 @@ int runBench(const StreamOptions& o) {
                     {"ram_bricks", o.ram_bricks}, {"ram_cache_gib", cache_gib}, {"read_budgets", o.reads},
                     {"cost_read_budget", o.cost_reads}, {"load_average_start", load_start},
                     {"load_average_end", loadAverage()},
-                    {"runs", runs}, {"run_medians", medians}, {"readahead", o.readahead}, {"io", o.io}, {"read_throughput", reads}, {"cache_update_cost", cost}};
+                    {"runs", runs}, {"run_medians", medians}, {"readahead", o.readahead}, {"io", o.io}, {"gpu_skip_unaffordable", o.gpu_skip_unaffordable}, {"read_throughput", reads}, {"cache_update_cost", cost}};
     if (auto s = writeJsonAtomically(o.json_path, j); !s) return fail(s.error().message);
     std::printf("wrote %s\n", o.json_path.c_str());
   }
@@ -983,6 +989,9 @@ const BenchRegistrar reg("stream", [](CLI::App& bench, int& exit_code) {
   cmd->add_option("--cost-gib", o->cost_gib, "Virtual volume sizes (GiB of 16-bit voxels) for the cost curve")->delimiter(',')->capture_default_str();
   cmd->add_flag("--readahead", o->readahead,
                 "Replay with the kernel's readahead on the store (the OS default; the cache turns it off)");
+  cmd->add_flag("--gpu-skip-unaffordable", o->gpu_skip_unaffordable,
+                "A control: the path runs' GPU cut sets a split that does not fit the frame's uploads aside and tries the "
+                "next one (as it does with a split the cache refuses) instead of ending the frame; S+ unchanged");
   cmd->add_option("--read-seed", o->read_seed,
                   "Seed of the read-throughput test's random sibling groups (another seed reads other groups: the "
                   "virtual disk's host caches what was read before)")
