@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
+#include <cstring>
 
 #include <glm/vector_relational.hpp>
 
@@ -84,6 +85,7 @@ BrickAtlas::BrickAtlas(const Context& ctx, const BrickStore& store, const AtlasO
   for (std::uint32_t i = 0; i < capacity_; ++i) free_[i] = capacity_ - 1 - i;  // slot 0 first
   slot_of_node_.assign(store.layout().nodeCount(), kNoSlot);
   node_of_slot_.assign(capacity_, kNoNode);
+  summary_of_slot_.assign(capacity_, 0);
   in_cut_.assign(store.layout().nodeCount(), 0);
 }
 
@@ -151,13 +153,19 @@ Expected<std::uint32_t> BrickAtlas::prepare(std::span<const std::uint32_t> cut,
     free_.pop_back();
     const VkDeviceSize offset = region + brick_bytes_ * pending.size();
     auto* out = reinterpret_cast<Scalar*>(staging + offset);
-    status = options_.source ? options_.source->copyBrick(node, out) : store_.readBrick(node, out);
+    // With a summary the brick is read into host memory first: staging memory may be
+    // write-combined, slow to read back.
+    if (summary_) scratch_.resize(store_.brickSamples());
+    Scalar* read_to = summary_ ? scratch_.data() : out;
+    status = options_.source ? options_.source->copyBrick(node, read_to) : store_.readBrick(node, read_to);
+    if (status && summary_) std::memcpy(out, read_to, brick_bytes_);
     if (!status) {
       free_.push_back(slot);
       break;
     }
     slot_of_node_[node] = slot;
     node_of_slot_[slot] = node;
+    summary_of_slot_[slot] = summary_ ? summary_(read_to) : 0;
     pending.push_back({slot, offset});
   }
   clear_marks();

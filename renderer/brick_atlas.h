@@ -5,6 +5,7 @@
 #pragma once
 
 #include <cstdint>
+#include <functional>
 #include <span>
 #include <string>
 #include <vector>
@@ -55,6 +56,10 @@ class BrickAtlas {
   void recordUploads(VkCommandBuffer cmd, std::uint32_t frame_slot) const;
 
   std::uint32_t slotOf(std::uint32_t node) const { return slot_of_node_[node]; }
+  // A summary of each brick's samples, computed by `summary` as the brick is staged and kept with
+  // its slot (the renderer's occupied box: ray_caster.cpp, occupiedBox); 0 without a summary.
+  void setBrickSummary(std::function<std::uint64_t(const Scalar*)> summary) { summary_ = std::move(summary); }
+  std::uint64_t summaryOfSlot(std::uint32_t slot) const { return summary_of_slot_[slot]; }
   // First texel of a slot in the atlas.
   glm::uvec3 slotTexel(std::uint32_t slot) const;
   glm::uvec3 texels() const { return texels_; }
@@ -80,6 +85,9 @@ class BrickAtlas {
   std::vector<std::uint32_t> free_;
   std::vector<std::uint32_t> slot_of_node_;  // kNoSlot when not resident
   std::vector<std::uint32_t> node_of_slot_;
+  std::function<std::uint64_t(const Scalar*)> summary_;
+  std::vector<std::uint64_t> summary_of_slot_;
+  std::vector<Scalar> scratch_;
   std::vector<std::uint32_t> resident_cut_;   // the cut of the last prepared frame
   std::vector<std::uint8_t> in_cut_;          // scratch, per node
   std::vector<std::uint32_t> retire_[kFramesInFlight];

@@ -61,6 +61,8 @@ struct Renderer::Tables {
   float preint_h0 = 1.0f;
   int preint_slices = 1, preint_n = 1;
   bool has_preint = false, has_plain = false;
+  // Of the TF texture's first i texels, how many have non-zero opacity (occupiedBox).
+  std::vector<std::uint32_t> tf_opaque_prefix;
 };
 
 struct Renderer::FrameSlot {
@@ -96,6 +98,43 @@ Renderer::~Renderer() {
   }
 }
 
+std::uint64_t occupiedBox(const Scalar* samples, std::uint32_t b, std::span<const std::uint32_t> tf_opaque_prefix,
+                          glm::vec2 tf_domain) {
+  // Each sample's TF texel (the lower one of the two a linear fetch at its value reads).
+  const auto n = static_cast<std::int64_t>(tf_opaque_prefix.size()) - 1;
+  const double lo = tf_domain.x, span = std::max(double(tf_domain.y) - lo, 1e-30);
+  std::vector<std::int32_t> texel(std::size_t(b) * b * b);
+  for (std::size_t i = 0; i < texel.size(); ++i) {
+    const double dom = std::clamp((samples[i] / kInternalMax - lo) / span, 0.0, 1.0);
+    texel[i] = static_cast<std::int32_t>(std::floor(dom * double(n - 1)));
+  }
+  // A cell's values lie between its samples' smallest and largest; its fetches read the TF texels
+  // from the lower texel of the smallest to the upper one of the largest, and one more on each side
+  // for rounding (the shader's interpolation and domain mapping run in float).
+  const auto opaque = [&](std::int32_t tmin, std::int32_t tmax) {
+    const std::int64_t a = std::max<std::int64_t>(tmin - 1, 0), z = std::min<std::int64_t>(tmax + 3, n);
+    return a < z && tf_opaque_prefix[std::size_t(z)] > tf_opaque_prefix[std::size_t(a)];
+  };
+  glm::ivec3 first(255), last(-1);
+  const auto at = [&](std::uint32_t x, std::uint32_t y, std::uint32_t z) { return texel[(std::size_t(z) * b + y) * b + x]; };
+  for (std::uint32_t z = 0; z + 1 < b; ++z)
+    for (std::uint32_t y = 0; y + 1 < b; ++y)
+      for (std::uint32_t x = 0; x + 1 < b; ++x) {
+        std::int32_t tmin = at(x, y, z), tmax = tmin;
+        for (std::uint32_t k = 1; k < 8; ++k) {
+          const std::int32_t v = at(x + (k & 1), y + (k >> 1 & 1), z + (k >> 2 & 1));
+          tmin = std::min(tmin, v);
+          tmax = std::max(tmax, v);
+        }
+        if (!opaque(tmin, tmax)) continue;
+        first = glm::min(first, glm::ivec3(int(x), int(y), int(z)));
+        last = glm::max(last, glm::ivec3(int(x), int(y), int(z)));
+      }
+  if (last.x < 0) return gpu::kOccupiedNone;
+  const glm::uvec3 l(first), h(last + 1);
+  return std::uint64_t(l.x | l.y << 8 | l.z << 16) | std::uint64_t(h.x | h.y << 8 | h.z << 16) << 32;
+}
+
 Expected<std::unique_ptr<Renderer>> Renderer::create(const Context& ctx, const BrickStore& store,
                                                      const TransferFunction& tf,
                                                      const RendererOptions& options) {
@@ -126,6 +165,9 @@ Expected<std::unique_ptr<Renderer>> Renderer::create(const Context& ctx, const B
   try {
     r->atlas_ = std::make_unique<BrickAtlas>(ctx, store, options.atlas);
     r->createTables(tf);
+    r->atlas_->setBrickSummary([t = r->tables_.get(), b = store.layout().brickSize()](const Scalar* samples) {
+      return occupiedBox(samples, b, t->tf_opaque_prefix, t->tf_domain);
+    });
     r->createPipelineLayout();
     r->meshes_ = std::make_unique<MeshPass>(ctx, options.width, options.height, kFramesInFlight);
     r->createFrameSlots();
@@ -155,6 +197,8 @@ void Renderer::createTables(const TransferFunction& tf) {
     for (int k = 0; k < 3; ++k) texels[i * 4 + k] = static_cast<float>(c[k] * c.a);
     texels[i * 4 + 3] = static_cast<float>(c.a);
   }
+  t.tf_opaque_prefix.assign(n + 1, 0);
+  for (std::uint32_t i = 0; i < n; ++i) t.tf_opaque_prefix[i + 1] = t.tf_opaque_prefix[i] + (texels[i * 4 + 3] > 0.0f ? 1 : 0);
   t.tf = createImageWithData(ctx_, {.type = VK_IMAGE_TYPE_1D, .view_type = VK_IMAGE_VIEW_TYPE_1D,
                                     .format = VK_FORMAT_R32G32B32A32_SFLOAT, .extent = {n, 1, 1}},
                              texels.data(), texels.size() * sizeof(float),
@@ -411,7 +455,7 @@ void Renderer::writeUniforms(FrameSlot& slot, const FrameRequest& request) const
   u.grid_dims = glm::ivec4(glm::ivec3(layout.levelBricks(layout.finest())), static_cast<int>(layout.interior()));
   u.image = {static_cast<int>(options_.width), static_cast<int>(options_.height), layout.finest(),
              s.empty_space_skip ? 1 : 0};
-  u.lod = {s.transition_zone, 0.0f, 0.0f, 0.0f};
+  u.lod = {s.transition_zone, s.occupied_box_clip ? 1.0f : 0.0f, 0.0f, 0.0f};
   u.display = tables_->display_params;
   u.depth = {s.depth_opacity, 0.0f, 0.0f, 0.0f};
   std::memcpy(slot.uniforms.mapped, &u, sizeof(u));
@@ -573,10 +617,11 @@ void Renderer::writePageTable(FrameSlot& slot, std::span<const std::uint32_t> cu
     const OctreeNode& n = layout.node(cut[i]);
     const float scale = static_cast<float>(layout.scale(n.level));
     const glm::vec3 texel = glm::vec3(atlas_->slotTexel(atlas_->slotOf(cut[i]))) + 1.0f;
+    const std::uint64_t occupied = atlas_->summaryOfSlot(atlas_->slotOf(cut[i]));
     nodes[i] = {.slot_origin = glm::vec4(texel, 1.0f / scale),
                 .box_lo = glm::vec4(glm::vec3(n.voxel_lo), static_cast<float>(n.level)),
                 .box_hi = glm::vec4(glm::vec3(n.voxel_hi), scale),
-                .transition = glm::uvec4(0u)};
+                .transition = glm::uvec4(0u, 0u, std::uint32_t(occupied), std::uint32_t(occupied >> 32))};
   }
   const glm::dvec3 dims(layout.dims());
   for (std::uint32_t i = 0; i < cut.size(); ++i) {
@@ -596,7 +641,8 @@ void Renderer::writePageTable(FrameSlot& slot, std::span<const std::uint32_t> cu
       mask |= 1u << r;
       narrow = std::max(narrow, 0.5f * static_cast<float>(layout.scale(layout.node(cut[j]).level)));
     }
-    nodes[i].transition = glm::uvec4(mask, std::bit_cast<std::uint32_t>(narrow), 0u, 0u);
+    nodes[i].transition.x = mask;
+    nodes[i].transition.y = std::bit_cast<std::uint32_t>(narrow);
   }
 }
 

@@ -32,6 +32,7 @@
 #include <tuple>
 #include <vector>
 
+#include <glm/vec2.hpp>
 #include <glm/vec3.hpp>
 #include <glm/vec4.hpp>
 
@@ -79,6 +80,12 @@ struct RayCastSettings {
   // transparent under the TF) in one entry pass (writeEmptySpaceBoxes); off, one cell per pass.
   // The same image either way (tests/test_render.cpp, EmptySpace*); off is for measuring it.
   bool empty_space_skip = true;
+  // Occupied-box clip: constant and LOD-adaptive post-classified sampling without an LOD
+  // transition takes no samples of a brick outside its occupied box (the cells where the TF
+  // texture can give opacity: occupiedBox), so a ray that misses it goes on to the next box in
+  // the same entry pass. The samples it keeps are where they were: the same image (tests/
+  // test_render.cpp, OccupiedBox*); off is for measuring it.
+  bool occupied_box_clip = true;
 };
 inline constexpr float kNoEarlyTermination = 2.0f;
 
@@ -90,6 +97,15 @@ inline constexpr float kNoEarlyTermination = 2.0f;
 // passes) and grows face by face while it stays empty, in steps of 16, 8, 4, 2 cells and then single
 // cells until no face can grow (a summed-volume table tests each step).
 void writeEmptySpaceBoxes(std::span<std::uint32_t> cells, glm::u32vec3 grid);
+
+// The occupied box of a brick of b^3 samples (apron included) under a TF texture whose first i
+// texels hold tf_opaque_prefix[i] of non-zero opacity, over the normalised internal domain
+// tf_domain: of its (b - 1)^3 cells between sample centres, those whose values (between their
+// 8 samples' smallest and largest) can make a linear TF fetch return opacity, as the cell index
+// range [lo, hi) per axis, 8 bits each, lo in bits 0..23 and hi in bits 32..55 (gpu_shared.h,
+// GpuNode::transition.zw); gpu::kOccupiedNone when no cell is.
+std::uint64_t occupiedBox(const Scalar* samples, std::uint32_t b, std::span<const std::uint32_t> tf_opaque_prefix,
+                          glm::vec2 tf_domain);
 
 // The reference renderer's settings: finest level everywhere (a plain texture), a small constant
 // step, post-classification, no early ray termination.

@@ -29,6 +29,10 @@ VR_CONST uint kLocalSize = 8u;
 // below the cell along axis a (x, y, z), bits 10a + 5 .. 10a + 9 above it (each <= kEmptyBoxMax).
 VR_CONST uint kEmptyCell = 0x80000000u;
 VR_CONST uint kEmptyBoxMax = 31u;
+// GpuNode::transition.zw of a brick with no occupied cell.
+#ifdef __cplusplus
+VR_CONST std::uint64_t kOccupiedNone = 0xffffffull;
+#endif
 // Adaptive sampling by LOD: the step doubles per level, capped at this many base steps.
 VR_CONST float kMaxLodStepFactor = 8.0f;
 
@@ -106,7 +110,7 @@ struct FrameUniforms {
   vec4 preint;        // x: h0 of slice 0, y: slices, z: table n, w: unused
   ivec4 grid_dims;    // finest-brick grid (xyz), w: interior C = B - 2
   ivec4 image;        // x, y: pixels per eye, z: finest level, w: 1 to cross empty cubes of cells in one entry pass (kEmptyCell), 0 one cell per pass
-  vec4 lod;           // x: transition zone width in bricks (kTransitionZone), yzw: unused
+  vec4 lod;           // x: transition zone width in bricks (kTransitionZone), y: 1 to clip segments to the occupied box, zw: unused
   vec4 display;       // display LUT shaper: x knee, y max_linear, z 1 / log2(1 + max_linear / knee); w: LUT size (0: off)
   vec4 depth;         // x: accumulated opacity at which the ray's depth is taken (above 1: never); yzw unused
 };
@@ -119,7 +123,10 @@ struct GpuNode {
   vec4 box_lo;  // covered finest voxels [box_lo, box_hi), w: level
   vec4 box_hi;  // w: 2^(finest - level), the finest voxels per level sample
   // x: bit i set when a coarser node holds neighbour region i (kNeighbourRegions); y: the bits of
-  // a float, half the sample (in finest voxels) of the coarsest such node, 0 without; zw unused.
+  // a float, half the sample (in finest voxels) of the coarsest such node, 0 without; z, w: the
+  // brick's occupied box (occupiedBox in ray_caster.h): cells [lo, hi) between its sample centres,
+  // 8 bits per axis (x lowest), lo in z and hi in w; cell i spans level samples [i - 0.5, i + 0.5]
+  // from box_lo. kOccupiedNone (lo 255, hi 0): no cell.
   uvec4 transition;
 };
 

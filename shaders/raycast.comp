@@ -244,6 +244,10 @@ vec3 displayTransform(vec3 scene_linear) {
 // Constant and LOD-adaptive sampling keep one step per segment; opacity-adaptive sampling
 // recomputes it at every sample.
 const bool kFixedStep = kSampling == kSamplingConstant || kSampling == kSamplingLod;
+// Where the occupied-box clip applies (RayCastSettings::occupied_box_clip): a fixed step (the
+// kept samples stay where they were), post-classification (a pre-integrated pair of two
+// transparent values can span opaque ones) and no LOD transition (a blend reads other bricks).
+const bool kClipOccupied = kBricked && kFixedStep && !kPreint && kTransition == kTransitionNone;
 
 // The march's state along one segment.
 struct March {
@@ -339,6 +343,7 @@ void marchRange(vec3 o, vec3 d, vec3 inv_d, float t0, float t1, inout vec4 acc, 
         break;
       }
       --entries_left;
+      uvec2 occupied = uvec2(0u);  // the node's occupied box (GpuNode::transition.zw)
       if (!kBricked) {
         s.tex_origin = vec3(0.0);
         s.tex_scale = 1.0;
@@ -370,6 +375,7 @@ void marchRange(vec3 o, vec3 d, vec3 inv_d, float t0, float t1, inout vec4 acc, 
           s.box_hi = hi;
           s.coarse_mask = node.transition.x;
           s.narrow_max = uintBitsToFloat(node.transition.y);
+          occupied = node.transition.zw;
         }
         m.t_end = max(min(boxExit(o, inv_d, lo, hi), t1), m.t + 1e-3);
         if (empty) continue;
@@ -380,6 +386,29 @@ void marchRange(vec3 o, vec3 d, vec3 inv_d, float t0, float t1, inout vec4 acc, 
         float remaining = m.t_end - m.t;
         m.steps = remaining > 1e-4 ? int(max(ceil(remaining / stepFor(s.level_factor, 0.0) - 1e-3), 1.0)) : 0;
         m.dt = remaining / float(max(m.steps, 1));
+        // The occupied-box clip: only the steps whose samples (at their middles) may fall in the
+        // brick's occupied box, widened by half a sample, and by one step on each side for
+        // rounding; the samples skipped are transparent and the ones kept are where they were.
+        if (kClipOccupied && u.lod.y != 0.0 && m.steps > 0) {
+          vec3 olo = vec3(uvec3(occupied.x, occupied.x >> 8u, occupied.x >> 16u) & 255u) - 1.0;
+          vec3 ohi = vec3(uvec3(occupied.y, occupied.y >> 8u, occupied.y >> 16u) & 255u);
+          vec3 lo_box = s.box_lo + olo * s.level_factor;
+          vec3 hi_box = s.box_lo + ohi * s.level_factor;
+          float t_in = boxEntry(o, inv_d, lo_box, hi_box);
+          float t_out = boxExit(o, inv_d, lo_box, hi_box);
+          float span = float(m.steps) + 2.0;
+          int k0 = int(floor(clamp((t_in - m.ta) / m.dt - 0.5, -2.0, span))) - 1;
+          int k1 = int(ceil(clamp((t_out - m.ta) / m.dt - 0.5, -2.0, span))) + 1;
+          k0 = clamp(k0, 0, m.steps);
+          k1 = clamp(k1, 0, m.steps);
+          if (any(greaterThanEqual(lo_box, hi_box)) || !(t_in <= t_out) || k0 >= k1) {
+            m.steps = 0;
+          } else {
+            m.k = k0;
+            m.steps = k1;
+            m.t = m.ta + float(k0) * m.dt;
+          }
+        }
       }
       m.in_segment = kFixedStep ? m.steps > 0 : m.t < m.t_end - 1e-4;
       if (kTransition != kTransitionNone && kBricked) {

@@ -12,6 +12,7 @@
 #include <random>
 #include <memory>
 #include <string>
+#include <tuple>
 #include <vector>
 
 #include "renderer/context.h"
@@ -742,6 +743,103 @@ TEST_F(RenderTest, EmptySpaceSkipDrawsTheSameImageInFewerEntryPasses) {
     EXPECT_EQ(maxChannelDifference(first, again), 0.0) << phantom;
     EXPECT_EQ(maxChannelDifference(first, back), 0.0) << phantom;
     EXPECT_GT(maxChannelDifference(first, between), 0.0) << phantom << ": the other cut must draw another frame";
+  }
+}
+
+// The occupied box of a brick: the cells (between sample centres) whose samples' value range can
+// make a linear TF fetch opaque, against brute force on bricks with a few opaque samples.
+TEST(OccupiedBox, HoldsTheCellsAroundOpaqueSamplesAndNoOthers) {
+  // 16 TF texels over the domain [0, 1]: texels 10 and 11 opaque (values about 0.67 to 0.73).
+  std::vector<std::uint32_t> prefix(17, 0);
+  for (std::uint32_t i = 0; i < 16; ++i) prefix[i + 1] = prefix[i] + (i == 10 || i == 11 ? 1 : 0);
+  const glm::vec2 domain(0.0f, 1.0f);
+  const std::uint32_t b = 10;
+  const auto unpack = [](std::uint64_t v) {
+    return std::pair(glm::ivec3(int(v & 255), int(v >> 8 & 255), int(v >> 16 & 255)),
+                     glm::ivec3(int(v >> 32 & 255), int(v >> 40 & 255), int(v >> 48 & 255)));
+  };
+  std::vector<Scalar> brick(std::size_t(b) * b * b, 0);
+  EXPECT_EQ(occupiedBox(brick.data(), b, prefix, domain), gpu::kOccupiedNone) << "all transparent";
+  // Texel of value v: floor(v * 15); transparent far below (0) and far above (1.0: texel 15).
+  const auto at = [&](int x, int y, int z) -> Scalar& { return brick[(std::size_t(z) * b + y) * b + x]; };
+  std::fill(brick.begin(), brick.end(), Scalar(65535));
+  EXPECT_EQ(occupiedBox(brick.data(), b, prefix, domain), gpu::kOccupiedNone) << "all above the opaque texels";
+  std::fill(brick.begin(), brick.end(), Scalar(0));
+  at(3, 5, 8) = Scalar(0.7 * 65535);  // opaque itself: the 8 cells around it
+  glm::ivec3 lo, hi;
+  std::tie(lo, hi) = unpack(occupiedBox(brick.data(), b, prefix, domain));
+  EXPECT_EQ(lo, glm::ivec3(2, 4, 7));
+  EXPECT_EQ(hi, glm::ivec3(4, 6, 9));
+  at(3, 5, 8) = 0;
+  at(0, 9, 4) = Scalar(65535);  // a cell from 0 to 1 spans the opaque texels: occupied, at a corner
+  std::tie(lo, hi) = unpack(occupiedBox(brick.data(), b, prefix, domain));
+  EXPECT_EQ(lo, glm::ivec3(0, 8, 3));
+  EXPECT_EQ(hi, glm::ivec3(1, 9, 5));
+  at(7, 1, 1) = Scalar(0.4 * 65535);  // texel 5: with 0 beside it, texels 0 .. 7 with the margins: transparent
+  std::tie(lo, hi) = unpack(occupiedBox(brick.data(), b, prefix, domain));
+  EXPECT_EQ(lo, glm::ivec3(0, 8, 3));
+  EXPECT_EQ(hi, glm::ivec3(1, 9, 5));
+  at(7, 1, 1) = Scalar(0.55 * 65535);  // texel 8: one texel of margin below texel 10 makes it count
+  std::tie(lo, hi) = unpack(occupiedBox(brick.data(), b, prefix, domain));
+  EXPECT_EQ(lo, glm::ivec3(0, 0, 0));
+  EXPECT_EQ(hi, glm::ivec3(8, 9, 5));
+  std::fill(brick.begin(), brick.end(), Scalar(0.7 * 65535));
+  std::tie(lo, hi) = unpack(occupiedBox(brick.data(), b, prefix, domain));
+  EXPECT_EQ(lo, glm::ivec3(0));
+  EXPECT_EQ(hi, glm::ivec3(int(b) - 1));
+}
+
+// The occupied-box clip draws the same image bit for bit, in fewer samples where bricks hold
+// transparent space (the angiogram around its vessels), with constant and LOD-adaptive sampling;
+// where it does not apply (opacity-adaptive steps, pre-integration, LOD transitions) nothing changes.
+TEST_F(RenderTest, OccupiedBoxClipDrawsTheSameImageInFewerSamples) {
+  for (const char* phantom : {"angio", "head"}) {
+    const bool angio = std::string(phantom) == "angio";
+    const RenderScene& s = smallBrickScene(phantom);
+    const Pose outside = frontPose(1.0);
+    const auto cut = convergedCut(s, 160, outside);
+    auto r = makeRenderer(s, 48, 160, 160, true);
+    struct Case {
+      const char* name;
+      RayCastSettings settings;
+      bool clips;
+    };
+    RayCastSettings lod = constantStep(0.5f, 0.99f), opacity = constantStep(0.5f), preint = constantStep(0.5f);
+    lod.sampling = SamplingMode::Lod;
+    opacity.sampling = SamplingMode::LodOpacity;
+    preint.classification = Classification::PreIntegrated;
+    RayCastSettings zone = constantStep(0.5f);
+    zone.lod_transition = LodTransition::Zone;
+    const Case cases[] = {{"constant", constantStep(0.5f), true}, {"lod+ert", lod, true},
+                          {"lod+opacity", opacity, false}, {"preint", preint, false}, {"zone", zone, false}};
+    const Pose inside{glm::dvec3(0.1, -0.05, 0.2), glm::dquat(1.0, 0.0, 0.0, 0.0)};
+    for (int where = 0; where < 2; ++where)
+      for (const Case& c : cases) {
+        const Pose& pose = where == 0 ? outside : inside;
+        RayCastSettings off = c.settings;
+        off.occupied_box_clip = false;
+        ASSERT_TRUE(c.settings.occupied_box_clip);
+        FrameStats on_stats, off_stats;
+        const StereoImage on_image = draw(*r, cut, pose, c.settings, &on_stats);
+        const StereoImage off_image = draw(*r, cut, pose, off, &off_stats);
+        const std::string what = std::string(phantom) + " " + c.name + (where == 1 ? " inside" : " outside");
+        const double worst = maxChannelDifference(on_image, off_image);
+        std::printf("%-28s max channel change %.2g, samples %llu / %llu, SIMD passes %llu / %llu\n", what.c_str(), worst,
+                    static_cast<unsigned long long>(on_stats.samples), static_cast<unsigned long long>(off_stats.samples),
+                    static_cast<unsigned long long>(on_stats.simd_passes),
+                    static_cast<unsigned long long>(off_stats.simd_passes));
+        EXPECT_GT(meanAlpha(off_image), 0.01) << what;
+        EXPECT_EQ(worst, 0.0) << what;
+        if (c.clips) {
+          EXPECT_LE(on_stats.samples, off_stats.samples) << what;
+          if (angio) {
+            EXPECT_LT(on_stats.samples, off_stats.samples) << what;
+          }
+        } else {
+          EXPECT_EQ(on_stats.samples, off_stats.samples) << what;
+        }
+        if (worst > 0.0) writeArtefacts("occupied-box-" + std::to_string(&c - cases), on_image, off_image);
+      }
   }
 }
 
