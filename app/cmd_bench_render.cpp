@@ -13,10 +13,14 @@
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
+#include <limits>
 #include <sstream>
+#include <tuple>
 #include <utility>
 
 #include <sys/resource.h>
+
+#include <glm/gtc/constants.hpp>
 
 #include "app/bench_util.h"
 #include "app/command.h"
@@ -38,6 +42,11 @@ struct BenchRenderOptions {
   std::vector<std::string> only;  // configuration names to run (empty: all)
   std::uint32_t volume = 128, brick = kDefaultBrickSize, budget = 32, repeats = 5;
   float step = 0.5f;
+  // The view: "default" (1 m in front of the volume, tilted) or "roi" (from the top, the densest
+  // vessel region zoomed to fill the view: roiPose below); with `frusta` the cut update also
+  // leaves nodes outside both eyes' frusta unsplit, as the frame loop does.
+  std::string view = "default";
+  bool frusta = false;
   std::string dir = std::filesystem::temp_directory_path().string();
 };
 
@@ -93,6 +102,14 @@ std::vector<Config> configs(float step) {
     c.settings.empty_space_skip = false;
     out.push_back(c);
   }
+  // The same without the occupied-box clip (every sample of a brick's segment): the same images,
+  // so the clip's gain and Table 4 without it compare within one run.
+  for (std::size_t i = 0; i < 6; ++i) {
+    Config c = out[i];
+    c.name += " clip:off";
+    c.settings.occupied_box_clip = false;
+    out.push_back(c);
+  }
   // LOD transitions, constant sampling: on the converged cut and on the side-by-side cut, with
   // the zone at one brick, a half and a quarter.
   struct Transition {
@@ -136,6 +153,72 @@ double processCpuMs() {
   return ms(u.ru_utime) + ms(u.ru_stime);
 }
 
+// The region of interest of the paper's Fig. 10 views ("the pulmonary area ... viewed from the
+// top ... zoomed to fit into the viewport"): the cube of side 3/8 of the volume that holds the
+// most TF opacity (the sum over its finest voxels of the TF's alpha, searched on a grid of cells
+// of 1/32 of the volume's side), seen from above (the world's +y, y up) looking down -y with the
+// phantom's z = 0 end at the top of the image, the eye on the cube's vertical axis at the height
+// where the cube's top face just fills the 90-degree view (half its side above that face).
+struct Roi {
+  glm::dvec3 lo{0.0}, hi{0.0};  // the cube, finest voxels
+  double alpha_share = 0.0;     // its part of the whole volume's TF opacity
+  Pose pose;
+};
+
+Expected<Roi> densestRoi(const std::string& spec, const TransferFunction& tf) {
+  VR_TRY(auto source, openVolume(spec));
+  const VolumeInfo& info = source->info();
+  const std::uint32_t n = std::max({info.dims.x, info.dims.y, info.dims.z});
+  const std::uint32_t cell = std::max(1u, n / 32);
+  const glm::uvec3 cells = (info.dims + glm::uvec3(cell - 1)) / cell;
+  const auto index = [&](std::uint32_t x, std::uint32_t y, std::uint32_t z) {
+    return (std::size_t(z) * (cells.y + 1) + y) * (cells.x + 1) + x;
+  };
+  // Alpha summed per cell, then a summed-volume table (one row, column and slice of zeros first).
+  std::vector<double> sum(std::size_t(cells.x + 1) * (cells.y + 1) * (cells.z + 1), 0.0);
+  std::vector<double> alpha(std::size_t(std::numeric_limits<Scalar>::max()) + 1);
+  for (std::size_t v = 0; v < alpha.size(); ++v) alpha[v] = tf.evaluate(info.mapping.toData(double(v))).a;
+  std::vector<Scalar> slice(std::size_t(info.dims.x) * info.dims.y);
+  for (std::uint32_t z = 0; z < info.dims.z; ++z) {
+    VR_TRY_STATUS(source->readSlices(z, 1, slice.data()));
+    for (std::uint32_t y = 0; y < info.dims.y; ++y)
+      for (std::uint32_t x = 0; x < info.dims.x; ++x)
+        sum[index(x / cell + 1, y / cell + 1, z / cell + 1)] += alpha[slice[std::size_t(y) * info.dims.x + x]];
+  }
+  for (std::uint32_t z = 1; z <= cells.z; ++z)
+    for (std::uint32_t y = 1; y <= cells.y; ++y)
+      for (std::uint32_t x = 1; x <= cells.x; ++x)
+        sum[index(x, y, z)] += sum[index(x - 1, y, z)] + sum[index(x, y - 1, z)] + sum[index(x, y, z - 1)] -
+                               sum[index(x - 1, y - 1, z)] - sum[index(x - 1, y, z - 1)] - sum[index(x, y - 1, z - 1)] +
+                               sum[index(x - 1, y - 1, z - 1)];
+  const auto box = [&](glm::uvec3 a, glm::uvec3 b) {  // cells [a, b)
+    return sum[index(b.x, b.y, b.z)] - sum[index(a.x, b.y, b.z)] - sum[index(b.x, a.y, b.z)] - sum[index(b.x, b.y, a.z)] +
+           sum[index(a.x, a.y, b.z)] + sum[index(a.x, b.y, a.z)] + sum[index(b.x, a.y, a.z)] - sum[index(a.x, a.y, a.z)];
+  };
+  const std::uint32_t side = std::max(1u, (3 * ((n + cell - 1) / cell) + 4) / 8);
+  const glm::uvec3 s = glm::min(glm::uvec3(side), cells);
+  double best = -1.0;
+  glm::uvec3 at{0};
+  for (std::uint32_t z = 0; z + s.z <= cells.z; ++z)
+    for (std::uint32_t y = 0; y + s.y <= cells.y; ++y)
+      for (std::uint32_t x = 0; x + s.x <= cells.x; ++x)
+        if (const double a = box({x, y, z}, glm::uvec3(x, y, z) + s); a > best) {
+          best = a;
+          at = {x, y, z};
+        }
+  Roi roi;
+  roi.lo = glm::dvec3(at * cell);
+  roi.hi = glm::min(glm::dvec3((at + s) * cell), glm::dvec3(info.dims));
+  const double total = box(glm::uvec3(0), cells);
+  roi.alpha_share = total > 0 ? best / total : 0.0;
+  const glm::dmat4 world = worldFromVoxel(info);
+  const glm::dvec3 lo = glm::dvec3(world * glm::dvec4(roi.lo, 1.0)), hi = glm::dvec3(world * glm::dvec4(roi.hi, 1.0));
+  const double half = 0.5 * std::max(hi.x - lo.x, hi.z - lo.z);
+  roi.pose.position = {0.5 * (lo.x + hi.x), hi.y + half, 0.5 * (lo.z + hi.z)};
+  roi.pose.orientation = glm::angleAxis(-0.5 * glm::pi<double>(), glm::dvec3(1.0, 0.0, 0.0));
+  return roi;
+}
+
 Expected<std::vector<Measured>> runPhantom(const Context& ctx, const BenchRenderOptions& o, const std::string& phantom,
                                            std::uint32_t width, std::uint32_t height) {
   const std::string spec = phantom + ":" + std::to_string(o.volume);
@@ -154,10 +237,20 @@ Expected<std::vector<Measured>> runPhantom(const Context& ctx, const BenchRender
                                           .plain_volume = true, .preintegration = true,
                                           .preint_h0 = std::min(0.125f, o.step)}));
   const glm::dquat tilt = glm::angleAxis(0.15, glm::normalize(glm::dvec3(1.0, 1.0, 0.0)));
-  const Pose pose{tilt * glm::dvec3(0.0, 0.0, 1.0), tilt};
+  Pose pose{tilt * glm::dvec3(0.0, 0.0, 1.0), tilt};
+  if (o.view == "roi") {
+    VR_TRY(const Roi roi, densestRoi(spec, tf));
+    pose = roi.pose;
+    std::printf("\nview roi: the cube of voxels [%g, %g) x [%g, %g) x [%g, %g) holds %.1f%% of the TF opacity; "
+                "pose %.4f,%.4f,%.4f,%.7f,%.7f,%.7f,%.7f\n",
+                roi.lo.x, roi.hi.x, roi.lo.y, roi.hi.y, roi.lo.z, roi.hi.z, 100.0 * roi.alpha_share, pose.position.x,
+                pose.position.y, pose.position.z, pose.orientation.x, pose.orientation.y, pose.orientation.z,
+                pose.orientation.w);
+  }
+  const StereoView view = stereoView(pose, double(width) / height);
   CutSession session(*store, tf, {.max_bricks = o.budget, .max_uploads = o.budget});
   for (int f = 0; f < 60; ++f) {
-    const CutDelta d = session.step(pose);
+    const CutDelta d = o.frusta ? session.step(pose, view) : session.step(pose);
     if (f > 0 && d.entered.empty() && d.left.empty()) break;
   }
   const std::vector<std::uint32_t> cut = session.cut();
@@ -200,7 +293,6 @@ Expected<std::vector<Measured>> runPhantom(const Context& ctx, const BenchRender
     }
     return cut;
   };
-  const StereoView view = stereoView(pose, double(width) / height);
   const std::vector<std::uint8_t> mask = lodBorderMask(*store, cut, view, width, height);
   const std::vector<std::uint8_t> side_mask = lodBorderMask(*store, side_cut, view, width, height);
   std::printf("side-by-side cut: %u bricks (levels %d and %d)\n", side_n, layout.finest() - 1, layout.finest());
@@ -324,14 +416,21 @@ nlohmann::json ratios(const std::vector<Measured>& rows, const std::vector<std::
                 r["ert_simd_pass_reduction"].get<double>(), r["adaptive_lod_simd_pass_reduction"].get<double>(),
                 r["adaptive_opacity_simd_pass_reduction"].get<double>(), r["adaptive_lod_ert_simd_pass_reduction"].get<double>(),
                 r["bricked_over_plain_samples_per_s"].get<double>());
-    // The same without the empty-space skip, and what the skip gains per method (CPU time).
-    nlohmann::json off;
-    if (methodRatios(rows, p, " skip:off", off)) {
-      r["without_empty_space_skip"] = off;
-      std::printf("%s without the empty-space skip: CPU time over constant: ERT %.2fx, LOD %.2fx, opacity %.2fx, "
-                  "LOD+ERT %.2fx; SIMD passes over constant: ERT %.2fx, LOD %.2fx, opacity %.2fx, LOD+ERT %.2fx\n",
-                  p.c_str(), off["ert_cpu_speedup"].get<double>(), off["adaptive_lod_cpu_speedup"].get<double>(),
+    // The same without the empty-space skip or the occupied-box clip, and what each gains per
+    // method (CPU time).
+    const std::tuple<const char*, const char*, const char*> variants[] = {
+        {" skip:off", "empty_space_skip", "the empty-space skip"}, {" clip:off", "occupied_box_clip", "the occupied-box clip"}};
+    for (const auto& [suffix, key, what] : variants) {
+      nlohmann::json off;
+      if (!methodRatios(rows, p, suffix, off)) continue;
+      r[std::string("without_") + key] = off;
+      std::printf("%s without %s: CPU time over constant: ERT %.2fx, LOD %.2fx, opacity %.2fx, "
+                  "LOD+ERT %.2fx; samples over constant: ERT %.2fx, LOD %.2fx, opacity %.2fx, LOD+ERT %.2fx; "
+                  "SIMD passes over constant: ERT %.2fx, LOD %.2fx, opacity %.2fx, LOD+ERT %.2fx\n",
+                  p.c_str(), what, off["ert_cpu_speedup"].get<double>(), off["adaptive_lod_cpu_speedup"].get<double>(),
                   off["adaptive_opacity_cpu_speedup"].get<double>(), off["adaptive_lod_ert_cpu_speedup"].get<double>(),
+                  off["ert_sample_reduction"].get<double>(), off["adaptive_lod_sample_reduction"].get<double>(),
+                  off["adaptive_opacity_sample_reduction"].get<double>(), off["adaptive_lod_ert_sample_reduction"].get<double>(),
                   off["ert_simd_pass_reduction"].get<double>(), off["adaptive_lod_simd_pass_reduction"].get<double>(),
                   off["adaptive_opacity_simd_pass_reduction"].get<double>(),
                   off["adaptive_lod_ert_simd_pass_reduction"].get<double>());
@@ -339,15 +438,15 @@ nlohmann::json ratios(const std::vector<Measured>& rows, const std::vector<std::
       for (const char* name : {"constant post", "constant+ert post", "adaptive-opacity post", "adaptive-opacity+ert post",
                                "adaptive-lod post", "adaptive-lod+ert post"}) {
         const Measured* a = find(rows, p, name);
-        const Measured* b = find(rows, p, std::string(name) + " skip:off");
+        const Measured* b = find(rows, p, std::string(name) + suffix);
         if (!a || !b || a->cpu_ms <= 0) continue;
         const double gain = b->cpu_ms / a->cpu_ms;
-        r["empty_space_skip_cpu_speedup"][name] = gain;
+        r[std::string(key) + "_cpu_speedup"][name] = gain;
         char buf[96];
         std::snprintf(buf, sizeof(buf), "%s%s %.2fx", gains.empty() ? "" : ", ", name, gain);
         gains += buf;
       }
-      std::printf("%s: the empty-space skip's CPU-time gain: %s\n", p.c_str(), gains.c_str());
+      std::printf("%s: %s's CPU-time gain: %s\n", p.c_str(), what, gains.c_str());
     }
     j.push_back(r);
   }
@@ -387,6 +486,7 @@ int runBench(const BenchRenderOptions& o) {
               (*ctx)->deviceDescription().c_str());
   const double load_before = loadAverage();
   std::printf("load average at the start: %.2f\n", load_before);
+  if (o.view != "default" && o.view != "roi") return fail("--view: '" + o.view + "' is not default or roi");
   std::vector<Measured> rows;
   for (const std::string& phantom : o.phantoms) {
     if (phantom != "angio" && phantom != "head") return fail("--phantoms: '" + phantom + "' is not angio or head");
@@ -412,7 +512,7 @@ int runBench(const BenchRenderOptions& o) {
     nlohmann::json j{{"command", commandLine()}, {"machine", machineDescription()},
                      {"device", (*ctx)->deviceDescription()}, {"size_per_eye", o.size},
                      {"volume", o.volume}, {"brick_size", o.brick}, {"budget_bricks", o.budget}, {"step_voxels", o.step},
-                     {"repeats", o.repeats}, {"load_average_start", load_before},
+                     {"repeats", o.repeats}, {"view", o.view}, {"cut_frusta", o.frusta}, {"load_average_start", load_before},
                      {"load_average_end", load_after}, {"ratios", ratio}, {"rows", nlohmann::json::array()}};
     for (const Measured& m : rows)
       j["rows"].push_back({{"phantom", m.phantom}, {"configuration", m.name}, {"plain", m.plain},
@@ -442,6 +542,11 @@ const BenchRegistrar reg("render", [](CLI::App& bench, int& exit_code) {
   cmd->add_option("--budget", o->budget, "N: bricks of the cut")->capture_default_str()->check(CLI::Range(1u, 1u << 16));
   cmd->add_option("--repeats", o->repeats, "Timed frames per configuration (median reported)")->capture_default_str()->check(CLI::Range(1u, 1000u));
   cmd->add_option("--step", o->step, "Base step in finest voxels")->capture_default_str()->check(CLI::Range(0.05f, 8.0f));
+  cmd->add_option("--view", o->view,
+                  "default: 1 m in front of the volume; roi: from the top (+y), the cube of 3/8 of the volume's side "
+                  "with the most TF opacity filling the view (the paper's zoomed region of interest)")
+      ->capture_default_str();
+  cmd->add_flag("--frusta", o->frusta, "The cut update leaves nodes outside both eyes' frusta unsplit (as the frame loop)");
   cmd->add_option("--dir", o->dir, "Folder for the phantoms' stores")->capture_default_str();
   cmd->add_option("--chart", o->chart, "PNG chart path (default docs/charts/render.png in the source tree)");
   cmd->callback([o, &exit_code] {
