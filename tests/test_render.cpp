@@ -270,14 +270,18 @@ TEST_F(RenderTest, AdaptiveSamplingStaysWithinAStatedDeltaEOfConstant) {
   const auto cut = convergedCut(s, 24, pose);
   auto r = makeRenderer(s, 64, 24, 24);
   FrameStats constant_stats, stats;
-  const StereoImage constant = draw(*r, cut, pose, constantStep(0.5f), &constant_stats);
+  // Without the occupied-box clip (which only constant and LOD-adaptive sampling have, and which
+  // leaves their images the same), so that the sample counts compare the methods' steps.
+  RayCastSettings unclipped = constantStep(0.5f);
+  unclipped.occupied_box_clip = false;
+  const StereoImage constant = draw(*r, cut, pose, unclipped, &constant_stats);
   struct Case {
     SamplingMode mode;
     double max_mean_de;
   };
   for (const Case& c : {Case{SamplingMode::Lod, 0.3}, Case{SamplingMode::Opacity, 0.3},
                         Case{SamplingMode::LodOpacity, 0.3}}) {
-    RayCastSettings a = constantStep(0.5f);
+    RayCastSettings a = unclipped;
     a.sampling = c.mode;
     a.h_min = 0.5f;
     a.h_max = 2.0f;
@@ -310,6 +314,7 @@ TEST_F(RenderTest, FixedStepMarchMatchesThePerSampleStepAndCountsItsPasses) {
       if (plain && c.fixed == SamplingMode::Lod) continue;  // one level: the same as constant
       RayCastSettings a = constantStep(0.5f), b = constantStep(0.5f);
       a.sampling = c.fixed;
+      a.occupied_box_clip = false;  // the per-sample step has no clip: the same samples without it
       b.sampling = c.per_sample;
       b.h_min = b.h_max = 0.5f;
       FrameStats sa, sb;
@@ -487,7 +492,10 @@ TEST_F(RenderTest, LodTransitionsAtTheBorder) {
   for (int level : {s.store->layout().finest(), s.store->layout().finest() - 1}) {
     const auto uniform = levelCut(s.store->layout(), tree, level);
     FrameStats plain_stats, stats;
-    const StereoImage plain = draw(*r, uniform, pose, constantStep(0.5f), &plain_stats);
+    // The transitions have no occupied-box clip: the same passes as without it.
+    RayCastSettings none = constantStep(0.5f);
+    none.occupied_box_clip = false;
+    const StereoImage plain = draw(*r, uniform, pose, none, &plain_stats);
     for (LodTransition t : {LodTransition::Narrow, LodTransition::Zone}) {
       EXPECT_EQ(maxChannelDifference(draw(*r, uniform, pose, withTransition(constantStep(0.5f), t), &stats), plain), 0.0)
           << "level " << level << ", " << lodTransitionName(t);
