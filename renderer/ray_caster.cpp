@@ -100,33 +100,33 @@ Renderer::~Renderer() {
 
 std::uint64_t occupiedBox(const Scalar* samples, std::uint32_t b, std::span<const std::uint32_t> tf_opaque_prefix,
                           glm::vec2 tf_domain) {
-  // Each sample's TF texel (the lower one of the two a linear fetch at its value reads).
+  // Each sample's TF texel (the lower one of the two a linear fetch at its value reads), in float
+  // as the shader maps it; then each cell's smallest and largest texel (of its 2 x 2 x 2 samples:
+  // the min and max over two neighbours along x, y and z in turn, in place, lower index first).
   const auto n = static_cast<std::int64_t>(tf_opaque_prefix.size()) - 1;
   const double lo = tf_domain.x, span = std::max(double(tf_domain.y) - lo, 1e-30);
-  std::vector<std::int32_t> texel(std::size_t(b) * b * b);
-  for (std::size_t i = 0; i < texel.size(); ++i) {
-    const double dom = std::clamp((samples[i] / kInternalMax - lo) / span, 0.0, 1.0);
-    texel[i] = static_cast<std::int32_t>(std::floor(dom * double(n - 1)));
-  }
+  const auto scale = static_cast<float>(double(n - 1) / (kInternalMax * span));
+  const auto offset = static_cast<float>(-lo / span * double(n - 1));
+  const auto top = static_cast<float>(n - 1);
+  const std::size_t count = std::size_t(b) * b * b;
+  std::vector<std::int32_t> tmin(count), tmax(count);
+  for (std::size_t i = 0; i < count; ++i)
+    tmin[i] = tmax[i] = static_cast<std::int32_t>(std::clamp(static_cast<float>(samples[i]) * scale + offset, 0.0f, top));
+  for (const std::size_t stride : {std::size_t(1), std::size_t(b), std::size_t(b) * b})
+    for (std::size_t i = 0; i + stride < count; ++i) {
+      tmin[i] = std::min(tmin[i], tmin[i + stride]);
+      tmax[i] = std::max(tmax[i], tmax[i + stride]);
+    }
   // A cell's values lie between its samples' smallest and largest; its fetches read the TF texels
   // from the lower texel of the smallest to the upper one of the largest, and one more on each side
-  // for rounding (the shader's interpolation and domain mapping run in float).
-  const auto opaque = [&](std::int32_t tmin, std::int32_t tmax) {
-    const std::int64_t a = std::max<std::int64_t>(tmin - 1, 0), z = std::min<std::int64_t>(tmax + 3, n);
-    return a < z && tf_opaque_prefix[std::size_t(z)] > tf_opaque_prefix[std::size_t(a)];
-  };
+  // for rounding (the shader's interpolation and domain mapping, and this one, run in float).
   glm::ivec3 first(255), last(-1);
-  const auto at = [&](std::uint32_t x, std::uint32_t y, std::uint32_t z) { return texel[(std::size_t(z) * b + y) * b + x]; };
   for (std::uint32_t z = 0; z + 1 < b; ++z)
     for (std::uint32_t y = 0; y + 1 < b; ++y)
       for (std::uint32_t x = 0; x + 1 < b; ++x) {
-        std::int32_t tmin = at(x, y, z), tmax = tmin;
-        for (std::uint32_t k = 1; k < 8; ++k) {
-          const std::int32_t v = at(x + (k & 1), y + (k >> 1 & 1), z + (k >> 2 & 1));
-          tmin = std::min(tmin, v);
-          tmax = std::max(tmax, v);
-        }
-        if (!opaque(tmin, tmax)) continue;
+        const std::size_t i = (std::size_t(z) * b + y) * b + x;
+        const std::int64_t from = std::max<std::int64_t>(tmin[i] - 1, 0), to = std::min<std::int64_t>(tmax[i] + 3, n);
+        if (!(from < to && tf_opaque_prefix[std::size_t(to)] > tf_opaque_prefix[std::size_t(from)])) continue;
         first = glm::min(first, glm::ivec3(int(x), int(y), int(z)));
         last = glm::max(last, glm::ivec3(int(x), int(y), int(z)));
       }
