@@ -190,6 +190,14 @@ void CutUpdater::copyChildTerms(CutRec& r) const {
   r.child_reach = std::min(static_cast<float>(reach * (1.0 + 1e-6) + 1e-6), r.terms.diag);
 }
 
+// The key's per-node constants (CutRec::key_price etc.), after m(b), u(b) or the children's
+// terms changed: the same expressions splitKey and pricedBelowFloor evaluate, so bit-identical.
+void CutUpdater::setKeyTerms(CutRec& r) const {
+  r.key_price = static_cast<double>(r.visible_children - 1);
+  r.key_cost = std::max(static_cast<double>(r.child_uploads) + r.key_price * kappa_, 0.25);
+  r.child_coef = (1.0 - 1e-6) * static_cast<double>(r.child_diag) * r.child_distortion;
+}
+
 // A lower bound of sum E(c) over b's visible children from b's record alone: dist(PI, child) <=
 // dist(PI, b) + reach (copyChildTerms) and I(c) >= d / (d + that), d = the smallest child
 // diagonal. Exact without boxes (I = 1); 0 with frusta (a child may be culled).
@@ -351,6 +359,7 @@ void CutUpdater::addToCut(std::uint32_t b) {
   if (r.splittable) {
     if (uploadKeys()) r.child_uploads = countChildUploads(b);
     copyChildTerms(r);
+    setKeyTerms(r);
     r.exact = opt_.priority == CutPriority::Naive ? 1 : 0;
   }
   cut_rec_.push_back(r);
@@ -400,8 +409,12 @@ void CutUpdater::removeFromCut(std::uint32_t b) {
 // parent(b) (it no longer has all children in S) and gains b.
 void CutUpdater::split(std::uint32_t b) {
   VR_CHECK(inCut(b) && tree_.splittable(b), "split: node is not a splittable cut node");
-  removeFromCut(b);
   const std::uint32_t first = tree_.firstChild(b);
+  // The children entering S read their own children's records (upload counts, bound terms):
+  // fetch all those groups first, so their cache misses overlap instead of queueing.
+  for (std::uint32_t i = 0; i < tree_.childCount(b); ++i)
+    if (tree_.splittable(first + i)) tree_.prefetchChildren(first + i);
+  removeFromCut(b);
   for (std::uint32_t i = 0; i < tree_.childCount(b); ++i)
     if (!tree_.transparent(first + i)) addToCut(first + i);
 }
@@ -420,13 +433,15 @@ void CutUpdater::collapse(std::uint32_t p) {
 
 // The terms of b's key bound (see SplitKeyTerms), from its cut record.
 inline CutUpdater::SplitKeyTerms CutUpdater::splitKeyTerms(const CutRec& r, bool simple) const {
-  SplitKeyTerms t{r.err, 1.0, 0.0, 1.0, r.visible_children, r.child_uploads};
+  SplitKeyTerms t{r.err, 1.0, 0.0, 1.0, 0.0, r.key_price, r.key_cost};
   if (simple) {
     t.child_diag = static_cast<double>(r.child_diag);
     t.denom = t.child_diag + (r.dist + static_cast<double>(r.child_reach));
     t.child_distortion = r.child_distortion;
+    t.child = r.child_coef;
   } else {
     t.child_diag = childErrorLowerBound(r);
+    t.child = (1.0 - 1e-6) * t.child_diag * t.child_distortion;
   }
   return t;
 }
@@ -435,14 +450,11 @@ inline CutUpdater::SplitKeyTerms CutUpdater::splitKeyTerms(const CutRec& r, bool
 // clearly below split_floor_, tested without its two divisions (a relative margin for the
 // rounding of the terms). Monotone in lambda: true at some lambda, true at every larger one (the
 // left side falls by denom * (m - 1) per unit of lambda, the margin grows by at most 1e-9 of it).
-inline bool CutUpdater::pricedBelowFloor(const SplitKeyTerms& t, double lambda) const {
-  const double child = (1.0 - 1e-6) * t.child_diag * t.child_distortion;
-  const double price = static_cast<double>(t.visible_children - 1);
-  const double cost = std::max(static_cast<double>(t.child_uploads) + price * kappa_, 0.25);
-  const double a = lambda * price, lim = split_floor_ * cost;
+inline bool CutUpdater::pricedBelowFloor(const SplitKeyTerms& t, double lambda, double floor_key) {
+  const double a = lambda * t.price, lim = floor_key * t.cost;
   const double lhs = (t.err - a - lim) * t.denom;
-  const double margin = 1e-9 * ((std::abs(t.err) + std::abs(a) + std::abs(lim)) * t.denom + std::abs(child));
-  return lhs < child - margin;
+  const double margin = 1e-9 * ((std::abs(t.err) + std::abs(a) + std::abs(lim)) * t.denom + std::abs(t.child));
+  return lhs < t.child - margin;
 }
 
 // The O(N) part of a frame: only the dense cut and C records are read and written, in one pass
@@ -481,40 +493,51 @@ void CutUpdater::refreshErrors() {
   const bool test_early = priced && split_floor_ > -kInf;
   split_pos_.resize(cut_rec_.size());
   std::uint32_t n_pos = 0;
-  const auto below = [this](const SplitKeyTerms& t, double lambda) { return pricedBelowFloor(t, lambda); };
+  const double floor_key = split_floor_;
+  const auto below = [floor_key](const SplitKeyTerms& t, double lambda) { return pricedBelowFloor(t, lambda, floor_key); };
   // One pass over every cut node: E(b) and dist(PI, b), C's sums of its children's errors (in cut
   // order, as before), and the split keys (or, priced, the floor test at the guess).
-  for (std::uint32_t pos = 0; pos < cut_rec_.size(); ++pos) {
-    CutRec& r = cut_rec_[pos];
+  // (Plain pointers and local counts: the stores through the records would otherwise make the
+  // compiler reload the vectors' data and the stats on every node.)
+  CutRec* const recs = cut_rec_.data();
+  CollRec* const colls = coll_rec_.data();
+  std::uint8_t* const cold = split_cold_.data();
+  std::uint32_t* const positions = split_pos_.data();
+  const auto n_cut = static_cast<std::uint32_t>(cut_rec_.size());
+  const glm::dvec3 pi = imp_.pi;
+  std::uint32_t splittable = 0;
+  for (std::uint32_t pos = 0; pos < n_cut; ++pos) {
+    CutRec& r = recs[pos];
     if (simple) {  // refreshRecord inline: this loop runs over every cut node
       const glm::dvec3 lo(r.terms.lo), hi(r.terms.hi);
-      const glm::dvec3 d = glm::max(glm::max(lo - imp_.pi, glm::dvec3(0.0)), imp_.pi - hi);
+      const glm::dvec3 d = glm::max(glm::max(lo - pi, glm::dvec3(0.0)), pi - hi);
       r.dist = std::sqrt(d.x * d.x + d.y * d.y + d.z * d.z);
       const double diag = static_cast<double>(r.terms.diag);
       r.err = diag / (diag + r.dist) * r.terms.distortion;
     } else {
       refreshRecord(r);
     }
-    if (r.parent_slot != kNoNode) coll_rec_[r.parent_slot].child_sum += r.err;
+    if (r.parent_slot != kNoNode) colls[r.parent_slot].child_sum += r.err;
     if (!r.splittable) continue;
-    ++stats_.splittable;
+    ++splittable;
     r.exact = naive ? 1 : 0;
     if (priced) {
-      if (test_early && below(splitKeyTerms(r, simple), lambda_guess)) split_cold_[pos] = 1;
-      else split_pos_[n_pos++] = pos;
+      if (test_early && below(splitKeyTerms(r, simple), lambda_guess)) cold[pos] = 1;
+      else positions[n_pos++] = pos;
       continue;
     }
     if (naive) {  // the key is E(b), exact
       if (r.err >= split_floor_) split_items_.push_back({r.err, pos});
-      else split_cold_[pos] = 1;
+      else cold[pos] = 1;
       continue;
     }
     const SplitKeyTerms t = splitKeyTerms(r, simple);
     const double key = splitKey(t.err - (1.0 - 1e-6) * (t.child_diag / t.denom) * t.child_distortion,
-                                t.visible_children, t.child_uploads);
+                                r.visible_children, r.child_uploads);
     if (key >= split_floor_) split_items_.push_back({key, pos});
-    else split_cold_[pos] = 1;
+    else cold[pos] = 1;
   }
+  stats_.splittable = splittable;
   for (CollRec& c : coll_rec_) c.err = tree_.error(c.terms, imp_);
   collapse_.rekeyAll([&](std::uint32_t slot) { return collapseKey(coll_rec_[slot]); });
   lambda_ = 0.0;
@@ -541,7 +564,7 @@ void CutUpdater::refreshErrors() {
       continue;
     }
     const double gain = t.err - (1.0 - 1e-6) * (t.child_diag / t.denom) * t.child_distortion;
-    const double key = splitKey(gain, t.visible_children, t.child_uploads);
+    const double key = (gain - lambda_ * t.price) / t.cost;  // splitKey's upload-priced key, bit for bit
     if (key >= split_floor_) split_items_.push_back({key, pos});
     else split_cold_[pos] = 1;
   }
@@ -578,8 +601,11 @@ void CutUpdater::rebuildHeaps() {
     r.splittable = tree_.splittable(b) ? 1 : 0;
     r.parent_slot = kNoNode;
     r.child_uploads = r.splittable && uploadKeys() ? countChildUploads(b) : 0;
-    if (r.splittable) copyChildTerms(r);
-    if (r.splittable) split_.push(pos, 0.0);
+    if (r.splittable) {
+      copyChildTerms(r);
+      setKeyTerms(r);
+      split_.push(pos, 0.0);
+    }
   }
   for (std::uint32_t pos = 0; pos < cut_.size(); ++pos) {
     const std::uint32_t p = tree_.parent(cut_[pos]);
@@ -1468,7 +1494,11 @@ CutDelta CutUpdater::finishFrame(const CutBudgets& budgets) {
   if (uploadKeys())
     for (std::uint32_t l : delta.left) {
       const std::uint32_t p = tree_.parent(l);
-      if (p != kNoNode && inCut(p) && tree_.splittable(p)) cut_rec_[st_[p].cut_pos].child_uploads = countChildUploads(p);
+      if (p != kNoNode && inCut(p) && tree_.splittable(p)) {
+        CutRec& r = cut_rec_[st_[p].cut_pos];
+        r.child_uploads = countChildUploads(p);
+        setKeyTerms(r);
+      }
     }
   return delta;
 }
@@ -1521,6 +1551,10 @@ Status CutUpdater::checkInvariant(const CutBudgets& budgets) const {
       if (split_cold_[pos]) ++cold;
       if (uploadKeys() && r.child_uploads != countChildUploads(b))
         return makeError("cached child uploads of node " + std::to_string(b) + " are stale");
+      CutRec fresh = r;
+      setKeyTerms(fresh);
+      if (fresh.key_price != r.key_price || fresh.key_cost != r.key_cost || fresh.child_coef != r.child_coef)
+        return makeError("cached key terms of node " + std::to_string(b) + " are stale");
     }
     if (p != kNoNode) parents.insert(p);
   }

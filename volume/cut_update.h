@@ -197,6 +197,13 @@ class CutUpdater {
     double child_distortion = 0.0;       // sum of D(c) over the visible children
     float child_diag = 0.0f;             // the smallest visible child's diagonal
     float child_reach = 0.0f;            // max distance from box(b) to a visible child's box
+    // The upload-priced key's per-node constants (setKeyTerms; fixed while b is in S, child_uploads
+    // aside, which finishFrame refreshes): m(b) - 1, the cost max(u(b) + (m(b) - 1) kappa, 0.25),
+    // and (1 - 1e-6) child_diag * child_distortion, so the refresh's floor test of a splittable
+    // node costs a few flops (the same values, bit for bit, as computing them each frame).
+    double key_price = 0.0;
+    double key_cost = 1.0;
+    double child_coef = 0.0;
     std::uint8_t splittable = 0;
     std::uint8_t exact = 0;              // the queue key is exact (else an upper bound, refined lazily)
     std::uint8_t in_dl = 0;              // b is in DL (not resident on the GPU)
@@ -244,6 +251,7 @@ class CutUpdater {
   double childErrorLowerBound(const CutRec& r) const;
   void refreshRecord(CutRec& r) const;
   void copyChildTerms(CutRec& r) const;
+  void setKeyTerms(CutRec& r) const;
   double collapseKey(const CollRec& r) const;
   double uploadPriced(std::uint32_t b, double gain) const;
   std::uint32_t countChildUploads(std::uint32_t b) const;
@@ -273,13 +281,13 @@ class CutUpdater {
   std::vector<IndexedHeap<true>::Entry> aside_;  // splits set aside this frame (id = node id)
   // The terms of a split key's bound, from the node's cut record: (err - (1 - 1e-6) * child_diag /
   // denom * child_distortion) is the gain's bound (without boxes or with frusta child_diag holds
-  // childErrorLowerBound and denom = D_c = 1).
+  // childErrorLowerBound and denom = D_c = 1); child = (1 - 1e-6) child_diag child_distortion,
+  // price = m(b) - 1 and cost = the upload-priced key's divisor (CutRec::key_price, key_cost).
   struct SplitKeyTerms {
-    double err, denom, child_diag, child_distortion;
-    std::uint32_t visible_children, child_uploads;
+    double err, denom, child_diag, child_distortion, child, price, cost;
   };
   SplitKeyTerms splitKeyTerms(const CutRec& r, bool simple) const;
-  bool pricedBelowFloor(const SplitKeyTerms& t, double lambda) const;
+  static bool pricedBelowFloor(const SplitKeyTerms& t, double lambda, double floor_key);
   // The refresh's splittable cut positions, in cut order, whose upload-priced keys need this
   // frame's lambda (known only after C's refresh): keyed in a second, short pass (the first
   // n entries, n counted by the refresh; sized to the cut, never shrunk).
