@@ -6,6 +6,7 @@
 #include <cmath>
 #include <cstring>
 
+#include "renderer/empty_space.h"
 #include "renderer/vk_check.h"
 #include "shaders/gpu_shared.h"
 #include "volume/preintegration.h"
@@ -16,6 +17,9 @@ namespace volroam {
 namespace {
 constexpr std::uint32_t kQueriesPerFrame = 4;  // begin, after uploads, after ray cast, end
 constexpr std::uint32_t kBindingCount = 12;
+// Blocked empty-space boxes grown anew per frame (EmptyBoxUpdateOptions::rebuild_budget); the
+// rest are cut to cubes until the updater's sweep (1/32 of the grid's slices a frame) grows them.
+constexpr std::size_t kEmptyBoxRebuildBudget = 4096;
 }  // namespace
 
 const char* samplingModeName(SamplingMode mode) {
@@ -76,9 +80,10 @@ struct Renderer::FrameSlot {
   bool in_flight = false, wants_readback = false;
   std::uint32_t uploads = 0;
   FrameResult result;
-  // The page table's grid as last written into `grid` (writePageTable): a later cut that leaves
-  // the same cells empty reuses its empty boxes.
+  // The page table's grid as last written into `grid` (writePageTable): the next cut's empty
+  // boxes are updated from it (empty_space.h), with the updater that wrote it.
   std::vector<std::uint32_t> cells;
+  EmptyBoxUpdater boxes{0, kEmptyBoxRebuildBudget};
 };
 
 Renderer::Renderer(const Context& ctx, const BrickStore& store, const RendererOptions& options)
@@ -461,118 +466,10 @@ void Renderer::writeUniforms(FrameSlot& slot, const FrameRequest& request) const
   std::memcpy(slot.uniforms.mapped, &u, sizeof(u));
 }
 
-void writeEmptySpaceBoxes(std::span<std::uint32_t> cells, glm::u32vec3 grid) {
-  const std::size_t nx = grid.x, ny = grid.y, nz = grid.z;
-  VR_CHECK(cells.size() == nx * ny * nz, "writeEmptySpaceBoxes: the cells do not fill the grid");
-  const auto at = [&](std::size_t x, std::size_t y, std::size_t z) { return (z * ny + y) * nx + x; };
-  // 1. The chessboard distance to the nearest node cell: the shortest 26-connected path of unit
-  // steps. Its steps commute, so some shortest path takes all its steps towards cells later in
-  // raster order (z, then y, then x) first and the others after: a forward raster pass over the
-  // 13 earlier neighbours, then a backward pass over the 13 later ones, is exact (Rosenfeld and
-  // Pfaltz's two-pass chamfer with the unit 3x3x3 mask).
-  // On a grid padded by one cell on every side (padding: as far as any distance, so it never
-  // wins), so that no neighbour needs a bounds test.
-  const std::uint32_t far = std::max({grid.x, grid.y, grid.z});
-  const std::size_t px = nx + 2, py = ny + 2;
-  std::vector<std::uint32_t> padded(px * py * (nz + 2), far);
-  const auto pat = [&](std::size_t x, std::size_t y, std::size_t z) { return ((z + 1) * py + y + 1) * px + x + 1; };
-  for (std::size_t z = 0; z < nz; ++z)
-    for (std::size_t y = 0; y < ny; ++y)
-      for (std::size_t x = 0; x < nx; ++x)
-        if (cells[at(x, y, z)] < gpu::kEmptyCell) padded[pat(x, y, z)] = 0u;
-  // The 13 neighbours before a cell in raster order: 9 in the previous slice, 3 in the previous
-  // row, the previous cell (index offsets; the backward pass uses the same ones negated).
-  std::array<std::ptrdiff_t, 13> before{};
-  std::size_t m = 0;
-  for (long dz = -1; dz <= 0; ++dz)
-    for (long dy = -1; dy <= 1; ++dy)
-      for (long dx = -1; dx <= 1; ++dx)
-        if (dz < 0 || dy < 0 || (dy == 0 && dx < 0)) before[m++] = (dz * long(py) + dy) * long(px) + dx;
-  const auto pass = [&](std::ptrdiff_t sign) {
-    for (std::size_t k = 0; k < nz; ++k)
-      for (std::size_t j = 0; j < ny; ++j)
-        for (std::size_t i = 0; i < nx; ++i) {
-          const std::size_t p = sign > 0 ? pat(i, j, k) : pat(nx - 1 - i, ny - 1 - j, nz - 1 - k);
-          std::uint32_t d = padded[p];
-          if (d == 0u) continue;
-          for (std::ptrdiff_t o : before) d = std::min(d, padded[std::size_t(std::ptrdiff_t(p) + sign * o)] + 1u);
-          padded[p] = d;
-        }
-  };
-  pass(1);
-  pass(-1);
-  std::vector<std::uint32_t> dist(cells.size());
-  for (std::size_t z = 0; z < nz; ++z)
-    for (std::size_t y = 0; y < ny; ++y)
-      for (std::size_t x = 0; x < nx; ++x) dist[at(x, y, z)] = padded[pat(x, y, z)];
-  // 2. Node cells counted over any box in O(1): the summed-volume table of the node cells.
-  const std::size_t sx = nx + 1, sy = ny + 1;
-  std::vector<std::uint32_t> sum(sx * sy * (nz + 1), 0u);
-  const auto S = [&](std::size_t x, std::size_t y, std::size_t z) -> std::uint32_t& { return sum[(z * sy + y) * sx + x]; };
-  for (std::size_t z = 0; z < nz; ++z)
-    for (std::size_t y = 0; y < ny; ++y)
-      for (std::size_t x = 0; x < nx; ++x)
-        S(x + 1, y + 1, z + 1) = (dist[at(x, y, z)] == 0u ? 1u : 0u) + S(x, y + 1, z + 1) + S(x + 1, y, z + 1) +
-                                 S(x + 1, y + 1, z) - S(x, y, z + 1) - S(x, y + 1, z) - S(x + 1, y, z) + S(x, y, z);
-  // Node cells in [lo, hi) (cells, half-open); unsigned wrap-around cancels in the sum.
-  const auto nodesIn = [&](const std::size_t lo[3], const std::size_t hi[3]) {
-    return S(hi[0], hi[1], hi[2]) - S(lo[0], hi[1], hi[2]) - S(hi[0], lo[1], hi[2]) - S(hi[0], hi[1], lo[2]) +
-           S(lo[0], lo[1], hi[2]) + S(lo[0], hi[1], lo[2]) + S(hi[0], lo[1], lo[2]) - S(lo[0], lo[1], lo[2]);
-  };
-  // 3. Each empty cell's box: the empty cube of its chessboard radius, then grown face by face
-  // (-x, +x, -y, +y, -z, +z in turn) while the grown box stays empty, up to
-  // kEmptyBoxMax cells from the cell on each side.
-  const std::size_t n[3] = {nx, ny, nz};
-  for (std::size_t z = 0; z < nz; ++z)
-    for (std::size_t y = 0; y < ny; ++y)
-      for (std::size_t x = 0; x < nx; ++x) {
-        const std::uint32_t d = dist[at(x, y, z)];
-        if (d == 0u) continue;
-        const std::size_t c[3] = {x, y, z};
-        const std::size_t r = std::min<std::size_t>(d - 1u, gpu::kEmptyBoxMax);
-        std::size_t lo[3], hi[3];
-        for (int a = 0; a < 3; ++a) {
-          lo[a] = c[a] - std::min(r, c[a]);
-          hi[a] = std::min(c[a] + r + 1, n[a]);
-        }
-        // Steps of 16, 8, 4, 2 cells, then single cells until no face grows (so the box is
-        // maximal): large empty regions take a few tests per face rather than one per cell.
-        for (std::size_t step = 16; step >= 1; step /= 2)
-          for (bool grew = true; grew;) {
-            grew = false;
-            for (int a = 0; a < 3; ++a) {
-              const std::size_t down = std::min({step, lo[a], gpu::kEmptyBoxMax - (c[a] - lo[a])});
-              if (down > 0) {
-                lo[a] -= down;
-                if (nodesIn(lo, hi) == 0u) {
-                  grew = true;
-                } else {
-                  lo[a] += down;
-                }
-              }
-              const std::size_t up = std::min({step, n[a] - hi[a], gpu::kEmptyBoxMax - (hi[a] - 1 - c[a])});
-              if (up > 0) {
-                hi[a] += up;
-                if (nodesIn(lo, hi) == 0u) {
-                  grew = true;
-                } else {
-                  hi[a] -= up;
-                }
-              }
-            }
-            if (step > 1) grew = false;  // one round per coarse step; single cells until stuck
-          }
-        std::uint32_t code = 0;
-        for (int a = 0; a < 3; ++a)
-          code |= std::uint32_t(c[a] - lo[a]) << (10 * a) | std::uint32_t(hi[a] - 1 - c[a]) << (10 * a + 5);
-        cells[at(x, y, z)] = gpu::kEmptyCell | code;
-      }
-}
-
 // The page table: GpuNode per cut node (slot, level, box) and the finest-brick grid, each cell
 // naming the cut node that covers it. A level-L node covers an aligned block of 2^(finest-L)
 // finest bricks per axis (all levels share the interior C), so the grid is exact; the empty cells
-// get their empty boxes (writeEmptySpaceBoxes). Then each node's coarser neighbours: nodes are aligned to
+// get their empty boxes (empty_space.h: updated from the last grid). Then each node's coarser neighbours: nodes are aligned to
 // their own size, so a coarser node that reaches into one of the 26 regions beside a box (each as
 // large as the box) holds all of it, and one grid lookup just outside the box finds it.
 void Renderer::writePageTable(FrameSlot& slot, std::span<const std::uint32_t> cut) const {
@@ -591,24 +488,14 @@ void Renderer::writePageTable(FrameSlot& slot, std::span<const std::uint32_t> cu
           cell = i;
         }
   }
-  // The empty boxes depend only on which cells are empty: a grid of this or the other frame slot
-  // with the same empty cells lends its boxes (a cut that changes without changing them costs
-  // O(cells), as the grid itself); else they are computed anew.
-  const auto sameEmptyCells = [&](const std::vector<std::uint32_t>& old) {
-    if (old.size() != cells.size()) return false;
-    for (std::size_t k = 0; k < cells.size(); ++k)
-      if ((cells[k] >= gpu::kEmptyCell) != (old[k] >= gpu::kEmptyCell)) return false;
-    return true;
-  };
-  const std::vector<std::uint32_t>* donor = nullptr;
+  // The empty boxes depend only on which cells are empty: updated from the latest grid written
+  // (any slot's grid is a valid base for its own empty cells; a comparison when they did not
+  // change), the updater's sweep carried along with it.
+  const FrameSlot* base = nullptr;
   for (const auto& other : slots_)
-    if (!donor && sameEmptyCells(other->cells)) donor = &other->cells;
-  if (donor) {
-    for (std::size_t k = 0; k < cells.size(); ++k)
-      if (cells[k] >= gpu::kEmptyCell) cells[k] = (*donor)[k];
-  } else {
-    writeEmptySpaceBoxes(cells, grid);
-  }
+    if (other->cells.size() == cells.size() && (!base || other->frame > base->frame)) base = other.get();
+  if (base) slot.boxes = base->boxes;
+  slot.boxes.update(cells, grid, base ? std::span<const std::uint32_t>(base->cells) : std::span<const std::uint32_t>());
   std::memcpy(slot.grid.mapped, cells.data(), cells.size() * sizeof(std::uint32_t));
   slot.cells = std::move(cells);
   const std::vector<std::uint32_t>& table = slot.cells;

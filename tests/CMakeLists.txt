@@ -26,3 +26,13 @@ foreach(src ${TEST_SOURCES})
     VOLROAM_BINARY="$<TARGET_FILE:volroam>")
   gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600)
 endforeach()
+
+# Google Benchmark programs (not tests): bench_empty_space times the empty-space boxes' build and
+# update on the CPU (docs/BENCHMARKS.md, Table 4). Built when libbenchmark-dev is installed.
+find_package(benchmark CONFIG QUIET)
+if(benchmark_FOUND)
+  add_executable(bench_empty_space bench_empty_space.cpp)
+  target_link_libraries(bench_empty_space PRIVATE renderer benchmark::benchmark volroam_warnings)
+else()
+  message(STATUS "Google Benchmark not found (libbenchmark-dev): bench_empty_space is not built")
+endif()

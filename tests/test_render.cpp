@@ -739,9 +739,10 @@ TEST_F(RenderTest, EmptySpaceSkipDrawsTheSameImageInFewerEntryPasses) {
         }
         if (worst > 1e-5) writeArtefacts("empty-space-" + std::to_string(&c - cases), on_image, off_image);
       }
-    // A later cut that leaves the same cells empty reuses the empty boxes (the frame slots' grids
-    // lend them): the same nodes in reverse order (every node index changes), and the first cut
-    // again after a cut with other empty cells, draw the first frame again.
+    // A later cut that leaves the same cells empty reuses the empty boxes (updated from the last
+    // grid, which changes none of them), and one with other empty cells updates them: the same
+    // nodes in reverse order (every node index changes), and the first cut again after a cut with
+    // other empty cells, draw the first frame again.
     const std::vector<std::uint32_t> reversed(cut.rbegin(), cut.rend());
     const auto other = convergedCut(s, 40, outside);
     const StereoImage first = draw(*r, cut, outside, constantStep(0.5f));
@@ -849,6 +850,50 @@ TEST_F(RenderTest, OccupiedBoxClipDrawsTheSameImageInFewerSamples) {
         if (worst > 0.0) writeArtefacts("occupied-box-" + std::to_string(&c - cases), on_image, off_image);
       }
   }
+}
+
+// The empty-space boxes updated frame by frame as a cut changes (empty_space.h, EmptyBoxUpdater)
+// draw what the skip off draws: a split-and-collapse run towards and around the angiogram (its
+// cut changes its empty cells frame after frame), each frame drawn with the skip on and off.
+// At the end a new renderer (boxes built anew for its first frame) draws the last cut: the same
+// frame; the entry passes of updated against rebuilt boxes are printed (the skip's loss).
+TEST_F(RenderTest, EmptySpaceBoxesUpdatedAcrossCutChangesDrawTheSameImage) {
+  const RenderScene& s = smallBrickScene("angio");
+  auto updated = makeRenderer(s, 40, 160, 160);
+  CutSession session(*s.store, s.tf, {.max_bricks = 160, .max_uploads = 12});
+  const RayCastSettings on = constantStep(0.5f);
+  RayCastSettings off = on;
+  off.empty_space_skip = false;
+  std::vector<std::uint32_t> cut;
+  Pose pose;
+  int changes = 0;
+  for (int f = 0; f < 16; ++f) {
+    const double t = f / 15.0;
+    pose = Pose{glm::dvec3(0.3 * std::sin(3.0 * t), 0.1 * t, 1.4 - 0.8 * t),
+                glm::angleAxis(0.3 * std::sin(3.0 * t), glm::dvec3(0, 1, 0))};
+    const CutDelta d = session.step(pose);
+    changes += d.entered.empty() && d.left.empty() ? 0 : 1;
+    cut = session.cut();
+    FrameStats su, so;
+    const StereoImage a = draw(*updated, cut, pose, on, &su);
+    const StereoImage c = draw(*updated, cut, pose, off, &so);
+    const std::string what = "frame " + std::to_string(f);
+    const double worst = maxChannelDifference(a, c);
+    EXPECT_LE(worst, 1e-5) << what;
+    EXPECT_EQ(su.samples, so.samples) << what;
+    EXPECT_LE(su.simd_entry_passes, so.simd_entry_passes) << what;
+    if (worst > 1e-5) writeArtefacts("empty-space-update-" + std::to_string(f), a, c);
+  }
+  EXPECT_GE(changes, 8) << "the run should change the cut in most frames";
+  auto rebuilt = makeRenderer(s, 40, 160, 160);
+  FrameStats su, sr;
+  const StereoImage a = draw(*updated, cut, pose, on, &su);
+  const StereoImage b = draw(*rebuilt, cut, pose, on, &sr);
+  EXPECT_LE(maxChannelDifference(a, b), 1e-5);
+  EXPECT_EQ(su.samples, sr.samples);
+  std::printf("last frame's entry passes: updated boxes %llu, rebuilt boxes %llu (%.3fx); %d cut changes\n",
+              static_cast<unsigned long long>(su.simd_entry_passes), static_cast<unsigned long long>(sr.simd_entry_passes),
+              double(su.simd_entry_passes) / double(sr.simd_entry_passes), changes);
 }
 
 TEST(ImageMetric, KnownDifferences) {
