@@ -322,6 +322,10 @@ EmptyBoxUpdate updateEmptySpaceBoxes(std::span<std::uint32_t> cells, glm::u32vec
 
 EmptyBoxUpdate EmptyBoxUpdater::update(std::span<std::uint32_t> cells, glm::u32vec3 grid,
                                        std::span<const std::uint32_t> base) {
+  if (cells.size() <= maximal_cells_) {
+    left_ = 0;
+    return updateEmptySpaceBoxes(cells, grid, base);
+  }
   EmptyBoxUpdateOptions o{.maximal = false, .rebuild_budget = budget_};
   if (next_z_ >= grid.z) next_z_ = 0;  // another grid
   if (left_ > 0) {

@@ -73,14 +73,17 @@ EmptyBoxUpdate updateEmptySpaceBoxes(std::span<std::uint32_t> cells, glm::u32vec
 // the grid it wrote (the renderer copies it from frame slot to frame slot with the grid).
 class EmptyBoxUpdater {
  public:
-  // `slices` a frame, 0: 1/32 of the grid's (at least one).
-  EmptyBoxUpdater(std::uint32_t slices, std::size_t rebuild_budget) : slices_(slices), budget_(rebuild_budget) {}
+  // `slices` a frame, 0: 1/32 of the grid's (at least one). Grids of at most `maximal_cells`
+  // cells get the maximal update without a budget instead (no sweep: the same empty cells then
+  // keep the same boxes frame after frame), where that costs little.
+  EmptyBoxUpdater(std::uint32_t slices, std::size_t rebuild_budget, std::size_t maximal_cells = 0)
+      : slices_(slices), budget_(rebuild_budget), maximal_cells_(maximal_cells) {}
   EmptyBoxUpdate update(std::span<std::uint32_t> cells, glm::u32vec3 grid, std::span<const std::uint32_t> base);
   bool sweeping() const { return left_ > 0; }  // some boxes may not be maximal
 
  private:
   std::uint32_t slices_;
-  std::size_t budget_;
+  std::size_t budget_, maximal_cells_;
   std::uint32_t next_z_ = 0, left_ = 0;
 };
 

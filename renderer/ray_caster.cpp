@@ -19,7 +19,9 @@ constexpr std::uint32_t kQueriesPerFrame = 4;  // begin, after uploads, after ra
 constexpr std::uint32_t kBindingCount = 12;
 // Blocked empty-space boxes grown anew per frame (EmptyBoxUpdateOptions::rebuild_budget); the
 // rest are cut to cubes until the updater's sweep (1/32 of the grid's slices a frame) grows them.
+// Grids up to 32^3 cells get the maximal update (under a millisecond at 19^3: docs/BENCHMARKS.md).
 constexpr std::size_t kEmptyBoxRebuildBudget = 4096;
+constexpr std::size_t kEmptyBoxMaximalCells = 32 * 32 * 32;
 }  // namespace
 
 const char* samplingModeName(SamplingMode mode) {
@@ -83,7 +85,7 @@ struct Renderer::FrameSlot {
   // The page table's grid as last written into `grid` (writePageTable): the next cut's empty
   // boxes are updated from it (empty_space.h), with the updater that wrote it.
   std::vector<std::uint32_t> cells;
-  EmptyBoxUpdater boxes{0, kEmptyBoxRebuildBudget};
+  EmptyBoxUpdater boxes{0, kEmptyBoxRebuildBudget, kEmptyBoxMaximalCells};
 };
 
 Renderer::Renderer(const Context& ctx, const BrickStore& store, const RendererOptions& options)

@@ -183,6 +183,13 @@ TEST(EmptySpaceUpdate, TheUpdaterKeepsBoxesEmptyAndSweepsThemBackToMaximal) {
       }
       EXPECT_FALSE(updater.sweeping()) << where;
       expectValidBoxes(g, boxes, where + ", after the sweep");
+      // Up to the maximal update's grid size: maximal at once, no sweep.
+      EmptyBoxUpdater small(2, 3, g.cells.size());
+      changeBlocks(g, 6, rng);
+      std::vector<std::uint32_t> next = g.cells;
+      small.update(next, g.n, boxes);
+      EXPECT_FALSE(small.sweeping()) << where;
+      expectValidBoxes(g, next, where + ", maximal update");
     }
   EXPECT_GT(cut, 0u) << "no box was cut to a cube: the budget was not tested";
   EXPECT_GT(refreshed, 0u);
