@@ -69,6 +69,7 @@ struct StreamOptions {
   // next one (CutUpdateOptions::skip_unaffordable) instead of ending the frame (the default rule,
   // which a refused split does not follow: it is set aside). S+ keeps the default rule.
   bool gpu_skip_unaffordable = false;
+  double pi_lead = BrickCacheOptions{}.pi_lead_frames;  // of the path runs (the cache's default)
   std::string io = "direct";  // BrickCacheOptions::io of the path runs
 };
 
@@ -268,6 +269,7 @@ Expected<PathRun> replayPath(const BrickStore& store, const TransferFunction& tf
   co.readahead = o.readahead;
   co.io = parseIoPath(o.io).value();  // checked by the flag's validator
   co.view_restricted = view_restricted;
+  co.pi_lead_frames = o.pi_lead;
   co.record_steps = o.frame_detail;
   co.startup_bricks = startup;
   const auto t_create = Clock::now();
@@ -932,7 +934,7 @@ int runBench(const StreamOptions& o) {
                     {"ram_bricks", o.ram_bricks}, {"ram_cache_gib", cache_gib}, {"read_budgets", o.reads},
                     {"cost_read_budget", o.cost_reads}, {"load_average_start", load_start},
                     {"load_average_end", loadAverage()},
-                    {"runs", runs}, {"run_medians", medians}, {"readahead", o.readahead}, {"io", o.io}, {"gpu_skip_unaffordable", o.gpu_skip_unaffordable}, {"read_throughput", reads}, {"cache_update_cost", cost}};
+                    {"runs", runs}, {"run_medians", medians}, {"readahead", o.readahead}, {"io", o.io}, {"gpu_skip_unaffordable", o.gpu_skip_unaffordable}, {"pi_lead_frames", o.pi_lead}, {"read_throughput", reads}, {"cache_update_cost", cost}};
     if (auto s = writeJsonAtomically(o.json_path, j); !s) return fail(s.error().message);
     std::printf("wrote %s\n", o.json_path.c_str());
   }
@@ -989,6 +991,11 @@ const BenchRegistrar reg("stream", [](CLI::App& bench, int& exit_code) {
   cmd->add_option("--cost-gib", o->cost_gib, "Virtual volume sizes (GiB of 16-bit voxels) for the cost curve")->delimiter(',')->capture_default_str();
   cmd->add_flag("--readahead", o->readahead,
                 "Replay with the kernel's readahead on the store (the OS default; the cache turns it off)");
+  cmd->add_option("--pi-lead", o->pi_lead,
+                  "Extended: score S+ with the PI extrapolated this many frames ahead along its last frame's motion "
+                  "(0: the frame's own PI; the default is the cache's, as run --stream)")
+      ->check(CLI::Range(0.0, 60.0))
+      ->capture_default_str();
   cmd->add_flag("--gpu-skip-unaffordable", o->gpu_skip_unaffordable,
                 "A control: the path runs' GPU cut sets a split that does not fit the frame's uploads aside and tries the "
                 "next one (as it does with a split the cache refuses) instead of ending the frame; S+ unchanged");

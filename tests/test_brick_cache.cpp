@@ -640,6 +640,36 @@ TEST(BrickCache, VirtualTreeNeedsNoStore) {
 }
 
 // What a step worked on, as the cost benchmark reports it: the S+ updater's own counts (LRU: none).
+// BrickCacheOptions::pi_lead_frames: S+ is scored with the PI extrapolated along its motion, so
+// with a PI moving along x the extended cut holds more of its bricks ahead of the PI than
+// without the lead (the same tree, budgets and frames otherwise).
+TEST(BrickCache, PiLeadMovesTheExtendedCutAheadOfAMovingPi) {
+  const VirtualTree v = virtualTree();
+  const glm::dvec3 d(v.layout.dims());
+  auto pi = [&](int frame) { return Importance{glm::dvec3(0.1 * d.x + 12.0 * frame, 0.5 * d.y, 0.5 * d.z), 1.0, {}}; };
+  auto ahead = [&](double lead) {
+    BrickCacheOptions o = virtualTreeOptions();
+    o.pi_lead_frames = lead;
+    auto cache = makeCache(nullptr, v.tree, o);
+    EXPECT_TRUE(cache);
+    if (!cache) return std::size_t(0);
+    Session s(v.tree, *cache);
+    constexpr int kFrames = 30;
+    for (int frame = 0; frame < kFrames; ++frame) s.step(pi(frame), {256, 32});
+    EXPECT_TRUE(cache->checkInvariant(s.gpu).ok());
+    const double x = pi(kFrames - 1).pi.x;
+    std::size_t n = 0;  // S+'s levels summed over its bricks whose centre lies ahead of the PI
+    for (std::uint32_t b : cache->extendedCut()) {
+      const OctreeNode& node = v.layout.node(b);
+      if (0.5 * double(node.voxel_lo.x + node.voxel_hi.x) > x) n += node.level;
+    }
+    return n;
+  };
+  const std::size_t without = ahead(0.0), with = ahead(8.0);
+  EXPECT_GT(with, without) << "S+ levels summed over its bricks ahead of the PI: " << with << " with a lead of 8 frames, " << without
+                           << " without";
+}
+
 TEST(BrickCache, ExtendedStepStatsDescribeTheLatestStep) {
   const VirtualTree v = virtualTree();
   const OctreeLayout* layout = &v.layout;

@@ -262,6 +262,8 @@ CacheFrameStats BrickCache::endFrame(const CutUpdater& gpu, const CutDelta& delt
   m.frame = frame_;
   m.time = Clock::now();
   m.imp = frame_imp_;
+  if (opt_.pi_lead_frames > 0.0 && last_pi_) m.imp.pi += opt_.pi_lead_frames * (frame_imp_.pi - *last_pi_);
+  last_pi_ = frame_imp_.pi;
   if (!opt_.view_restricted) m.imp.frusta.clear();
   if (opt_.policy == CachePolicy::Lru) m.misses = misses_;
   m.demand = demandOf(misses_);

@@ -84,6 +84,13 @@ struct BrickCacheOptions {
   // Extended: S+ also zeroes the importance outside the eyes' frusta, as the GPU cut does. Off by
   // default, so S+ keeps the surroundings of the PI for head turns.
   bool view_restricted = false;
+  // Extended: S+ is scored with the PI extrapolated this many frames ahead along its motion over
+  // the last frame (the render thread's PI minus the previous frame's), so the loader reads ahead
+  // of a moving head instead of a step behind it. 0: the frame's own PI. 4 by default: with 0, 4
+  // and 10 on the bench's two paths every read budget's mean E(cut) fell from 0 to 4 and again to
+  // 10 (docs/BENCHMARKS.md, Streaming); 10 is not the default because the lead multiplies the
+  // PI's frame-to-frame jitter, which these smooth paths do not have.
+  double pi_lead_frames = 4.0;
   // Tests: called inside each timed disk read with the number of bricks it reads, on the loader
   // thread (a stand-in for a slower disk: the test sleeps there). Empty in every real run.
   std::function<void(std::uint32_t bricks)> on_read;
@@ -241,6 +248,7 @@ class BrickCache : public BrickSource {
 
   // Render thread only.
   Importance frame_imp_;
+  std::optional<glm::dvec3> last_pi_;  // the previous frame's PI (pi_lead_frames)
   std::vector<std::uint32_t> marked_;  // nodes may_split marked this frame
   std::vector<std::uint32_t> misses_;
   std::vector<std::uint8_t> counted_;  // demandOf's scratch marks (all zero between calls)
