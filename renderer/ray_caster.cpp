@@ -107,23 +107,40 @@ Renderer::~Renderer() {
 
 std::uint64_t occupiedBox(const Scalar* samples, std::uint32_t b, std::span<const std::uint32_t> tf_opaque_prefix,
                           glm::vec2 tf_domain) {
-  // Each sample's TF texel (the lower one of the two a linear fetch at its value reads), in float
-  // as the shader maps it; then each cell's smallest and largest texel (of its 2 x 2 x 2 samples:
-  // the min and max over two neighbours along x, y and z in turn, in place, lower index first).
+  // A sample's TF texel (the lower one of the two a linear fetch at its value reads, in float as the
+  // shader maps it) does not decrease with its value, so a cell's smallest and largest texel are
+  // those of its smallest and largest sample. Those are taken on the samples themselves: the min and
+  // max over two neighbours along x, y and z in turn (lower index first), then mapped once per cell.
   const auto n = static_cast<std::int64_t>(tf_opaque_prefix.size()) - 1;
   const double lo = tf_domain.x, span = std::max(double(tf_domain.y) - lo, 1e-30);
   const auto scale = static_cast<float>(double(n - 1) / (kInternalMax * span));
   const auto offset = static_cast<float>(-lo / span * double(n - 1));
   const auto top = static_cast<float>(n - 1);
+  const auto texel = [&](Scalar v) {
+    return static_cast<std::int64_t>(std::clamp(static_cast<float>(v) * scale + offset, 0.0f, top));
+  };
   const std::size_t count = std::size_t(b) * b * b;
-  std::vector<std::int32_t> tmin(count), tmax(count);
-  for (std::size_t i = 0; i < count; ++i)
-    tmin[i] = tmax[i] = static_cast<std::int32_t>(std::clamp(static_cast<float>(samples[i]) * scale + offset, 0.0f, top));
-  for (const std::size_t stride : {std::size_t(1), std::size_t(b), std::size_t(b) * b})
-    for (std::size_t i = 0; i + stride < count; ++i) {
-      tmin[i] = std::min(tmin[i], tmin[i + stride]);
-      tmax[i] = std::max(tmax[i], tmax[i + stride]);
+  // Scratch kept between calls (a brick's worth each; the atlas stages bricks one by one).
+  thread_local std::vector<Scalar> vmin, vmax, next_min, next_max;
+  vmin.assign(samples, samples + count);
+  vmax.assign(samples, samples + count);
+  next_min.resize(count);
+  next_max.resize(count);
+  for (const std::size_t stride : {std::size_t(1), std::size_t(b), std::size_t(b) * b}) {
+    const Scalar* from_min = vmin.data();
+    const Scalar* from_max = vmax.data();
+    Scalar* to_min = next_min.data();
+    Scalar* to_max = next_max.data();
+    const std::size_t m = count - stride;
+    for (std::size_t i = 0; i < m; ++i) {
+      to_min[i] = std::min(from_min[i], from_min[i + stride]);
+      to_max[i] = std::max(from_max[i], from_max[i + stride]);
     }
+    std::copy(from_min + m, from_min + count, to_min + m);
+    std::copy(from_max + m, from_max + count, to_max + m);
+    vmin.swap(next_min);
+    vmax.swap(next_max);
+  }
   // A cell's values lie between its samples' smallest and largest; its fetches read the TF texels
   // from the lower texel of the smallest to the upper one of the largest, and one more on each side
   // for rounding (the shader's interpolation and domain mapping, and this one, run in float).
@@ -132,7 +149,8 @@ std::uint64_t occupiedBox(const Scalar* samples, std::uint32_t b, std::span<cons
     for (std::uint32_t y = 0; y + 1 < b; ++y)
       for (std::uint32_t x = 0; x + 1 < b; ++x) {
         const std::size_t i = (std::size_t(z) * b + y) * b + x;
-        const std::int64_t from = std::max<std::int64_t>(tmin[i] - 1, 0), to = std::min<std::int64_t>(tmax[i] + 3, n);
+        const std::int64_t from = std::max<std::int64_t>(texel(vmin[i]) - 1, 0);
+        const std::int64_t to = std::min<std::int64_t>(texel(vmax[i]) + 3, n);
         if (!(from < to && tf_opaque_prefix[std::size_t(to)] > tf_opaque_prefix[std::size_t(from)])) continue;
         first = glm::min(first, glm::ivec3(int(x), int(y), int(z)));
         last = glm::max(last, glm::ivec3(int(x), int(y), int(z)));

@@ -27,12 +27,15 @@ foreach(src ${TEST_SOURCES})
   gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600)
 endforeach()
 
-# Google Benchmark programs (not tests): bench_empty_space times the empty-space boxes' build and
-# update on the CPU (docs/BENCHMARKS.md, Table 4). Built when libbenchmark-dev is installed.
+# Google Benchmark programs (not tests), built when libbenchmark-dev is installed (docs/BENCHMARKS.md,
+# Table 4): bench_empty_space times the empty-space boxes' build and update on the CPU,
+# bench_occupied_box the occupied box the brick atlas computes per staged brick.
 find_package(benchmark CONFIG QUIET)
 if(benchmark_FOUND)
-  add_executable(bench_empty_space bench_empty_space.cpp)
-  target_link_libraries(bench_empty_space PRIVATE renderer benchmark::benchmark volroam_warnings)
+  foreach(name bench_empty_space bench_occupied_box)
+    add_executable(${name} ${name}.cpp)
+    target_link_libraries(${name} PRIVATE renderer benchmark::benchmark volroam_warnings)
+  endforeach()
 else()
-  message(STATUS "Google Benchmark not found (libbenchmark-dev): bench_empty_space is not built")
+  message(STATUS "Google Benchmark not found (libbenchmark-dev): bench_empty_space and bench_occupied_box are not built")
 endif()

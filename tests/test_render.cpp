@@ -798,6 +798,70 @@ TEST(OccupiedBox, HoldsTheCellsAroundOpaqueSamplesAndNoOthers) {
   EXPECT_EQ(hi, glm::ivec3(int(b) - 1));
 }
 
+// The occupied box against its definition, cell by cell, on random bricks and TFs: each of a cell's
+// 8 samples mapped to its TF texel (in float, as the shader maps it), the cell occupied when a
+// texel from one below the smallest to two above the largest is opaque.
+TEST(OccupiedBox, MatchesTheCellByCellDefinitionOnRandomBricks) {
+  std::mt19937 rng(11);
+  int occupied = 0, partial = 0;
+  for (int trial = 0; trial < 40; ++trial) {
+    const std::uint32_t b = trial % 2 ? 16 : 9;
+    const auto n = std::uint32_t(8 + rng() % 200);
+    std::vector<std::uint32_t> prefix(n + 1, 0);
+    // Every fourth brick holds only low values under a TF opaque only near its top: no cell.
+    const bool low = trial % 4 == 0;
+    const auto opaque_from = low ? n - 3 : std::uint32_t(rng() % n);
+    const auto opaque_to = std::min(n, std::uint32_t(opaque_from + 1 + rng() % 6));
+    for (std::uint32_t i = 0; i < n; ++i) prefix[i + 1] = prefix[i] + (i >= opaque_from && i < opaque_to ? 1 : 0);
+    const float d0 = float(rng() % 1000) / 4000.0f;
+    const glm::vec2 domain = low ? glm::vec2(0.0f, 1.0f) : glm::vec2(d0, d0 + 0.2f + float(rng() % 1000) / 1500.0f);
+    // Smooth-ish values (a few blobs) so that some cells are occupied and some are not.
+    std::vector<Scalar> brick(std::size_t(b) * b * b);
+    const auto coord = [&] { return float(rng() % b); };
+    const glm::vec3 c0(coord(), coord(), coord()), c1(coord(), coord(), coord());
+    for (std::uint32_t z = 0; z < b; ++z)
+      for (std::uint32_t y = 0; y < b; ++y)
+        for (std::uint32_t x = 0; x < b; ++x) {
+          const glm::vec3 p(x, y, z);
+          const float v = std::exp(-glm::dot(p - c0, p - c0) / 8.0f) + 0.6f * std::exp(-glm::dot(p - c1, p - c1) / 20.0f);
+          brick[(std::size_t(z) * b + y) * b + x] = Scalar(std::min(v, 1.0f) * (low ? 0.5f : 1.0f) * 65535.0f);
+        }
+    const double lo = domain.x, span = std::max(double(domain.y) - lo, 1e-30);
+    const auto scale = static_cast<float>(double(n - 1) / (kInternalMax * span));
+    const auto offset = static_cast<float>(-lo / span * double(n - 1));
+    const auto texel = [&](Scalar v) {
+      return static_cast<std::int64_t>(std::clamp(static_cast<float>(v) * scale + offset, 0.0f, float(n - 1)));
+    };
+    glm::ivec3 first(255), last(-1);
+    for (std::uint32_t z = 0; z + 1 < b; ++z)
+      for (std::uint32_t y = 0; y + 1 < b; ++y)
+        for (std::uint32_t x = 0; x + 1 < b; ++x) {
+          std::int64_t tmin = n, tmax = -1;
+          for (std::uint32_t k = 0; k < 8; ++k) {
+            const std::int64_t t = texel(brick[(std::size_t(z + (k >> 2)) * b + y + (k >> 1 & 1)) * b + x + (k & 1)]);
+            tmin = std::min(tmin, t);
+            tmax = std::max(tmax, t);
+          }
+          const std::int64_t from = std::max<std::int64_t>(tmin - 1, 0), to = std::min<std::int64_t>(tmax + 3, n);
+          if (from < to && prefix[std::size_t(to)] > prefix[std::size_t(from)]) {
+            first = glm::min(first, glm::ivec3(int(x), int(y), int(z)));
+            last = glm::max(last, glm::ivec3(int(x), int(y), int(z)));
+          }
+        }
+    const std::uint64_t expected =
+        last.x < 0 ? gpu::kOccupiedNone
+                   : (std::uint64_t(first.x | first.y << 8 | first.z << 16) |
+                      std::uint64_t((last.x + 1) | (last.y + 1) << 8 | (last.z + 1) << 16) << 32);
+    EXPECT_EQ(occupiedBox(brick.data(), b, prefix, domain), expected) << "trial " << trial;
+    occupied += last.x >= 0;
+    partial += last.x >= 0 && (first != glm::ivec3(0) || last != glm::ivec3(int(b) - 2));
+  }
+  // The random cases must cover empty, partial and (at least partly) occupied boxes.
+  EXPECT_GT(occupied, 5);
+  EXPECT_GT(partial, 5);
+  EXPECT_LT(occupied, 40);
+}
+
 // The occupied-box clip draws the same image bit for bit, in fewer samples where bricks hold
 // transparent space (the angiogram around its vessels), with constant and LOD-adaptive sampling;
 // where it does not apply (opacity-adaptive steps, pre-integration, LOD transitions) nothing changes.
