@@ -209,7 +209,10 @@ int runReplay(const ReplayOptions& o) {
       {"de_mean_over_references", mean(de_mean)}, {"de_p95_over_references", mean(de_p95)}};
   if (finder) summary["pi_level"] = finder->level();
   summary["stream"] = o.stream.mode;
-  if (const BrickCache* cache = (*setup)->cache.get()) {
+  if (BrickCache* cache = (*setup)->cache.get()) {
+    // The loader may still be in the last frame's step (reading, or logging a brick that failed):
+    // let it finish, so that the totals count every fault the log shows.
+    cache->waitIdle();
     const CacheTotals t = cache->totals();
     summary["stream_ram_bricks"] = cache->capacity();
     summary["stream_miss_frame_share"] = double(miss_frames) / double(rows.size());
