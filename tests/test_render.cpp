@@ -71,6 +71,15 @@ class RenderTest : public GpuTest {
                         FrameStats* stats = nullptr);
   // Writes actual, expected and the dE heat map under the build's temp dir (on failure only).
   void writeArtefacts(const std::string& name, const StereoImage& actual, const StereoImage& expected);
+  // One frame drawn with a speed-up on (as `settings` has it, asserted) and off (`flag` cleared),
+  // with both frames' counts printed under `what`: what the tests of the speed-ups compare.
+  struct OnAndOff {
+    StereoImage on, off;
+    FrameStats on_stats, off_stats;
+    double worst = 0.0;  // the largest channel change between the two
+  };
+  OnAndOff drawOnAndOff(Renderer& r, std::span<const std::uint32_t> cut, const Pose& pose,
+                        const RayCastSettings& settings, bool RayCastSettings::*flag, const std::string& what);
 };
 
 std::unique_ptr<Renderer> RenderTest::makeRenderer(const RenderScene& s, std::uint32_t size,
@@ -126,6 +135,23 @@ double meanAlpha(const StereoImage& image) {
   return sum / static_cast<double>(image.rgba.size() / 4);
 }
 
+RenderTest::OnAndOff RenderTest::drawOnAndOff(Renderer& r, std::span<const std::uint32_t> cut, const Pose& pose,
+                                              const RayCastSettings& settings, bool RayCastSettings::*flag,
+                                              const std::string& what) {
+  EXPECT_TRUE(settings.*flag) << what;
+  RayCastSettings off = settings;
+  off.*flag = false;
+  OnAndOff d;
+  d.on = draw(r, cut, pose, settings, &d.on_stats);
+  d.off = draw(r, cut, pose, off, &d.off_stats);
+  d.worst = maxChannelDifference(d.on, d.off);
+  const auto n = [](std::uint64_t v) { return static_cast<unsigned long long>(v); };
+  std::printf("%-28s max channel change %.2g, samples %llu / %llu, SIMD passes %llu / %llu, entry passes %llu / %llu\n",
+              what.c_str(), d.worst, n(d.on_stats.samples), n(d.off_stats.samples), n(d.on_stats.simd_passes),
+              n(d.off_stats.simd_passes), n(d.on_stats.simd_entry_passes), n(d.off_stats.simd_entry_passes));
+  EXPECT_GT(meanAlpha(d.off), 0.01) << what;
+  return d;
+}
 
 RayCastSettings constantStep(float step, float ert = kNoEarlyTermination) {
   return {.sampling = SamplingMode::Constant, .base_step = step, .ert_threshold = ert};
@@ -717,20 +743,9 @@ TEST_F(RenderTest, EmptySpaceSkipDrawsTheSameImageInFewerEntryPasses) {
     const Pose inside{glm::dvec3(0.1, -0.05, 0.2), glm::dquat(1.0, 0.0, 0.0, 0.0)};
     for (int where = 0; where < 2; ++where)
       for (const Case& c : cases) {
-        const Pose& pose = where == 0 ? outside : inside;
-        RayCastSettings off = c.settings;
-        off.empty_space_skip = false;
-        ASSERT_TRUE(c.settings.empty_space_skip);
-        FrameStats on_stats, off_stats;
-        const StereoImage on_image = draw(*r, cut, pose, c.settings, &on_stats);
-        const StereoImage off_image = draw(*r, cut, pose, off, &off_stats);
         const std::string what = std::string(phantom) + " " + c.name + (where == 1 ? " inside" : " outside");
-        const double worst = maxChannelDifference(on_image, off_image);
-        std::printf("%-28s max channel change %.2g, samples %llu / %llu, entry passes %llu / %llu\n", what.c_str(), worst,
-                    static_cast<unsigned long long>(on_stats.samples), static_cast<unsigned long long>(off_stats.samples),
-                    static_cast<unsigned long long>(on_stats.simd_entry_passes),
-                    static_cast<unsigned long long>(off_stats.simd_entry_passes));
-        EXPECT_GT(meanAlpha(off_image), 0.01) << what;
+        const auto [on_image, off_image, on_stats, off_stats, worst] =
+            drawOnAndOff(*r, cut, where == 0 ? outside : inside, c.settings, &RayCastSettings::empty_space_skip, what);
         EXPECT_LE(worst, 1e-5) << what;
         EXPECT_EQ(on_stats.samples, off_stats.samples) << what;
         EXPECT_LE(on_stats.simd_entry_passes, off_stats.simd_entry_passes) << what;
@@ -888,20 +903,9 @@ TEST_F(RenderTest, OccupiedBoxClipDrawsTheSameImageInFewerSamples) {
     const Pose inside{glm::dvec3(0.1, -0.05, 0.2), glm::dquat(1.0, 0.0, 0.0, 0.0)};
     for (int where = 0; where < 2; ++where)
       for (const Case& c : cases) {
-        const Pose& pose = where == 0 ? outside : inside;
-        RayCastSettings off = c.settings;
-        off.occupied_box_clip = false;
-        ASSERT_TRUE(c.settings.occupied_box_clip);
-        FrameStats on_stats, off_stats;
-        const StereoImage on_image = draw(*r, cut, pose, c.settings, &on_stats);
-        const StereoImage off_image = draw(*r, cut, pose, off, &off_stats);
         const std::string what = std::string(phantom) + " " + c.name + (where == 1 ? " inside" : " outside");
-        const double worst = maxChannelDifference(on_image, off_image);
-        std::printf("%-28s max channel change %.2g, samples %llu / %llu, SIMD passes %llu / %llu\n", what.c_str(), worst,
-                    static_cast<unsigned long long>(on_stats.samples), static_cast<unsigned long long>(off_stats.samples),
-                    static_cast<unsigned long long>(on_stats.simd_passes),
-                    static_cast<unsigned long long>(off_stats.simd_passes));
-        EXPECT_GT(meanAlpha(off_image), 0.01) << what;
+        const auto [on_image, off_image, on_stats, off_stats, worst] =
+            drawOnAndOff(*r, cut, where == 0 ? outside : inside, c.settings, &RayCastSettings::occupied_box_clip, what);
         EXPECT_EQ(worst, 0.0) << what;
         if (c.clips) {
           EXPECT_LE(on_stats.samples, off_stats.samples) << what;
