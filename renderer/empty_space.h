@@ -18,8 +18,8 @@ namespace volroam {
 // as the cube of the cell's chessboard (L-infinity) radius (one less than its distance to the
 // nearest node cell: two raster passes) and grows face by face while it stays empty, in steps of
 // 16, 8, 4, 2 cells and then single cells until no face can grow (a summed-volume table tests each
-// step). O(cells) with a large constant: 59-72 ms at 74^3 cells (docs/BENCHMARKS.md, Table 4).
-// (Also declared in ray_caster.h, where its callers found it first.)
+// step). O(cells) with a large constant: 89-110 ms at 74^3 cells on this machine
+// (tests/bench_empty_space; docs/BENCHMARKS.md, Table 4).
 void writeEmptySpaceBoxes(std::span<std::uint32_t> cells, glm::u32vec3 grid);
 
 // What updateEmptySpaceBoxes did, cells counted.

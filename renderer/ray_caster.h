@@ -77,7 +77,7 @@ struct RayCastSettings {
   // threshold below it, rays stop before they reach it (no volume depth).
   float depth_opacity = 0.5f;
   // Empty-space skip: a ray crosses a cube of empty page-table cells (no cut node covers them:
-  // transparent under the TF) in one entry pass (writeEmptySpaceBoxes); off, one cell per pass.
+  // transparent under the TF) in one entry pass (empty_space.h); off, one cell per pass.
   // The same image either way (tests/test_render.cpp, EmptySpace*); off is for measuring it.
   bool empty_space_skip = true;
   // Occupied-box clip: constant and LOD-adaptive post-classified sampling without an LOD
@@ -88,15 +88,6 @@ struct RayCastSettings {
   bool occupied_box_clip = true;
 };
 inline constexpr float kNoEarlyTermination = 2.0f;
-
-// The page table's empty-space boxes (gpu_shared.h, kEmptyCell): `cells` is the finest-brick grid
-// (x fastest, `grid` cells per axis), each cell a cut node's index or kEmptyCell. Every empty cell
-// becomes kEmptyCell | its box: a box of cells around it that holds no node cell, given by its
-// extent on each side in cells (at most kEmptyBoxMax). The box starts as the cube of the cell's
-// chessboard (L-infinity) radius (one less than its distance to the nearest node cell: two raster
-// passes) and grows face by face while it stays empty, in steps of 16, 8, 4, 2 cells and then single
-// cells until no face can grow (a summed-volume table tests each step).
-void writeEmptySpaceBoxes(std::span<std::uint32_t> cells, glm::u32vec3 grid);
 
 // The occupied box of a brick of b^3 samples (apron included) under a TF texture whose first i
 // texels hold tf_opaque_prefix[i] of non-zero opacity, over the normalised internal domain

@@ -17,6 +17,7 @@
 
 #include "renderer/context.h"
 #include "renderer/cut_session.h"
+#include "renderer/empty_space.h"
 #include "renderer/image_metric.h"
 #include "renderer/ray_caster.h"
 #include "shaders/gpu_shared.h"
