@@ -230,10 +230,17 @@ TEST(ReplayCli, StreamsThroughTheRamCacheAndSurvivesCorruptedBricks) {
     EXPECT_EQ(rows[0][19], "misses");
     std::size_t read = 0;
     for (std::size_t i = 1; i < rows.size(); ++i) read += std::stoul(rows[i][20]);
-    EXPECT_GT(read, 0u);
     const auto summary = nlohmann::json::parse(slurp(out / "summary.json"));
     EXPECT_EQ(summary["stream"], mode);
     EXPECT_EQ(summary["stream_faults"].get<std::size_t>(), logged);
+    // The loader is asynchronous: under load its reads can land after the last frame's row (the
+    // per-frame column then sums to 0; seen at load 8-9), but the summary's totals are taken after
+    // its last step, so the rows never count more than was read after the start-up, and the loader
+    // did work mid-replay (read or found damaged) in every run.
+    const std::size_t after_startup =
+        summary["stream_bricks_read"].get<std::size_t>() - summary["stream_startup_bricks"].get<std::size_t>();
+    EXPECT_LE(read, after_startup);
+    EXPECT_GT(after_startup + logged, 0u);
     EXPECT_GT(summary["final_cut_bricks"].get<int>(), 1) << "the undamaged regions refine";
     EXPECT_EQ(summary["stream_startup"], "N");
     EXPECT_GT(summary["stream_startup_bricks"].get<int>(), 1) << "the default start-up read holds levels below the root";
