@@ -65,9 +65,16 @@ struct StreamOptions {
   std::vector<std::string> cost_variants = {"extended", "lru", "extended+flushed"};
   bool drop_caches = true;
   bool readahead = false;  // BrickCacheOptions::readahead
-  // A control: the GPU cut of the path runs sets an unaffordable split aside and goes on with the
-  // next one (CutUpdateOptions::skip_unaffordable) instead of ending the frame (the default rule,
-  // which a refused split does not follow: it is set aside). S+ keeps the default rule.
+  // The GPU cut's priority (CutUpdateOptions::priority); by default the renderer's (run, replay:
+  // rendererCutOptions()). A control: improved, whose frame ends at its first unaffordable split.
+  std::string gpu_method = std::string(priorityName(rendererCutOptions().priority));
+  // S+'s priorities (BrickCacheOptions::cut.priority); by default the cache's (run --stream). A list
+  // runs the extended policies once per method, side by side.
+  std::vector<std::string> s_plus_methods = {std::string(priorityName(BrickCacheOptions{}.cut.priority))};
+  // A control: the GPU cut sets an unaffordable split aside and goes on with the next one
+  // (CutUpdateOptions::skip_unaffordable) instead of ending the frame. Changes only the methods
+  // that end the frame there (naive, improved, improved-net, improved-upload; lagrangian and ours
+  // already set such splits aside).
   bool gpu_skip_unaffordable = false;
   double pi_lead = BrickCacheOptions{}.pi_lead_frames;  // of the path runs (the cache's default)
   std::string io = "direct";  // BrickCacheOptions::io of the path runs
@@ -167,11 +174,14 @@ double pageCacheBytes(const std::filesystem::path& path) {
 
 struct PathRun {
   std::string path, policy, reads, budget;
+  std::string s_plus_method = "-";  // S+'s priority (extended policies)
   std::uint32_t startup = 0;  // BrickCacheOptions::startup_bricks
   double create_ms = 0;       // BrickCache::create (the root and the start-up read)
   std::size_t frames = 0, miss_frames = 0, misses = 0, uploads = 0, deferred = 0;
   std::vector<double> error, stall, step_ms, read_budget, read_ms_per_brick;
   std::vector<std::uint32_t> miss_per_frame;
+  // CacheFrameStats::refused per frame: the misses and the candidates a planning GPU cut dropped.
+  std::vector<std::uint32_t> refused_per_frame;
   // Frames where a split was refused and fewer than M bricks were uploaded: the refusal cost that
   // frame's uploads (gone for good in an upload-bound cold start). A refusal in a frame that still
   // uploaded M bricks only replaced the refused split by the next one of S.
@@ -250,17 +260,32 @@ PathRun replayInCore(CutSession& session, const xr::HeadPath& path, const Stream
   return run;
 }
 
+// The GPU cut's options: the renderer's (rendererCutOptions()) with --gpu-method's priority and
+// the --gpu-skip-unaffordable control; no O(N) invariant check per frame (timing, as in release).
+CutUpdateOptions gpuCutOptions(const StreamOptions& o) {
+  CutUpdateOptions gpu = rendererCutOptions();
+  gpu.priority = parsePriority(o.gpu_method).value();  // checked by runBench
+  gpu.skip_unaffordable = o.gpu_skip_unaffordable;
+  gpu.check_every_frame = false;
+  return gpu;
+}
+
+// S+'s options: the cache's (BrickCacheOptions::cut) with the given priority, unchecked per step.
+CutUpdateOptions sPlusCutOptions(CutPriority priority) {
+  CutUpdateOptions c = BrickCacheOptions{}.cut;
+  c.priority = priority;
+  c.check_every_frame = false;
+  return c;
+}
+
 Expected<PathRun> replayPath(const BrickStore& store, const TransferFunction& tf, const xr::HeadPath& path,
                              CachePolicy policy, bool grouped, bool view_restricted, std::uint32_t reads,
-                             std::uint32_t startup, const StreamOptions& o, bool incore = false) {
-  CutUpdateOptions uo;
-  uo.check_every_frame = false;  // timing: no O(N) invariant check per frame, as in release builds
-  CutUpdateOptions gpu = uo;
-  gpu.skip_unaffordable = o.gpu_skip_unaffordable;
-  CutSession session(store, tf, {.max_bricks = o.bricks, .max_uploads = o.uploads}, gpu);
+                             std::uint32_t startup, CutPriority s_plus, const std::string& label,
+                             const StreamOptions& o, bool incore = false) {
+  CutSession session(store, tf, {.max_bricks = o.bricks, .max_uploads = o.uploads}, gpuCutOptions(o));
   if (incore) return replayInCore(session, path, o);
   BrickCacheOptions co;
-  co.cut = uo;
+  co.cut = sPlusCutOptions(s_plus);
   co.policy = policy;
   co.capacity = o.ram_bricks;
   co.reads_per_frame = reads;
@@ -280,7 +305,8 @@ Expected<PathRun> replayPath(const BrickStore& store, const TransferFunction& tf
   const std::size_t total = framesToRun(source, o);
   PathRun run;
   run.path = path.name;
-  run.policy = std::string(cachePolicyName(policy)) + (view_restricted ? "+view" : "");
+  run.policy = label;
+  run.s_plus_method = policy == CachePolicy::ExtendedCut ? std::string(priorityName(s_plus)) : "-";
   run.reads = grouped ? "grouped" : "single";
   run.budget = readBudgetName(reads);
   run.startup = startup;
@@ -308,6 +334,7 @@ Expected<PathRun> replayPath(const BrickStore& store, const TransferFunction& tf
     if (auto fatal = cache->fatalError()) return *fatal;
     const CacheFrameStats& cs = session.lastCacheStats();
     run.miss_per_frame.push_back(cs.misses);
+    run.refused_per_frame.push_back(cs.refused);
     run.miss_frames += cs.misses > 0;
     noteLostUploads(run, cs.misses, delta.uploads.size(), o.uploads);
     run.demand.push_back(double(cs.demand));
@@ -347,14 +374,16 @@ json frameDetail(const PathRun& r, std::size_t n) {
   };
   std::vector<double> lag, misses;
   for (std::size_t i = 0; i < std::min(n, r.loader_frame.size()); ++i) lag.push_back(double(i + 1) - r.loader_frame[i]);
+  std::vector<double> refused;
   for (std::size_t i = 0; i < n; ++i) misses.push_back(double(r.miss_per_frame[i]));
+  for (std::size_t i = 0; i < std::min(n, r.refused_per_frame.size()); ++i) refused.push_back(double(r.refused_per_frame[i]));
   json steps = json::array();
   for (const LoaderStepRecord& s : r.steps)
     if (s.frame <= n)
       steps.push_back({{"frame", s.frame}, {"handover_ms", 1e3 * s.handover_s}, {"wake_ms", 1e3 * (s.start_s - s.handover_s)},
                        {"start_ms", 1e3 * s.start_s}, {"ms", 1e3 * (s.end_s - s.start_s)}, {"read_ms", 1e3 * s.read_s},
                        {"budget", s.budget}, {"bricks", s.bricks}, {"rounds", s.rounds}});
-  return {{"e_cut", first(r.error)}, {"misses", misses}, {"demand", first(r.demand)}, {"uploads", first(r.upload_count)},
+  return {{"e_cut", first(r.error)}, {"misses", misses}, {"refused", refused}, {"demand", first(r.demand)}, {"uploads", first(r.upload_count)},
           {"cut_size", first(r.cut_size)}, {"read_budget", first(r.read_budget)}, {"loader_lag", lag},
           {"bricks_read", first(r.bricks_read)}, {"render_step_ms", first(r.step_ms)}, {"loader_steps", steps}};
 }
@@ -369,7 +398,16 @@ json runJson(const PathRun& r, std::size_t detail) {
     for (std::size_t i = from; i < to; ++i) n += r.miss_per_frame[i] > 0;
     return to > from ? double(n) / double(to - from) : 0.0;
   };
-  return {{"path", r.path}, {"policy", r.policy}, {"reads", r.reads}, {"read_budget", r.budget}, {"frames", r.frames},
+  auto refusedShare = [&] {
+    return double(std::count_if(r.refused_per_frame.begin(), r.refused_per_frame.end(), [](std::uint32_t x) { return x > 0; })) /
+           frames;
+  };
+  auto refusedPerFrame = [&] {
+    double n = 0;
+    for (std::uint32_t x : r.refused_per_frame) n += x;
+    return n / frames;
+  };
+  return {{"path", r.path}, {"policy", r.policy}, {"s_plus_method", r.s_plus_method}, {"reads", r.reads}, {"read_budget", r.budget}, {"frames", r.frames},
           {"load_average_at_start", r.load_average},
           {"read_budget_mean", mean(r.read_budget)}, {"read_budget_p05", percentile(r.read_budget, 0.05)},
           {"read_budget_p50", percentile(r.read_budget, 0.5)}, {"read_budget_p95", percentile(r.read_budget, 0.95)},
@@ -379,6 +417,7 @@ json runJson(const PathRun& r, std::size_t detail) {
           {"miss_frame_share_first_half", share(0, half)},
           {"miss_frame_share_second_half", share(half, r.miss_per_frame.size())},
           {"miss_frame_share", double(r.miss_frames) / frames}, {"misses_per_frame", double(r.misses) / frames},
+          {"refused_frame_share", refusedShare()}, {"refused_per_frame", refusedPerFrame()},
           {"lost_upload_frame_share", double(r.lost_upload_frames) / frames},
           {"uploads_short_per_frame", double(r.uploads_short) / frames},
           {"fill_frame", r.fill_frame}, {"e_cut_mean_cold_start", mean(std::vector<double>(r.error.begin(), r.error.begin() + fill))},
@@ -550,20 +589,18 @@ struct CostRun {
 // store-less cache reads in no time, so auto would read its cap, and every size does the same work.
 // `flush` > 0: before each frame the render thread writes that many bytes, evicting the CPU caches
 // (a control: a small tree's step with cold caches against a large tree's).
-CostRun measureCost(const VirtualTree& v, const xr::HeadPath& path, CachePolicy policy, const StreamOptions& o,
-                    std::vector<std::uint8_t>* flush = nullptr) {
+CostRun measureCost(const VirtualTree& v, const xr::HeadPath& path, CachePolicy policy, CutPriority s_plus,
+                    const StreamOptions& o, std::vector<std::uint8_t>* flush = nullptr) {
   BrickCacheOptions co;
   co.policy = policy;
   co.capacity = o.ram_bricks;
   co.reads_per_frame = o.cost_reads;
   co.lockstep = true;
-  co.cut.check_every_frame = false;
+  co.cut = sPlusCutOptions(s_plus);
   auto cache = BrickCache::create(nullptr, v.tree, co);
   VR_CHECK(cache.ok(), "virtual cache");
   CutTree gpu_tree = v.tree;
-  CutUpdateOptions uo;
-  uo.check_every_frame = false;
-  CutUpdater gpu(gpu_tree, uo);
+  CutUpdater gpu(gpu_tree, gpuCutOptions(o));
   gpu.setHooks((*cache)->renderHooks());
   VolumeInfo info;
   info.dims = v.layout.dims();
@@ -619,19 +656,24 @@ json measureCostCurve(const xr::HeadPath& path, const StreamOptions& o) {
   struct Variant {
     CachePolicy policy;
     bool flushed;
+    CutPriority s_plus = CutPriority::Improved;
   };
   std::vector<Variant> variants;
+  std::vector<CutPriority> methods;  // checked by runBench
+  for (const std::string& m : o.s_plus_methods) methods.push_back(parsePriority(m).value());
   for (const std::string& name : o.cost_variants) {
-    if (name == "extended") variants.push_back({CachePolicy::ExtendedCut, false});
+    for (CutPriority m : methods) {
+      if (name == "extended") variants.push_back({CachePolicy::ExtendedCut, false, m});
+      if (name == "extended+flushed" && !flush.empty()) variants.push_back({CachePolicy::ExtendedCut, true, m});
+    }
     if (name == "lru") variants.push_back({CachePolicy::Lru, false});
-    if (name == "extended+flushed" && !flush.empty()) variants.push_back({CachePolicy::ExtendedCut, true});
   }
   std::vector<std::vector<CostRun>> runs(trees.size() * variants.size());
   for (std::uint32_t r = 0; r < o.cost_repeats; ++r)
     for (std::size_t t = 0; t < trees.size(); ++t)
       for (std::size_t k = 0; k < variants.size(); ++k)
         runs[t * variants.size() + k].push_back(
-            measureCost(trees[t], path, variants[k].policy, o, variants[k].flushed ? &flush : nullptr));
+            measureCost(trees[t], path, variants[k].policy, variants[k].s_plus, o, variants[k].flushed ? &flush : nullptr));
   auto replayMedians = [&](std::size_t t, std::size_t k) {
     std::vector<double> v;
     for (const CostRun& c : runs[t * variants.size() + k]) v.push_back(percentile(c.update_cpu_ms, 0.5));
@@ -663,9 +705,12 @@ json measureCostCurve(const xr::HeadPath& path, const StreamOptions& o) {
         rounds.push_back(c.rounds);
         steps = c.steps;
       }
-      const std::string policy = std::string(cachePolicyName(variants[k].policy)) + (variants[k].flushed ? "+flushed" : "");
+      const bool extended = variants[k].policy == CachePolicy::ExtendedCut;
+      const std::string s_plus_method = extended ? std::string(priorityName(variants[k].s_plus)) : "-";
+      const std::string policy = std::string(cachePolicyName(variants[k].policy)) + (variants[k].flushed ? "+flushed" : "") +
+                                 (extended && methods.size() > 1 ? ":" + s_plus_method : "");
       out.push_back({{"volume_gib", trees[t].gib}, {"edge", trees[t].edge}, {"nodes", trees[t].layout.nodeCount()},
-                     {"levels", trees[t].layout.levelCount()}, {"policy", policy},
+                     {"levels", trees[t].layout.levelCount()}, {"policy", policy}, {"s_plus_method", s_plus_method},
                      {"cpu_caches_flushed_mib", variants[k].flushed ? o.cost_flush_mib : 0u},
                      {"repeats", o.cost_repeats}, {"cache_update_ms_median", percentile(medians, 0.5)},
                      {"cache_update_ms_mean", percentile(means, 0.5)}, {"cache_update_ms_p95", percentile(p95s, 0.5)},
@@ -727,6 +772,14 @@ int runBench(const StreamOptions& o) {
   for (const std::string& v : o.cost_variants)
     if (v != "extended" && v != "lru" && v != "extended+flushed")
       return fail("bench stream: --cost-variants: unknown variant \"" + v + "\" (expected extended, lru, extended+flushed)");
+  if (auto g = parsePriority(o.gpu_method); !g) return fail("bench stream: --gpu-method: " + g.error().message);
+  std::vector<CutPriority> s_plus_methods;
+  for (const std::string& v : o.s_plus_methods) {
+    auto m = parsePriority(v);
+    if (!m) return fail("bench stream: --s-plus-methods: " + m.error().message);
+    s_plus_methods.push_back(*m);
+  }
+  if (s_plus_methods.empty()) return fail("bench stream: --s-plus-methods: no method given");
   if (o.cost_reads < 8) return fail("bench stream: --cost-reads " + std::to_string(o.cost_reads) + " is below one sibling group (8)");
   const double load_start = loadAverage();
   auto store = openOrGenerate(o);
@@ -751,16 +804,20 @@ int runBench(const StreamOptions& o) {
   const double cache_gib = double(o.ram_bricks) * double(st.brickBytes()) / double(1ull << 30);
   std::string budget_names;
   for (std::uint32_t b : budgets) budget_names += (budget_names.empty() ? "" : ", ") + readBudgetName(b);
+  std::string s_plus_names;
+  for (const std::string& m : o.s_plus_methods) s_plus_names += (s_plus_names.empty() ? "" : ", ") + m;
   std::printf("bench stream: %s, %.2f GiB on disk (%zu nodes, %u^3 samples per brick); N = %u, M = %u, N+ = %u (%.2f GiB), "
-              "read budgets per frame: %s\nmachine: %s; load average (1 min) at the start: %.2f\n",
+              "read budgets per frame: %s\nGPU cut: %s; S+: %s\nmachine: %s; load average (1 min) at the start: %.2f\n",
               o.store.c_str(), store_gib, st.layout().nodeCount(), st.layout().brickSize(), o.bricks, o.uploads,
-              o.ram_bricks, cache_gib, budget_names.c_str(), machineDescription().c_str(), load_start);
+              o.ram_bricks, cache_gib, budget_names.c_str(),
+              (o.gpu_method + (o.gpu_skip_unaffordable ? " (skip unaffordable)" : "")).c_str(), s_plus_names.c_str(),
+              machineDescription().c_str(), load_start);
 
   json runs = json::array();
   std::vector<PathRun> chart_runs;
   std::printf("\n%-10s %-14s %-8s %-6s %-5s %6s %10s %10s %10s %16s %12s %12s %10s %10s %10s  %s\n", "path", "policy", "reads",
               "budget", "start", "frames", "miss share", "misses/fr", "reads/fr", "budget p5/50/95", "E mean", "E p95", "step max",
-              "upd cpu ms", "read MB/s", "miss 1st/2nd half, MB read/page cache, lost-upload frames, fill frame, E cold/after");
+              "upd cpu ms", "read MB/s", "miss 1st/2nd half, MB read/page cache, lost-upload frames, fill frame, E cold/after, refused share");
   struct Config {
     const xr::HeadPath* path;
     CachePolicy policy;
@@ -769,6 +826,8 @@ int runBench(const StreamOptions& o) {
     std::uint32_t reads = 0;  // the read budget (0: auto)
     std::uint32_t startup = 0;  // BrickCacheOptions::startup_bricks
     bool incore = false;      // no cache (replayInCore)
+    CutPriority s_plus = CutPriority::Improved;  // extended: S+'s priority
+    std::string label;        // the policy as printed (with S+'s method when several are run)
   };
   auto part = [&](const char* name) { return std::find(o.parts.begin(), o.parts.end(), name) != o.parts.end(); };
   std::vector<Config> configs;
@@ -776,7 +835,7 @@ int runBench(const StreamOptions& o) {
     if (!part("paths")) break;
     if (std::find(o.paths.begin(), o.paths.end(), p->name) == o.paths.end()) continue;
     if (std::find(o.policies.begin(), o.policies.end(), "in-core") != o.policies.end())
-      configs.push_back(Config{p, CachePolicy::ExtendedCut, true, false, "in-core", 0, 0, true});
+      configs.push_back(Config{p, CachePolicy::ExtendedCut, true, false, "in-core", 0, 0, true, CutPriority::Improved, "in-core"});
     for (std::uint32_t startup : startups)
     for (std::uint32_t reads : budgets)
       for (Config c : {Config{p, CachePolicy::ExtendedCut, true, false, "extended"},
@@ -787,7 +846,16 @@ int runBench(const StreamOptions& o) {
             (c.grouped || p == &*def || o.policies.size() == 1)) {
           c.reads = reads;
           c.startup = startup;
-          configs.push_back(c);
+          c.label = c.name;
+          if (c.policy == CachePolicy::Lru) {
+            configs.push_back(c);
+            continue;
+          }
+          for (CutPriority m : s_plus_methods) {
+            c.s_plus = m;
+            if (s_plus_methods.size() > 1) c.label = std::string(c.name) + ":" + std::string(priorityName(m));
+            configs.push_back(c);
+          }
         }
   }
   // Repeats interleaved (every configuration once, then again), so load changes on the shared
@@ -797,13 +865,14 @@ int runBench(const StreamOptions& o) {
     for (std::size_t k = 0; k < configs.size(); ++k) {
       const Config& c = configs[k];
       const bool dropped = o.drop_caches && dropPageCache();
-      auto r = replayPath(st, *tf, *c.path, c.policy, c.grouped, c.view, c.reads, c.startup, o, c.incore);
+      auto r = replayPath(st, *tf, *c.path, c.policy, c.grouped, c.view, c.reads, c.startup, c.s_plus, c.label, o,
+                          c.incore);
       if (!r) return fail(r.error().message);
       json j = runJson(*r, o.frame_detail);
       j["page_cache_dropped"] = dropped;
       j["repeat"] = rep;
       std::printf("%-10s %-14s %-8s %-6s %-5u %6zu %10.3f %10.2f %10.2f %5.0f/%4.0f/%4.0f %12.6g %12.6g %10.3f %10.3f %10.1f  "
-                  "%.3f/%.3f %.0f/%.0f %.3f %zu %.6g/%.6g\n",
+                  "%.3f/%.3f %.0f/%.0f %.3f %zu %.6g/%.6g %.3f\n",
                   r->path.c_str(), r->policy.c_str(), r->reads.c_str(), r->budget.c_str(), r->startup, r->frames,
                   j["miss_frame_share"].get<double>(), j["misses_per_frame"].get<double>(),
                   j["bricks_read_per_frame"].get<double>(), j["read_budget_p05"].get<double>(),
@@ -813,7 +882,7 @@ int runBench(const StreamOptions& o) {
                   j["miss_frame_share_first_half"].get<double>(), j["miss_frame_share_second_half"].get<double>(),
                   j["mb_read"].get<double>(), j["page_cache_mb_at_end"].get<double>(),
                   j["lost_upload_frame_share"].get<double>(), r->fill_frame, j["e_cut_mean_cold_start"].get<double>(),
-                  j["e_cut_mean_after_cold_start"].get<double>());
+                  j["e_cut_mean_after_cold_start"].get<double>(), j["refused_frame_share"].get<double>());
       std::fflush(stdout);
       runs.push_back(j);
       per_config[k].push_back(j);
@@ -823,12 +892,13 @@ int runBench(const StreamOptions& o) {
   if (!configs.empty()) std::printf("\nmedians over %u repeats:\n", o.repeats);
   for (std::size_t k = 0; k < configs.size(); ++k) {
     json m = {{"path", per_config[k][0]["path"]}, {"policy", per_config[k][0]["policy"]},
+              {"s_plus_method", per_config[k][0]["s_plus_method"]},
               {"reads", per_config[k][0]["reads"]}, {"read_budget", per_config[k][0]["read_budget"]},
               {"startup_bricks_option", per_config[k][0]["startup_bricks_option"]},
               {"repeats", o.repeats}};
     for (const char* key : {"miss_frame_share", "miss_frame_share_first_half", "miss_frame_share_second_half",
-                            "misses_per_frame", "bricks_read_per_frame", "read_budget_mean", "read_budget_p05",
-                            "read_budget_p50", "read_budget_p95", "read_ms_per_brick_p50", "e_cut_mean", "e_cut_p95",
+                            "misses_per_frame", "refused_frame_share", "refused_per_frame", "bricks_read_per_frame",
+                            "read_budget_mean", "read_budget_p05", "read_budget_p50", "read_budget_p95", "read_ms_per_brick_p50", "e_cut_mean", "e_cut_p95",
                             "stall_ms_max", "render_step_ms_max", "cache_update_ms_mean", "cache_update_cpu_ms_mean",
                             "read_mb_per_s", "mb_read", "page_cache_mb_at_end", "rss_mib_at_end",
                             "lost_upload_frame_share", "uploads_short_per_frame", "fill_frame", "e_cut_mean_cold_start",
@@ -837,7 +907,7 @@ int runBench(const StreamOptions& o) {
       for (const json& j : per_config[k]) v.push_back(j[key].get<double>());
       m[key] = percentile(v, 0.5);
       const std::string name = key;
-      if (name == "miss_frame_share" || name == "lost_upload_frame_share" || name.rfind("e_cut_mean", 0) == 0 ||
+      if (name == "miss_frame_share" || name == "refused_frame_share" || name == "lost_upload_frame_share" || name.rfind("e_cut_mean", 0) == 0 ||
           name == "e_cut_p95" || name == "startup_read_ms")
         m[name + "_per_repeat"] = v;
     }
@@ -934,7 +1004,8 @@ int runBench(const StreamOptions& o) {
                     {"ram_bricks", o.ram_bricks}, {"ram_cache_gib", cache_gib}, {"read_budgets", o.reads},
                     {"cost_read_budget", o.cost_reads}, {"load_average_start", load_start},
                     {"load_average_end", loadAverage()},
-                    {"runs", runs}, {"run_medians", medians}, {"readahead", o.readahead}, {"io", o.io}, {"gpu_skip_unaffordable", o.gpu_skip_unaffordable}, {"pi_lead_frames", o.pi_lead}, {"read_throughput", reads}, {"cache_update_cost", cost}};
+                    {"runs", runs}, {"run_medians", medians}, {"readahead", o.readahead}, {"io", o.io}, {"gpu_method", o.gpu_method},
+                    {"s_plus_methods", o.s_plus_methods}, {"gpu_skip_unaffordable", o.gpu_skip_unaffordable}, {"pi_lead_frames", o.pi_lead}, {"read_throughput", reads}, {"cache_update_cost", cost}};
     if (auto s = writeJsonAtomically(o.json_path, j); !s) return fail(s.error().message);
     std::printf("wrote %s\n", o.json_path.c_str());
   }
@@ -996,9 +1067,19 @@ const BenchRegistrar reg("stream", [](CLI::App& bench, int& exit_code) {
                   "(0: the frame's own PI; the default is the cache's, as run --stream)")
       ->check(CLI::Range(0.0, 60.0))
       ->capture_default_str();
+  cmd->add_option("--gpu-method", o->gpu_method,
+                  "The GPU cut's priority (naive, improved, improved-net, improved-upload, ours, lagrangian); the "
+                  "default is the renderer's, as run and replay")
+      ->capture_default_str();
+  cmd->add_option("--s-plus-methods", o->s_plus_methods,
+                  "S+'s priorities (as --gpu-method); the default is the cache's, as run --stream; a list runs the "
+                  "extended policies once per method")
+      ->delimiter(',')
+      ->capture_default_str();
   cmd->add_flag("--gpu-skip-unaffordable", o->gpu_skip_unaffordable,
-                "A control: the path runs' GPU cut sets a split that does not fit the frame's uploads aside and tries the "
-                "next one (as it does with a split the cache refuses) instead of ending the frame; S+ unchanged");
+                "A control: the GPU cut sets a split that does not fit the frame's uploads aside and tries the next one "
+                "(as it does with a split the cache refuses) instead of ending the frame; changes only --gpu-method "
+                "naive, improved, improved-net and improved-upload (ours and lagrangian already do); S+ unchanged");
   cmd->add_option("--read-seed", o->read_seed,
                   "Seed of the read-throughput test's random sibling groups (another seed reads other groups: the "
                   "virtual disk's host caches what was read before)")

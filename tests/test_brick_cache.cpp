@@ -12,6 +12,7 @@
 #include <chrono>
 #include <cmath>
 #include <fstream>
+#include <iterator>
 #include <set>
 #include <thread>
 #include <fcntl.h>
@@ -70,7 +71,10 @@ struct Session {
   CutTree tree;
   CutUpdater gpu;
   BrickCache& cache;
-  Session(const CutTree& t, BrickCache& c) : tree(t), gpu(tree), cache(c) { gpu.setHooks(cache.renderHooks()); }
+  Session(const CutTree& t, BrickCache& c, CutUpdateOptions options = {})
+      : tree(t), gpu(tree, options), cache(c) {
+    gpu.setHooks(cache.renderHooks());
+  }
   CacheFrameStats step(const Importance& imp, CutBudgets budgets = {48, 8}) {
     cache.beginFrame(imp);
     const CutDelta d = gpu.update(imp, budgets);
@@ -314,7 +318,10 @@ TEST(CutHooks, RefusedSplitsAreSetAsideAndVetoedCollapsesKept) {
   EXPECT_GE(v.cut().size(), fine.size());
 }
 
-void runInvariants(CachePolicy policy, bool lockstep, IoPath io = IoPath::Buffered) {
+// `gpu`: the GPU cut's priority (the renderer's is lagrangian, renderer/cut_session.h: it asks the
+// cache about the candidates of its plan as well as the splits of its loop).
+void runInvariants(CachePolicy policy, bool lockstep, IoPath io = IoPath::Buffered,
+                   CutPriority gpu = CutPriority::Improved) {
   Fixture f;
   BrickCacheOptions o;
   o.policy = policy;
@@ -325,12 +332,21 @@ void runInvariants(CachePolicy policy, bool lockstep, IoPath io = IoPath::Buffer
   o.lockstep = lockstep;
   auto cache = makeCache(f.store.get(), f.tree, o);
   ASSERT_TRUE(cache);
-  Session s(f.tree, *cache);
+  CutUpdateOptions uo;
+  uo.priority = gpu;
+  Session s(f.tree, *cache, uo);
   std::vector<Scalar> a(f.store->brickSamples()), b(a.size());
-  std::size_t max_cut = 0, misses = 0;
+  std::size_t max_cut = 0, misses = 0, refused = 0;
   for (int frame = 0; frame < 120; ++frame) {
     const CacheFrameStats st = s.step(movingPi(f.store->layout(), frame), {32, 8});
     misses += st.misses;
+    refused += st.refused;
+    // Every split the loop was refused is one of the nodes the hook refused (each counted once),
+    // and (the loader idle during the frame) each refused node has a child not in RAM.
+    ASSERT_GE(st.refused, st.misses) << "frame " << frame;
+    if (lockstep) {
+      ASSERT_EQ(st.refused > 0, st.demand > 0) << "frame " << frame;
+    }
     // Every upload of the frame comes from RAM, equal to the store's brick.
     for (std::uint32_t node : s.gpu.cut()) {
       ASSERT_TRUE(cache->copyBrick(node, a.data()).ok()) << "frame " << frame << " node " << node;
@@ -352,7 +368,7 @@ void runInvariants(CachePolicy policy, bool lockstep, IoPath io = IoPath::Buffer
   if (policy == CachePolicy::ExtendedCut) {
     EXPECT_GT(cache->extendedCut().size(), max_cut / 2);
   } else {
-    EXPECT_GT(misses, 0u);  // demand paging misses before it reads
+    EXPECT_GT(gpu == CutPriority::Improved ? misses : refused, 0u);  // demand paging misses before it reads
   }
 }
 
@@ -362,6 +378,13 @@ TEST(BrickCache, LruInvariantsLockstep) { runInvariants(CachePolicy::Lru, true);
 TEST(BrickCache, LruInvariantsAsync) { runInvariants(CachePolicy::Lru, false); }
 TEST(BrickCache, ExtendedInvariantsDirectIo) { runInvariants(CachePolicy::ExtendedCut, false, IoPath::Direct); }
 TEST(BrickCache, LruInvariantsDirectIo) { runInvariants(CachePolicy::Lru, true, IoPath::Direct); }
+// With the renderer's GPU cut (lagrangian), which run --stream and replay --stream use.
+TEST(BrickCache, ExtendedInvariantsWithTheRenderersCut) {
+  runInvariants(CachePolicy::ExtendedCut, false, IoPath::Direct, CutPriority::Lagrangian);
+}
+TEST(BrickCache, LruInvariantsWithTheRenderersCut) {
+  runInvariants(CachePolicy::Lru, true, IoPath::Direct, CutPriority::Lagrangian);
+}
 
 void corruptBrick(const BrickStore& store, std::uint32_t id);
 
@@ -670,6 +693,18 @@ TEST(BrickCache, PiLeadMovesTheExtendedCutAheadOfAMovingPi) {
                            << " without";
 }
 
+// S+'s priority is a choice of the cache (extendedCutOptions(), measured against the others in
+// docs/BENCHMARKS.md), not the cut library's default, and docs/ARCHITECTURE.md names it.
+TEST(BrickCache, ExtendedCutPriorityIsTheOneTheDocsName) {
+  const BrickCacheOptions o;
+  EXPECT_EQ(o.cut.priority, extendedCutOptions().priority);
+  std::ifstream in(std::string(VOLROAM_SOURCE_DIR) + "/docs/ARCHITECTURE.md");
+  ASSERT_TRUE(in);
+  const std::string doc((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  const std::string phrase = "S+'s priority is `" + std::string(priorityName(o.cut.priority)) + "`";
+  EXPECT_NE(doc.find(phrase), std::string::npos) << "docs/ARCHITECTURE.md should say: " << phrase;
+}
+
 TEST(BrickCache, ExtendedStepStatsDescribeTheLatestStep) {
   const VirtualTree v = virtualTree();
   const OctreeLayout* layout = &v.layout;
@@ -975,6 +1010,15 @@ TEST(BenchStreamCli, RejectsABadStartupReadInOneLineBeforeTouchingTheStore) {
                            {"--startup-bricks: \"many\" is not N or a number of bricks"});
 }
 
+// `bench stream --gpu-method` and `--s-plus-methods` take the cut's priority names, checked before
+// the store.
+TEST(BenchStreamCli, RejectsAnUnknownCutMethodInOneLineBeforeTouchingTheStore) {
+  expectBenchStreamRejects("bench-stream-gpu-method", "--gpu-method greedy",
+                           {"--gpu-method: unknown cut priority \"greedy\"", "lagrangian"});
+  expectBenchStreamRejects("bench-stream-s-plus", "--s-plus-methods improved,fast",
+                           {"--s-plus-methods: unknown cut priority \"fast\"", "improved-upload"});
+}
+
 // The cost curve on tiny virtual trees: only the variants asked, --frames steps per replay (one
 // loader step per frame, lockstep), and its statistics consistent with the replays' medians.
 TEST(BenchStreamCli, CostCurveRunsTheVariantsAskedForTheFramesAsked) {
@@ -1007,6 +1051,30 @@ TEST(BenchStreamCli, CostCurveRunsTheVariantsAskedForTheFramesAsked) {
   }
   EXPECT_EQ(policies, (std::set<std::string>{"extended", "extended+flushed"}));
   EXPECT_NE(r.output.find("largest / smallest over the sizes"), std::string::npos) << r.output;
+}
+
+// With several --s-plus-methods the extended variants run once per method, named by it; LRU (no
+// S+) once. The GPU cut is the renderer's by default (lagrangian, renderer/cut_session.h), S+'s
+// the cache's (BrickCacheOptions::cut), as the JSON records.
+TEST(BenchStreamCli, CostCurveRunsTheExtendedCutOncePerSPlusMethod) {
+  ScratchDir dir("bench-stream-s-plus-methods");
+  const auto json_path = dir / "cost.json";
+  const auto r = test::runVolroam("bench stream --parts cost --generator angio:48 --store " + (dir / "s.vrs").string() +
+                                  " --cost-gib 0.01 --cost-variants extended,lru --s-plus-methods improved,lagrangian"
+                                  " --cost-repeats 1 --frames 8 --out-dir " + (dir / "out").string() +
+                                  " --chart '' --json " + json_path.string());
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  std::ifstream in(json_path);
+  const nlohmann::json j = nlohmann::json::parse(in);
+  EXPECT_EQ(j.at("gpu_method").get<std::string>(), "lagrangian");
+  EXPECT_EQ(j.at("s_plus_methods").get<std::vector<std::string>>(), (std::vector<std::string>{"improved", "lagrangian"}));
+  std::set<std::pair<std::string, std::string>> runs;
+  for (const nlohmann::json& c : j.at("cache_update_cost")) {
+    runs.insert({c.at("policy").get<std::string>(), c.at("s_plus_method").get<std::string>()});
+    EXPECT_EQ(c.at("loader_steps").get<std::uint64_t>(), 8u) << c.dump();
+  }
+  EXPECT_EQ(runs, (std::set<std::pair<std::string, std::string>>{
+                      {"extended:improved", "improved"}, {"extended:lagrangian", "lagrangian"}, {"lru", "-"}}));
 }
 
 }  // namespace

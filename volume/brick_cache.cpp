@@ -235,12 +235,15 @@ bool BrickCache::belowCut(const CutUpdater& gpu, std::uint32_t b) const {
   return false;
 }
 
-// Children not in RAM of the refused splits (each node once: a node may be refused twice a frame).
-std::uint32_t BrickCache::demandOf(const std::vector<std::uint32_t>& refused) {
+// Children not in RAM of the refused splits (each node once: a node may be refused twice a frame);
+// `distinct`: the refused nodes, each once.
+std::uint32_t BrickCache::demandOf(const std::vector<std::uint32_t>& refused, std::uint32_t& distinct) {
   std::uint32_t n = 0;
+  distinct = 0;
   for (std::uint32_t b : refused) {
     if (counted_[b]) continue;
     counted_[b] = 1;
+    ++distinct;
     const std::uint32_t first = tree_.firstChild(b);
     for (std::uint32_t i = 0; i < tree_.childCount(b); ++i)
       n += !tree_.transparent(first + i) && state_[first + i].load(std::memory_order_relaxed) != kReady;
@@ -266,8 +269,8 @@ CacheFrameStats BrickCache::endFrame(const CutUpdater& gpu, const CutDelta& delt
   last_pi_ = frame_imp_.pi;
   if (!opt_.view_restricted) m.imp.frusta.clear();
   if (opt_.policy == CachePolicy::Lru) m.misses = misses_;
-  m.demand = demandOf(misses_);
   CacheFrameStats s;
+  m.demand = demandOf(misses_, s.refused);
   s.misses = gpu.lastStats().blocked_splits;
   s.demand = m.demand;
   s.read_budget = last_budget_.load(std::memory_order_relaxed);

@@ -2,9 +2,9 @@
 // loader thread beside the render thread, under a per-frame read budget (fixed, or auto: from the
 // measured read time per brick and frame period, volume/brick_cache_budget.h). Two policies:
 //   extended  the cache holds a rooted subtree of the octree whose leaves are the extended cut S+,
-//             kept by split-and-collapse (CutUpdater, the GPU cut's priorities) on S+ and C+ under
-//             N+ and the read budget, so bricks are fetched and evicted in the order the GPU cut
-//             will want them; the children of one split are one contiguous read.
+//             kept by split-and-collapse (CutUpdater, priority improved: extendedCutOptions()) on S+
+//             and C+ under N+ and the read budget, so bricks are fetched and evicted in the order
+//             the GPU cut will want them; the children of one split are one contiguous read.
 //   lru       the baseline, demand paging: the GPU cut's refused splits become requests, read in
 //             that order within the budget, and the least recently used bricks are evicted.
 // The GPU cut only splits into bricks in RAM (renderHooks()), and no policy evicts a GPU-cut node or
@@ -50,6 +50,18 @@ enum class CachePolicy { ExtendedCut, Lru };
 std::string_view cachePolicyName(CachePolicy p);
 Expected<CachePolicy> parseCachePolicy(std::string_view name);  // extended | lru
 
+// S+'s update options: priority improved, not the GPU cut's lagrangian (renderer/cut_session.h).
+// Measured side by side under the renderer's GPU cut on the bench's two paths (docs/BENCHMARKS.md,
+// Streaming, 2026-12-21): with the auto read budget improved gave the lowest mean E(cut) of
+// improved, improved-upload and lagrangian on both paths (lagrangian 0.2% and 4.3% above it) at a
+// third of lagrangian's CPU per step; at 16 and 8 reads per frame the three were within 0.1%.
+// Lagrangian's S+ left the GPU cut fewer misses (a quarter to a half of improved's miss frames).
+inline CutUpdateOptions extendedCutOptions() {
+  CutUpdateOptions o;
+  o.priority = CutPriority::Improved;
+  return o;
+}
+
 struct BrickCacheOptions {
   CachePolicy policy = CachePolicy::ExtendedCut;
   std::uint32_t capacity = 4096;       // N+: bricks held in RAM (the root included)
@@ -80,7 +92,7 @@ struct BrickCacheOptions {
   // single-brick reads 1.8x faster (docs/BENCHMARKS.md). Direct on a filesystem that refuses
   // O_DIRECT falls back to buffered, with one warning (options() then says buffered).
   IoPath io = IoPath::Direct;
-  CutUpdateOptions cut;                // the extended cut's update options (the GPU cut's priorities)
+  CutUpdateOptions cut = extendedCutOptions();  // the extended cut's (S+'s) update options
   // Extended: S+ also zeroes the importance outside the eyes' frusta, as the GPU cut does. Off by
   // default, so S+ keeps the surroundings of the PI for head turns.
   bool view_restricted = false;
@@ -102,7 +114,12 @@ struct BrickCacheOptions {
 };
 
 struct CacheFrameStats {
-  std::uint32_t misses = 0;  // splits of the GPU cut refused this frame (a child not in RAM)
+  // Splits of the GPU cut refused this frame (a child not in RAM) where its loop took them
+  // (CutFrameStats::blocked_splits).
+  std::uint32_t misses = 0;
+  // The nodes may_split refused this frame, each once: `misses` and the candidates a planning
+  // method (lagrangian, ours) asked about and dropped before its loop (it may not have taken them).
+  std::uint32_t refused = 0;
   // The render thread blocked inside the cache this frame: 0 unless lockstep (endFrame only
   // try-locks the mailbox; when the loader holds it, the frame hands over with the next one).
   double stall_ms = 0.0;
@@ -226,7 +243,7 @@ class BrickCache : public BrickSource {
   Scalar* slotData(std::uint32_t slot) { return pool_.data() + std::size_t(slot) * brick_samples_; }
   const Scalar* slotData(std::uint32_t slot) const { return pool_.data() + std::size_t(slot) * brick_samples_; }
   bool renderMaySplit(std::uint32_t b);
-  std::uint32_t demandOf(const std::vector<std::uint32_t>& refused);
+  std::uint32_t demandOf(const std::vector<std::uint32_t>& refused, std::uint32_t& distinct);
   bool belowCut(const CutUpdater& gpu, std::uint32_t b) const;
   bool inSubtree(std::uint32_t b) const;
 
