@@ -219,8 +219,9 @@ Expected<Roi> densestRoi(const std::string& spec, const TransferFunction& tf) {
   return roi;
 }
 
+// Renders one phantom's rows; its converged cut (bricks per level) goes into `cut_json`.
 Expected<std::vector<Measured>> runPhantom(const Context& ctx, const BenchRenderOptions& o, const std::string& phantom,
-                                           std::uint32_t width, std::uint32_t height) {
+                                           std::uint32_t width, std::uint32_t height, nlohmann::json& cut_json) {
   const std::string spec = phantom + ":" + std::to_string(o.volume);
   const std::filesystem::path store_path =
       std::filesystem::path(o.dir) /
@@ -260,30 +261,41 @@ Expected<std::vector<Measured>> runPhantom(const Context& ctx, const BenchRender
   std::string levels;
   for (std::size_t l = 0; l < per_level.size(); ++l)
     if (per_level[l]) levels += (levels.empty() ? "" : ", ") + std::to_string(per_level[l]) + " at " + std::to_string(l);
+  cut_json = {{"phantom", phantom}, {"nodes", store->layout().nodeCount()}, {"finest_level", store->layout().finest()},
+              {"bricks", cut.size()}, {"bricks_per_level", per_level}};
   std::printf("\n%s: %u^3, bricks %u^3, %zu nodes, cut of %zu bricks (%s; levels 0..%d), %ux%u per eye, step %.3g voxels\n",
               spec.c_str(), o.volume, o.brick, store->layout().nodeCount(), cut.size(), levels.c_str(),
               store->layout().finest(), width, height, static_cast<double>(o.step));
+  std::vector<Config> list = configs(o.step);
+  if (!o.only.empty())
+    std::erase_if(list, [&](const Config& c) { return std::find(o.only.begin(), o.only.end(), c.name) == o.only.end(); });
   // The side-by-side cut: the finest level where the next coarser level's brick x coordinate is
   // even, that coarser level where it is odd (one flat LOD border per pair), with its own atlas.
+  // Built only when a row draws it: at 512^3 its atlas holds thousands of bricks.
   const OctreeLayout& layout = store->layout();
-  const CutTree tree = CutTree::fromLayout(layout, store->distortions(tf), store->transparency(tf));
-  std::vector<std::uint32_t> side_cut;
-  for (std::uint32_t id : levelCut(layout, tree, layout.finest() - 1)) {
-    const OctreeNode& n = layout.node(id);
-    if (n.coord.x % 2 == 1) {
-      side_cut.push_back(id);
-      continue;
+  std::vector<std::uint32_t> side_cut, finer_cut, coarser_cut;
+  std::unique_ptr<Renderer> side_renderer;
+  std::vector<std::uint8_t> side_mask;
+  if (std::any_of(list.begin(), list.end(), [](const Config& c) { return c.cut != Config::Cut::Converged; })) {
+    const CutTree tree = CutTree::fromLayout(layout, store->distortions(tf), store->transparency(tf));
+    for (std::uint32_t id : levelCut(layout, tree, layout.finest() - 1)) {
+      const OctreeNode& n = layout.node(id);
+      if (n.coord.x % 2 == 1) {
+        side_cut.push_back(id);
+        continue;
+      }
+      for (std::uint32_t c = n.first_child; c < n.first_child + n.child_count; ++c)
+        if (!tree.transparent(c)) side_cut.push_back(c);
     }
-    for (std::uint32_t c = n.first_child; c < n.first_child + n.child_count; ++c)
-      if (!tree.transparent(c)) side_cut.push_back(c);
+    finer_cut = levelCut(layout, tree, layout.finest());
+    coarser_cut = levelCut(layout, tree, layout.finest() - 1);
+    const auto side_slots = static_cast<std::uint32_t>(std::max({side_cut.size(), finer_cut.size(), coarser_cut.size()}));
+    VR_TRY(side_renderer, Renderer::create(ctx, *store, tf,
+                                           {.width = width, .height = height,
+                                            .atlas = {.max_bricks = side_slots, .max_uploads = side_slots}}));
+    side_mask = lodBorderMask(*store, side_cut, view, width, height);
+    std::printf("side-by-side cut: %zu bricks (levels %d and %d)\n", side_cut.size(), layout.finest() - 1, layout.finest());
   }
-  const std::vector<std::uint32_t> finer_cut = levelCut(layout, tree, layout.finest());
-  const std::vector<std::uint32_t> coarser_cut = levelCut(layout, tree, layout.finest() - 1);
-  const auto side_n = static_cast<std::uint32_t>(side_cut.size());
-  const auto side_slots = static_cast<std::uint32_t>(std::max({side_cut.size(), finer_cut.size(), coarser_cut.size()}));
-  VR_TRY(auto side_renderer, Renderer::create(ctx, *store, tf,
-                                              {.width = width, .height = height,
-                                               .atlas = {.max_bricks = side_slots, .max_uploads = side_slots}}));
   const auto cutOf = [&](Config::Cut c) -> std::span<const std::uint32_t> {
     switch (c) {
       case Config::Cut::SideBySide: return side_cut;
@@ -294,16 +306,11 @@ Expected<std::vector<Measured>> runPhantom(const Context& ctx, const BenchRender
     return cut;
   };
   const std::vector<std::uint8_t> mask = lodBorderMask(*store, cut, view, width, height);
-  const std::vector<std::uint8_t> side_mask = lodBorderMask(*store, side_cut, view, width, height);
-  std::printf("side-by-side cut: %u bricks (levels %d and %d)\n", side_n, layout.finest() - 1, layout.finest());
   VR_TRY(auto reference, renderer->render({.cut = {}, .view = view, .settings = referenceSettings(), .plain = true, .readback = true}));
 
   // Round robin: every round times each configuration once (two frames in flight, the second
   // one's GPU time kept), so load from other processes on the shared cores spreads over all of
   // them instead of hitting a few; the best round is reported, with the median beside it.
-  std::vector<Config> list = configs(o.step);
-  if (!o.only.empty())
-    std::erase_if(list, [&](const Config& c) { return std::find(o.only.begin(), o.only.end(), c.name) == o.only.end(); });
   std::vector<std::vector<double>> frame_ms(list.size()), raycast_ms(list.size()), cpu_ms(list.size());
   std::vector<FrameStats> counted(list.size());
   for (std::uint32_t round = 0; round <= o.repeats; ++round)
@@ -398,15 +405,15 @@ nlohmann::json ratios(const std::vector<Measured>& rows, const std::vector<std::
   for (const std::string& p : phantoms) {
     const Measured* constant = find(rows, p, "constant post");
     const Measured* plain = find(rows, p, "plain-texture constant post");
-    if (!constant || !plain) continue;
+    if (!constant) continue;
     nlohmann::json r{{"phantom", p}};
     methodRatios(rows, p, "", r);
-    r["bricked_over_plain_samples_per_s"] = constant->samples_per_s / plain->samples_per_s;
+    // Without the plain-texture row (--configs) the ratio is 0, and its line is left out.
+    r["bricked_over_plain_samples_per_s"] = plain ? constant->samples_per_s / plain->samples_per_s : 0.0;
     std::printf("%s: frame time over constant: ERT %.2fx, adaptive-LOD %.2fx, adaptive-opacity %.2fx, LOD+ERT %.2fx; "
                 "CPU time over constant: ERT %.2fx, LOD %.2fx, opacity %.2fx, LOD+ERT %.2fx; "
                 "samples over constant: ERT %.2fx, LOD %.2fx, opacity %.2fx, LOD+ERT %.2fx; "
-                "SIMD passes over constant: ERT %.2fx, LOD %.2fx, opacity %.2fx, LOD+ERT %.2fx; "
-                "bricked samples/s = %.2f of the plain ray march\n",
+                "SIMD passes over constant: ERT %.2fx, LOD %.2fx, opacity %.2fx, LOD+ERT %.2fx\n",
                 p.c_str(), r["ert_speedup"].get<double>(), r["adaptive_lod_speedup"].get<double>(),
                 r["adaptive_opacity_speedup"].get<double>(), r["adaptive_lod_ert_speedup"].get<double>(),
                 r["ert_cpu_speedup"].get<double>(), r["adaptive_lod_cpu_speedup"].get<double>(),
@@ -414,8 +421,10 @@ nlohmann::json ratios(const std::vector<Measured>& rows, const std::vector<std::
                 r["ert_sample_reduction"].get<double>(), r["adaptive_lod_sample_reduction"].get<double>(),
                 r["adaptive_opacity_sample_reduction"].get<double>(), r["adaptive_lod_ert_sample_reduction"].get<double>(),
                 r["ert_simd_pass_reduction"].get<double>(), r["adaptive_lod_simd_pass_reduction"].get<double>(),
-                r["adaptive_opacity_simd_pass_reduction"].get<double>(), r["adaptive_lod_ert_simd_pass_reduction"].get<double>(),
-                r["bricked_over_plain_samples_per_s"].get<double>());
+                r["adaptive_opacity_simd_pass_reduction"].get<double>(), r["adaptive_lod_ert_simd_pass_reduction"].get<double>());
+    if (plain)
+      std::printf("%s: bricked samples/s = %.2f of the plain ray march\n", p.c_str(),
+                  r["bricked_over_plain_samples_per_s"].get<double>());
     // The same without the empty-space skip or the occupied-box clip, and what each gains per
     // method (CPU time).
     const std::tuple<const char*, const char*, const char*> variants[] = {
@@ -495,10 +504,13 @@ int runBench(const BenchRenderOptions& o) {
   for (const std::string& name : o.only)
     if (std::none_of(all.begin(), all.end(), [&](const Config& c) { return c.name == name; }))
       return fail("--configs: '" + name + "' is not a configuration (see the table's names)");
+  nlohmann::json cuts = nlohmann::json::array();
   for (const std::string& phantom : o.phantoms) {
-    auto r = runPhantom(**ctx, o, phantom, width, height);
+    nlohmann::json cut;
+    auto r = runPhantom(**ctx, o, phantom, width, height, cut);
     if (!r) return fail(r.error().message);
     rows.insert(rows.end(), r->begin(), r->end());
+    cuts.push_back(cut);
   }
   const double load_after = loadAverage();
   printTable(rows);
@@ -513,7 +525,7 @@ int runBench(const BenchRenderOptions& o) {
                      {"device", (*ctx)->deviceDescription()}, {"size_per_eye", o.size},
                      {"volume", o.volume}, {"brick_size", o.brick}, {"budget_bricks", o.budget}, {"step_voxels", o.step},
                      {"repeats", o.repeats}, {"view", o.view}, {"cut_frusta", o.frusta}, {"load_average_start", load_before},
-                     {"load_average_end", load_after}, {"ratios", ratio}, {"rows", nlohmann::json::array()}};
+                     {"load_average_end", load_after}, {"cuts", cuts}, {"ratios", ratio}, {"rows", nlohmann::json::array()}};
     for (const Measured& m : rows)
       j["rows"].push_back({{"phantom", m.phantom}, {"configuration", m.name}, {"plain", m.plain},
                            {"frame_ms", m.frame_ms}, {"cpu_ms", m.cpu_ms}, {"median_frame_ms", m.median_frame_ms}, {"raycast_ms", m.raycast_ms}, {"fps", m.fps},
