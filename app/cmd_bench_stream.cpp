@@ -7,9 +7,10 @@
 // cut wanted a brick not in RAM (whole path and each half: the first half holds the cold start),
 // bricks read per frame, the read budget the loader chose per frame, mean and p95 E(cut), the
 // render thread's longest stall and the disk bytes the kernel brought in, beside an in-core run
-// (no cache, every brick available: the E(cut) both policies approach). Then single-brick
-// against grouped reads of sibling groups in the cache's order (MB/s, page cache dropped, rounds
-// with the modes rotated), and the cache update's CPU cost against the volume size on virtual
+// (no cache, every brick available; with the renderer's lagrangian cut not a bound: the cached
+// runs can be below it, docs/BENCHMARKS.md) and, as a control, in-core+refuse (random
+// refusals). Then single-brick against grouped reads of sibling groups in the cache's order
+// (MB/s, page cache dropped, rounds with the modes rotated), and the cache update's CPU cost against the volume size on virtual
 // trees (SYNTHETIC D; sizes interleaved, repeated, medians; the loader thread's CPU time beside
 // its wall time). A gnuplot chart of E(cut), misses and the read budget per frame.
 #include <algorithm>
@@ -76,6 +77,7 @@ struct StreamOptions {
   // that end the frame there (naive, improved, improved-net, improved-upload; lagrangian and ours
   // already set such splits aside).
   bool gpu_skip_unaffordable = false;
+  double refuse_share = 0.1;  // policy in-core+refuse: the share of may_split calls refused
   double pi_lead = BrickCacheOptions{}.pi_lead_frames;  // of the path runs (the cache's default)
   std::string io = "direct";  // BrickCacheOptions::io of the path runs
 };
@@ -224,42 +226,6 @@ std::size_t framesToRun(const xr::ReplayPoseSource& source, const StreamOptions&
   return o.frames > 0 ? std::min<std::size_t>(o.frames, source.frameCount()) : source.frameCount();
 }
 
-PathRun replayInCore(CutSession& session, const xr::HeadPath& path, const StreamOptions& o) {
-  xr::ReplayPoseSource source(path, replaySettings());
-  const std::size_t total = framesToRun(source, o);
-  PathRun run;
-  run.path = path.name;
-  run.policy = "in-core";
-  run.reads = "-";
-  run.budget = "-";
-  run.load_average = loadAverage();
-  const auto start = Clock::now();
-  for (std::size_t i = 0; i < total; ++i) {
-    auto views = source.next();
-    if (!views || !*views) break;
-    const xr::FrameViews& v = **views;
-    StereoView view;
-    for (int e = 0; e < 2; ++e) {
-      view.eye[e].eye_from_world = v.eyes[e].eye_from_world;
-      view.eye[e].clip_from_eye = v.eyes[e].clip_from_eye;
-    }
-    const auto t0 = Clock::now();
-    const CutDelta delta = session.step({v.head.position, v.head.orientation}, view);
-    run.step_ms.push_back(msSince(t0));
-    run.uploads += delta.uploads.size();
-    run.miss_per_frame.push_back(0);
-    for (auto* series : {&run.stall, &run.read_budget, &run.read_ms_per_brick, &run.demand}) series->push_back(0.0);
-    run.error.push_back(session.updater().lastStats().output_error);
-    noteFill(run, session.cut().size(), o.bricks);
-    run.upload_count.push_back(double(delta.uploads.size()));
-    run.cut_size.push_back(double(session.cut().size()));
-    ++run.frames;
-  }
-  run.seconds = std::chrono::duration<double>(Clock::now() - start).count();
-  run.rss_mib = rssMiB();
-  return run;
-}
-
 // The GPU cut's options: the renderer's (rendererCutOptions()) with --gpu-method's priority and
 // the --gpu-skip-unaffordable control; no O(N) invariant check per frame (timing, as in release).
 CutUpdateOptions gpuCutOptions(const StreamOptions& o) {
@@ -278,12 +244,80 @@ CutUpdateOptions sPlusCutOptions(CutPriority priority) {
   return c;
 }
 
+// `refuse_share` > 0 (a control, policy in-core+refuse): no cache either, but the GPU cut's
+// may_split refuses each split with this probability, drawn afresh per node and frame (a fixed
+// hash): whether refusals alone, without a cache that decides which, change the cut's E(cut).
+PathRun replayInCore(CutSession& session, const VolumeInfo& info, const xr::HeadPath& path, const StreamOptions& o,
+                     double refuse_share) {
+  xr::ReplayPoseSource source(path, replaySettings());
+  const std::size_t total = framesToRun(source, o);
+  PathRun run;
+  run.path = path.name;
+  run.policy = refuse_share > 0.0 ? "in-core+refuse" : "in-core";
+  std::uint64_t frame = 0;
+  std::uint32_t refused = 0;
+  CutTree tree = session.tree();
+  CutUpdater refusing(tree, gpuCutOptions(o));
+  refusing.setHooks({.may_split = [&](std::uint32_t b) {
+                       std::uint64_t h = (std::uint64_t(b) << 32 | frame) * 0x9e3779b97f4a7c15ull;
+                       h ^= h >> 29;
+                       h *= 0xbf58476d1ce4e5b9ull;
+                       h ^= h >> 32;
+                       const bool refuse = double(h >> 11) * 0x1.0p-53 < refuse_share;
+                       refused += refuse;
+                       return !refuse;
+                     },
+                     .may_collapse = {}});
+  run.reads = "-";
+  run.budget = "-";
+  run.load_average = loadAverage();
+  const auto start = Clock::now();
+  for (std::size_t i = 0; i < total; ++i) {
+    auto views = source.next();
+    if (!views || !*views) break;
+    const xr::FrameViews& v = **views;
+    StereoView view;
+    for (int e = 0; e < 2; ++e) {
+      view.eye[e].eye_from_world = v.eyes[e].eye_from_world;
+      view.eye[e].clip_from_eye = v.eyes[e].clip_from_eye;
+    }
+    const auto t0 = Clock::now();
+    CutDelta delta;
+    refused = 0;
+    ++frame;
+    if (refuse_share > 0.0) {
+      Importance imp{pointOfInterest({v.head.position, v.head.orientation}, info), 1.0};
+      for (const EyeView& eye : view.eye) imp.frusta.push_back(frustumInVoxels(eye, info));
+      delta = refusing.update(imp, session.budgets());
+    } else {
+      delta = session.step({v.head.position, v.head.orientation}, view);
+    }
+    const CutUpdater& cut = refuse_share > 0.0 ? refusing : session.updater();
+    run.step_ms.push_back(msSince(t0));
+    run.uploads += delta.uploads.size();
+    run.miss_per_frame.push_back(cut.lastStats().blocked_splits);
+    run.miss_frames += cut.lastStats().blocked_splits > 0;
+    run.misses += cut.lastStats().blocked_splits;
+    run.refused_per_frame.push_back(refused);
+    for (auto* series : {&run.stall, &run.read_budget, &run.read_ms_per_brick, &run.demand}) series->push_back(0.0);
+    run.error.push_back(cut.lastStats().output_error);
+    noteFill(run, cut.cut().size(), o.bricks);
+    noteLostUploads(run, cut.lastStats().blocked_splits, delta.uploads.size(), o.uploads);
+    run.upload_count.push_back(double(delta.uploads.size()));
+    run.cut_size.push_back(double(cut.cut().size()));
+    ++run.frames;
+  }
+  run.seconds = std::chrono::duration<double>(Clock::now() - start).count();
+  run.rss_mib = rssMiB();
+  return run;
+}
+
 Expected<PathRun> replayPath(const BrickStore& store, const TransferFunction& tf, const xr::HeadPath& path,
                              CachePolicy policy, bool grouped, bool view_restricted, std::uint32_t reads,
                              std::uint32_t startup, CutPriority s_plus, const std::string& label,
-                             const StreamOptions& o, bool incore = false) {
+                             const StreamOptions& o, bool incore = false, double refuse_share = 0.0) {
   CutSession session(store, tf, {.max_bricks = o.bricks, .max_uploads = o.uploads}, gpuCutOptions(o));
-  if (incore) return replayInCore(session, path, o);
+  if (incore) return replayInCore(session, store.info(), path, o, refuse_share);
   BrickCacheOptions co;
   co.cut = sPlusCutOptions(s_plus);
   co.policy = policy;
@@ -836,6 +870,9 @@ int runBench(const StreamOptions& o) {
     if (std::find(o.paths.begin(), o.paths.end(), p->name) == o.paths.end()) continue;
     if (std::find(o.policies.begin(), o.policies.end(), "in-core") != o.policies.end())
       configs.push_back(Config{p, CachePolicy::ExtendedCut, true, false, "in-core", 0, 0, true, CutPriority::Improved, "in-core"});
+    if (std::find(o.policies.begin(), o.policies.end(), "in-core+refuse") != o.policies.end())
+      configs.push_back(Config{p, CachePolicy::ExtendedCut, true, false, "in-core+refuse", 0, 0, true, CutPriority::Improved,
+                               "in-core+refuse"});
     for (std::uint32_t startup : startups)
     for (std::uint32_t reads : budgets)
       for (Config c : {Config{p, CachePolicy::ExtendedCut, true, false, "extended"},
@@ -866,7 +903,7 @@ int runBench(const StreamOptions& o) {
       const Config& c = configs[k];
       const bool dropped = o.drop_caches && dropPageCache();
       auto r = replayPath(st, *tf, *c.path, c.policy, c.grouped, c.view, c.reads, c.startup, c.s_plus, c.label, o,
-                          c.incore);
+                          c.incore, c.label == "in-core+refuse" ? o.refuse_share : 0.0);
       if (!r) return fail(r.error().message);
       json j = runJson(*r, o.frame_detail);
       j["page_cache_dropped"] = dropped;
@@ -1033,8 +1070,9 @@ const BenchRegistrar reg("stream", [](CLI::App& bench, int& exit_code) {
   cmd->add_option("--parts", o->parts, "What to measure: paths, reads, cost")->delimiter(',')->capture_default_str();
   cmd->add_option("--paths", o->paths, "Head paths to replay: default, fast-roam")->delimiter(',')->capture_default_str();
   cmd->add_option("--policies", o->policies,
-                  "Runs per path: in-core (no cache: every brick available, the E(cut) bound), extended, extended+view, "
-                  "lru, extended-single (single-brick reads; default path only unless it is the only one)")
+                  "Runs per path: in-core (no cache: every brick available), extended, extended+view, lru, "
+                  "extended-single (single-brick reads; default path only unless it is the only one), in-core+refuse "
+                  "(a control: no cache, --refuse-share of the GPU cut's splits refused at random)")
       ->delimiter(',')
       ->capture_default_str();
   cmd->add_option("--frames", o->frames, "Replay at most this many frames per path, and in the cost curve (0: all)")->capture_default_str();
@@ -1080,6 +1118,11 @@ const BenchRegistrar reg("stream", [](CLI::App& bench, int& exit_code) {
                 "A control: the GPU cut sets a split that does not fit the frame's uploads aside and tries the next one "
                 "(as it does with a split the cache refuses) instead of ending the frame; changes only --gpu-method "
                 "naive, improved, improved-net and improved-upload (ours and lagrangian already do); S+ unchanged");
+  cmd->add_option("--refuse-share", o->refuse_share,
+                  "Policy in-core+refuse: the probability that the GPU cut's may_split refuses a split (per node and "
+                  "frame)")
+      ->check(CLI::Range(0.0, 1.0))
+      ->capture_default_str();
   cmd->add_option("--read-seed", o->read_seed,
                   "Seed of the read-throughput test's random sibling groups (another seed reads other groups: the "
                   "virtual disk's host caches what was read before)")

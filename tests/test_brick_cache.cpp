@@ -1053,6 +1053,34 @@ TEST(BenchStreamCli, CostCurveRunsTheVariantsAskedForTheFramesAsked) {
   EXPECT_NE(r.output.find("largest / smallest over the sizes"), std::string::npos) << r.output;
 }
 
+// The control in-core+refuse: no cache, but the GPU cut is refused splits at random; plain in-core
+// is refused none. Both replay the frames asked.
+TEST(BenchStreamCli, InCoreRefuseControlRefusesSplitsAndInCoreNone) {
+  ScratchDir dir("bench-stream-refuse");
+  const auto json_path = dir / "paths.json";
+  const auto r = test::runVolroam("bench stream --parts paths --paths default --policies in-core,in-core+refuse"
+                                  " --refuse-share 0.5 --generator angio:160 --store " + (dir / "s.vrs").string() +
+                                  " --bricks 64 --uploads 8 --repeats 1 --frames 30 --no-drop-caches --out-dir " +
+                                  (dir / "out").string() + " --chart '' --json " + json_path.string());
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  std::ifstream in(json_path);
+  const nlohmann::json j = nlohmann::json::parse(in);
+  std::set<std::string> seen;
+  for (const nlohmann::json& run : j.at("runs")) {
+    const std::string policy = run.at("policy").get<std::string>();
+    seen.insert(policy);
+    EXPECT_EQ(run.at("frames").get<std::size_t>(), 30u);
+    if (policy == "in-core") {
+      EXPECT_EQ(run.at("refused_per_frame").get<double>(), 0.0);
+      EXPECT_EQ(run.at("miss_frame_share").get<double>(), 0.0);
+    } else {
+      EXPECT_GT(run.at("refused_per_frame").get<double>(), 0.0) << run.dump();
+      EXPECT_GT(run.at("miss_frame_share").get<double>(), 0.0) << run.dump();
+    }
+  }
+  EXPECT_EQ(seen, (std::set<std::string>{"in-core", "in-core+refuse"}));
+}
+
 // With several --s-plus-methods the extended variants run once per method, named by it; LRU (no
 // S+) once. The GPU cut is the renderer's by default (lagrangian, renderer/cut_session.h), S+'s
 // the cache's (BrickCacheOptions::cut), as the JSON records.
