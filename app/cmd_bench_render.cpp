@@ -400,6 +400,26 @@ bool methodRatios(const std::vector<Measured>& rows, const std::string& p, const
   return true;
 }
 
+// One measure of methodRatios' four methods as "ERT 1.05x, LOD 2.09x, ...", "-" for a method
+// whose row was not run (its ratio is 0); `long_names` labels the adaptive methods in full.
+std::string ratioList(const nlohmann::json& r, const std::string& measure, bool long_names = false) {
+  const std::tuple<const char*, const char*, const char*> methods[] = {{"ert", "ERT", "ERT"},
+                                                                       {"adaptive_lod", "LOD", "adaptive-LOD"},
+                                                                       {"adaptive_opacity", "opacity", "adaptive-opacity"},
+                                                                       {"adaptive_lod_ert", "LOD+ERT", "LOD+ERT"}};
+  std::string out;
+  for (const auto& [key, name, long_name] : methods) {
+    const double v = r[std::string(key) + "_" + measure].get<double>();
+    char buf[64];
+    if (v > 0)
+      std::snprintf(buf, sizeof(buf), "%s %.2fx", long_names ? long_name : name, v);
+    else
+      std::snprintf(buf, sizeof(buf), "%s -", long_names ? long_name : name);
+    out += (out.empty() ? "" : ", ") + std::string(buf);
+  }
+  return out;
+}
+
 nlohmann::json ratios(const std::vector<Measured>& rows, const std::vector<std::string>& phantoms) {
   nlohmann::json j = nlohmann::json::array();
   for (const std::string& p : phantoms) {
@@ -410,18 +430,10 @@ nlohmann::json ratios(const std::vector<Measured>& rows, const std::vector<std::
     methodRatios(rows, p, "", r);
     // Without the plain-texture row (--configs) the ratio is 0, and its line is left out.
     r["bricked_over_plain_samples_per_s"] = plain ? constant->samples_per_s / plain->samples_per_s : 0.0;
-    std::printf("%s: frame time over constant: ERT %.2fx, adaptive-LOD %.2fx, adaptive-opacity %.2fx, LOD+ERT %.2fx; "
-                "CPU time over constant: ERT %.2fx, LOD %.2fx, opacity %.2fx, LOD+ERT %.2fx; "
-                "samples over constant: ERT %.2fx, LOD %.2fx, opacity %.2fx, LOD+ERT %.2fx; "
-                "SIMD passes over constant: ERT %.2fx, LOD %.2fx, opacity %.2fx, LOD+ERT %.2fx\n",
-                p.c_str(), r["ert_speedup"].get<double>(), r["adaptive_lod_speedup"].get<double>(),
-                r["adaptive_opacity_speedup"].get<double>(), r["adaptive_lod_ert_speedup"].get<double>(),
-                r["ert_cpu_speedup"].get<double>(), r["adaptive_lod_cpu_speedup"].get<double>(),
-                r["adaptive_opacity_cpu_speedup"].get<double>(), r["adaptive_lod_ert_cpu_speedup"].get<double>(),
-                r["ert_sample_reduction"].get<double>(), r["adaptive_lod_sample_reduction"].get<double>(),
-                r["adaptive_opacity_sample_reduction"].get<double>(), r["adaptive_lod_ert_sample_reduction"].get<double>(),
-                r["ert_simd_pass_reduction"].get<double>(), r["adaptive_lod_simd_pass_reduction"].get<double>(),
-                r["adaptive_opacity_simd_pass_reduction"].get<double>(), r["adaptive_lod_ert_simd_pass_reduction"].get<double>());
+    std::printf("%s: frame time over constant: %s;\n  CPU time over constant: %s;\n  samples over constant: %s;\n"
+                "  SIMD passes over constant: %s\n",
+                p.c_str(), ratioList(r, "speedup", true).c_str(), ratioList(r, "cpu_speedup").c_str(),
+                ratioList(r, "sample_reduction").c_str(), ratioList(r, "simd_pass_reduction").c_str());
     if (plain)
       std::printf("%s: bricked samples/s = %.2f of the plain ray march\n", p.c_str(),
                   r["bricked_over_plain_samples_per_s"].get<double>());
@@ -433,16 +445,10 @@ nlohmann::json ratios(const std::vector<Measured>& rows, const std::vector<std::
       nlohmann::json off;
       if (!methodRatios(rows, p, suffix, off)) continue;
       r[std::string("without_") + key] = off;
-      std::printf("%s without %s: CPU time over constant: ERT %.2fx, LOD %.2fx, opacity %.2fx, "
-                  "LOD+ERT %.2fx; samples over constant: ERT %.2fx, LOD %.2fx, opacity %.2fx, LOD+ERT %.2fx; "
-                  "SIMD passes over constant: ERT %.2fx, LOD %.2fx, opacity %.2fx, LOD+ERT %.2fx\n",
-                  p.c_str(), what, off["ert_cpu_speedup"].get<double>(), off["adaptive_lod_cpu_speedup"].get<double>(),
-                  off["adaptive_opacity_cpu_speedup"].get<double>(), off["adaptive_lod_ert_cpu_speedup"].get<double>(),
-                  off["ert_sample_reduction"].get<double>(), off["adaptive_lod_sample_reduction"].get<double>(),
-                  off["adaptive_opacity_sample_reduction"].get<double>(), off["adaptive_lod_ert_sample_reduction"].get<double>(),
-                  off["ert_simd_pass_reduction"].get<double>(), off["adaptive_lod_simd_pass_reduction"].get<double>(),
-                  off["adaptive_opacity_simd_pass_reduction"].get<double>(),
-                  off["adaptive_lod_ert_simd_pass_reduction"].get<double>());
+      std::printf("%s without %s: CPU time over constant: %s;\n  samples over constant: %s;\n"
+                  "  SIMD passes over constant: %s\n",
+                  p.c_str(), what, ratioList(off, "cpu_speedup").c_str(), ratioList(off, "sample_reduction").c_str(),
+                  ratioList(off, "simd_pass_reduction").c_str());
       std::string gains;
       for (const char* name : {"constant post", "constant+ert post", "adaptive-opacity post", "adaptive-opacity+ert post",
                                "adaptive-lod post", "adaptive-lod+ert post"}) {
