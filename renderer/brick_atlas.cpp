@@ -1,9 +1,14 @@
 #include "renderer/brick_atlas.h"
 
 #include <algorithm>
+#include <atomic>
 #include <cmath>
+#include <condition_variable>
 #include <cstdio>
 #include <cstring>
+#include <deque>
+#include <mutex>
+#include <thread>
 
 #include <glm/vector_relational.hpp>
 
@@ -23,6 +28,103 @@ glm::uvec3 slotGrid(std::uint64_t capacity) {
 }
 
 }  // namespace
+
+// The brick summaries' worker: one thread, as the machine may have two cores (lavapipe's threads
+// and the streaming loader share them); one keeps up with M = 32 bricks of 32^3 a frame at about
+// 6 ms of a core. Jobs own a copy of their brick's samples (buffers recycled through a pool), so
+// nothing the atlas frees or overwrites is read here. A job whose slot's generation moved on (the
+// brick left, or another took the slot) is skipped; the atlas checks the generation again when it
+// applies a result, so this is only a saving.
+class SummaryWorker {
+ public:
+  struct Result {
+    std::uint32_t slot, generation;
+    std::uint64_t summary;
+  };
+  SummaryWorker(std::function<std::uint64_t(const Scalar*)> summary, std::uint32_t slots, std::size_t max_queued)
+      : summary_(std::move(summary)), generation_(slots), max_queued_(max_queued), thread_([this] { run(); }) {}
+  ~SummaryWorker() {
+    {
+      std::lock_guard lock(mutex_);
+      stop_ = true;
+    }
+    wake_.notify_all();
+    thread_.join();
+  }
+  SummaryWorker(const SummaryWorker&) = delete;
+  SummaryWorker& operator=(const SummaryWorker&) = delete;
+
+  // A slot's generation changes whenever its brick does (only the atlas's thread writes it).
+  std::uint32_t bump(std::uint32_t slot) { return generation_[slot].fetch_add(1, std::memory_order_relaxed) + 1; }
+  std::uint32_t generation(std::uint32_t slot) const { return generation_[slot].load(std::memory_order_relaxed); }
+  std::vector<Scalar> takeBuffer() {
+    std::lock_guard lock(mutex_);
+    if (pool_.empty()) return {};
+    std::vector<Scalar> b = std::move(pool_.back());
+    pool_.pop_back();
+    return b;
+  }
+  void giveBack(std::vector<Scalar>&& samples) {
+    std::lock_guard lock(mutex_);
+    pool_.push_back(std::move(samples));
+  }
+  // Queues the summary of `samples` (taken from the caller) for `slot` at `generation`; false,
+  // with `samples` untouched, when the queue is full.
+  bool push(std::uint32_t slot, std::uint32_t generation, std::vector<Scalar>& samples) {
+    {
+      std::lock_guard lock(mutex_);
+      if (queue_.size() >= max_queued_) return false;
+      queue_.push_back({slot, generation, std::move(samples)});
+    }
+    wake_.notify_one();
+    return true;
+  }
+  // The results finished since the last call, oldest first.
+  void drain(std::vector<Result>& out) {
+    out.clear();
+    std::lock_guard lock(mutex_);
+    out.swap(results_);
+  }
+  void waitIdle() {
+    std::unique_lock lock(mutex_);
+    idle_.wait(lock, [&] { return queue_.empty() && !busy_; });
+  }
+
+ private:
+  struct Job {
+    std::uint32_t slot, generation;
+    std::vector<Scalar> samples;
+  };
+  void run() {
+    std::unique_lock lock(mutex_);
+    for (;;) {
+      wake_.wait(lock, [&] { return stop_ || !queue_.empty(); });
+      if (stop_) return;  // queued jobs are dropped with the queue
+      Job job = std::move(queue_.front());
+      queue_.pop_front();
+      busy_ = true;
+      lock.unlock();
+      const bool current = generation(job.slot) == job.generation;
+      const std::uint64_t summary = current ? summary_(job.samples.data()) : 0;
+      lock.lock();
+      if (current) results_.push_back({job.slot, job.generation, summary});
+      pool_.push_back(std::move(job.samples));
+      busy_ = false;
+      if (queue_.empty()) idle_.notify_all();
+    }
+  }
+
+  const std::function<std::uint64_t(const Scalar*)> summary_;
+  std::vector<std::atomic<std::uint32_t>> generation_;
+  const std::size_t max_queued_;
+  std::mutex mutex_;
+  std::condition_variable wake_, idle_;
+  std::deque<Job> queue_;
+  std::vector<Result> results_;
+  std::vector<std::vector<Scalar>> pool_;
+  bool busy_ = false, stop_ = false;
+  std::thread thread_;  // last: starts when the rest is built
+};
 
 AtlasDeviceLimit atlasDeviceLimit(const Context& ctx, std::uint32_t brick_size) {
   VkImageFormatProperties format{};
@@ -86,7 +188,82 @@ BrickAtlas::BrickAtlas(const Context& ctx, const BrickStore& store, const AtlasO
   slot_of_node_.assign(store.layout().nodeCount(), kNoSlot);
   node_of_slot_.assign(capacity_, kNoNode);
   summary_of_slot_.assign(capacity_, 0);
+  summary_pending_.assign(capacity_, 0);
+  staged_at_.assign(capacity_, 0);
   in_cut_.assign(store.layout().nodeCount(), 0);
+}
+
+BrickAtlas::~BrickAtlas() = default;
+
+void BrickAtlas::setBrickSummary(std::function<std::uint64_t(const Scalar*)> summary, std::uint64_t placeholder) {
+  VR_CHECK(prepares_ == 0, "BrickAtlas::setBrickSummary after the first prepare");
+  worker_.reset();
+  summary_ = std::move(summary);
+  placeholder_ = placeholder;
+  if (summary_ && options_.summary_worker)
+    worker_ = std::make_unique<SummaryWorker>(summary_, capacity_, std::size_t(kSummaryQueueFrames) * options_.max_uploads);
+}
+
+void BrickAtlas::waitForSummaries() const {
+  if (worker_) worker_->waitIdle();
+}
+
+// The worker's results whose slot still holds the brick they were computed from.
+void BrickAtlas::applySummaries() {
+  summary_stats_ = {};
+  if (!worker_) return;
+  std::vector<SummaryWorker::Result> results;
+  worker_->drain(results);
+  for (const SummaryWorker::Result& r : results) {
+    if (r.generation != worker_->generation(r.slot) || !summary_pending_[r.slot]) continue;
+    summary_of_slot_[r.slot] = r.summary;
+    summary_pending_[r.slot] = 0;
+    ++summary_stats_.applied;
+    const auto frames = static_cast<std::uint32_t>(prepares_ - staged_at_[r.slot]);
+    summary_stats_.max_frames = std::max(summary_stats_.max_frames, frames);
+    summary_stats_.frames_sum += frames;
+  }
+}
+
+Status BrickAtlas::readBrick(std::uint32_t node, Scalar* out) const {
+  return options_.source ? options_.source->copyBrick(node, out) : store_.readBrick(node, out);
+}
+
+// Bricks staged while the worker's queue was full, oldest first, read again and queued while
+// there is room; those that left their slot since are dropped. A brick whose read fails keeps the
+// placeholder (the same image, without the clip's saving).
+void BrickAtlas::queueDeferredSummaries() {
+  std::vector<Scalar> samples;
+  std::size_t kept = 0;
+  bool room = true;
+  for (const Deferred& d : deferred_) {
+    if (worker_->generation(d.slot) != d.generation) continue;
+    if (room) {
+      if (samples.empty()) samples = worker_->takeBuffer();
+      samples.resize(store_.brickSamples());
+      if (!readBrick(node_of_slot_[d.slot], samples.data())) continue;
+      room = worker_->push(d.slot, d.generation, samples);
+      if (room) continue;
+    }
+    deferred_[kept++] = d;
+  }
+  deferred_.resize(kept);
+  if (!samples.empty()) worker_->giveBack(std::move(samples));
+}
+
+// The summary a newly staged brick's slot holds: the placeholder while the worker computes it
+// (queued now, or deferred while its queue is full), or computed here without a worker. Takes
+// `samples` when it queues them.
+std::uint64_t BrickAtlas::stageSummary(std::uint32_t slot, std::vector<Scalar>& samples) {
+  if (worker_) {
+    const std::uint32_t generation = worker_->bump(slot);
+    summary_pending_[slot] = 1;
+    staged_at_[slot] = prepares_;
+    if (!worker_->push(slot, generation, samples)) deferred_.push_back({slot, generation});
+    return placeholder_;
+  }
+  ++summary_stats_.computed_inline;
+  return summary_(samples.data());
 }
 
 glm::uvec3 BrickAtlas::slotTexel(std::uint32_t slot) const {
@@ -132,20 +309,31 @@ Expected<std::uint32_t> BrickAtlas::prepare(std::span<const std::uint32_t> cut,
     return makeError("brick atlas: cut of " + std::to_string(cut.size()) +
                      " bricks exceeds N = " + std::to_string(options_.max_bricks));
   }
+  ++prepares_;
+  applySummaries();
   // Nodes of the previous cut that left were last sampled by the frame before this one: their
-  // slots are free once that frame slot's fence has signalled.
+  // slots are free once that frame slot's fence has signalled. A summary still on its way for
+  // one of them is dropped (the slot's generation moves on).
   auto& retire = retire_[(frame_slot + kFramesInFlight - 1) % kFramesInFlight];
   for (std::uint32_t node : resident_cut_) {
     if (in_cut_[node]) continue;
-    retire.push_back(slot_of_node_[node]);
-    node_of_slot_[slot_of_node_[node]] = kNoNode;
+    const std::uint32_t slot = slot_of_node_[node];
+    retire.push_back(slot);
+    node_of_slot_[slot] = kNoNode;
     slot_of_node_[node] = kNoSlot;
+    summary_pending_[slot] = 0;
+    if (worker_) worker_->bump(slot);
   }
+  if (worker_) queueDeferredSummaries();
   auto& pending = pending_[frame_slot];
   pending.clear();
   auto* staging = static_cast<std::uint8_t*>(staging_.mapped);
   const VkDeviceSize region = brick_bytes_ * options_.max_uploads * frame_slot;
   Status status = Ok{};
+  // With a summary the brick is read into host memory first (staging memory may be
+  // write-combined, slow to read back): a buffer the worker's job then owns, or the scratch.
+  std::vector<Scalar> samples;
+  std::vector<Scalar>& host = worker_ ? samples : scratch_;
   for (std::uint32_t node : cut) {
     if (slot_of_node_[node] != kNoSlot) continue;
     VR_CHECK(!free_.empty(), "brick atlas has no free slot (N + M slots should always suffice)");
@@ -153,11 +341,12 @@ Expected<std::uint32_t> BrickAtlas::prepare(std::span<const std::uint32_t> cut,
     free_.pop_back();
     const VkDeviceSize offset = region + brick_bytes_ * pending.size();
     auto* out = reinterpret_cast<Scalar*>(staging + offset);
-    // With a summary the brick is read into host memory first: staging memory may be
-    // write-combined, slow to read back.
-    if (summary_) scratch_.resize(store_.brickSamples());
-    Scalar* read_to = summary_ ? scratch_.data() : out;
-    status = options_.source ? options_.source->copyBrick(node, read_to) : store_.readBrick(node, read_to);
+    if (summary_) {
+      if (worker_ && host.empty()) host = worker_->takeBuffer();
+      host.resize(store_.brickSamples());
+    }
+    Scalar* read_to = summary_ ? host.data() : out;
+    status = readBrick(node, read_to);
     if (status && summary_) std::memcpy(out, read_to, brick_bytes_);
     if (!status) {
       free_.push_back(slot);
@@ -165,9 +354,13 @@ Expected<std::uint32_t> BrickAtlas::prepare(std::span<const std::uint32_t> cut,
     }
     slot_of_node_[node] = slot;
     node_of_slot_[slot] = node;
-    summary_of_slot_[slot] = summary_ ? summary_(read_to) : 0;
+    summary_of_slot_[slot] = summary_ ? stageSummary(slot, host) : 0;
     pending.push_back({slot, offset});
   }
+  if (worker_ && !samples.empty()) worker_->giveBack(std::move(samples));
+  for (std::uint32_t node : cut)
+    if (slot_of_node_[node] != kNoSlot) summary_stats_.pending += summary_pending_[slot_of_node_[node]];
+  summary_stats_.deferred = static_cast<std::uint32_t>(deferred_.size());
   clear_marks();
   resident_cut_.assign(cut.begin(), cut.end());
   if (!status) return status.error();

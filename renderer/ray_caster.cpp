@@ -5,6 +5,7 @@
 #include <bit>
 #include <cmath>
 #include <cstring>
+#include <ctime>
 
 #include "renderer/empty_space.h"
 #include "renderer/vk_check.h"
@@ -22,6 +23,13 @@ constexpr std::uint32_t kBindingCount = 12;
 // Grids up to 32^3 cells get the maximal update (under a millisecond at 19^3: docs/BENCHMARKS.md).
 constexpr std::size_t kEmptyBoxRebuildBudget = 4096;
 constexpr std::size_t kEmptyBoxMaximalCells = 32 * 32 * 32;
+
+// This thread's CPU time in ms.
+double threadCpuMs() {
+  timespec ts{};
+  ::clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
+  return double(ts.tv_sec) * 1e3 + double(ts.tv_nsec) * 1e-6;
+}
 }  // namespace
 
 const char* samplingModeName(SamplingMode mode) {
@@ -81,6 +89,8 @@ struct Renderer::FrameSlot {
   std::uint64_t frame = 0;
   bool in_flight = false, wants_readback = false;
   std::uint32_t uploads = 0;
+  SummaryStats occupied;  // the occupied boxes (the atlas's summaries) at this frame's prepare
+  double submit_cpu_ms = 0.0, atlas_cpu_ms = 0.0;
   FrameResult result;
   // The page table's grid as last written into `grid` (writePageTable): the next cut's empty
   // boxes are updated from it (empty_space.h), with the updater that wrote it.
@@ -160,6 +170,11 @@ std::uint64_t occupiedBox(const Scalar* samples, std::uint32_t b, std::span<cons
   return std::uint64_t(l.x | l.y << 8 | l.z << 16) | std::uint64_t(h.x | h.y << 8 | h.z << 16) << 32;
 }
 
+std::uint64_t wholeBrickBox(std::uint32_t b) {
+  const std::uint64_t h = b - 1;
+  return (h | h << 8 | h << 16) << 32;
+}
+
 Expected<std::unique_ptr<Renderer>> Renderer::create(const Context& ctx, const BrickStore& store,
                                                      const TransferFunction& tf,
                                                      const RendererOptions& options) {
@@ -190,9 +205,12 @@ Expected<std::unique_ptr<Renderer>> Renderer::create(const Context& ctx, const B
   try {
     r->atlas_ = std::make_unique<BrickAtlas>(ctx, store, options.atlas);
     r->createTables(tf);
-    r->atlas_->setBrickSummary([t = r->tables_.get(), b = store.layout().brickSize()](const Scalar* samples) {
-      return occupiedBox(samples, b, t->tf_opaque_prefix, t->tf_domain);
-    });
+    // Runs on the atlas's worker thread: it owns copies of the TF tables it reads (the Renderer
+    // and its tables may go first), and the TF is fixed per Renderer, so a box never goes stale.
+    const std::uint32_t b = store.layout().brickSize();
+    r->atlas_->setBrickSummary([prefix = r->tables_->tf_opaque_prefix, domain = r->tables_->tf_domain,
+                                b](const Scalar* samples) { return occupiedBox(samples, b, prefix, domain); },
+                               wholeBrickBox(b));
     r->createPipelineLayout();
     r->meshes_ = std::make_unique<MeshPass>(ctx, options.width, options.height, kFramesInFlight);
     r->createFrameSlots();
@@ -655,6 +673,14 @@ void Renderer::collect(FrameSlot& slot) {
   st.simd_passes = counters.simd_passes;
   st.simd_entry_passes = counters.simd_entry_passes;
   st.subgroup_size = subgroup_size_;
+  st.submit_cpu_ms = slot.submit_cpu_ms;
+  st.atlas_cpu_ms = slot.atlas_cpu_ms;
+  st.boxes_pending = slot.occupied.pending;
+  st.boxes_applied = slot.occupied.applied;
+  st.box_frames_max = slot.occupied.max_frames;
+  st.box_frames_sum = slot.occupied.frames_sum;
+  st.boxes_inline = slot.occupied.computed_inline;
+  st.boxes_deferred = slot.occupied.deferred;
   if (ctx_.timestampPeriodNs() > 0.0) {
     std::uint64_t ticks[kQueriesPerFrame];
     VK_CHECK(vkGetQueryPoolResults(ctx_.device(), queries_.get(), slot.index * kQueriesPerFrame,
@@ -708,12 +734,17 @@ Expected<std::uint64_t> Renderer::submit(const FrameRequest& request) {
   const std::uint64_t frame = next_frame_;
   FrameSlot& slot = *slots_[frame % kFramesInFlight];
   collect(slot);  // the frame that used this slot two frames ago
+  const double cpu_start = threadCpuMs();
   atlas_->beginFrame(slot.index);
   slot.uploads = 0;
+  slot.occupied = {};
+  slot.atlas_cpu_ms = 0.0;
   if (!request.plain) {
     auto uploads = atlas_->prepare(request.cut, slot.index);
     if (!uploads) return uploads.error();
     slot.uploads = *uploads;
+    slot.occupied = atlas_->summaryStats();
+    slot.atlas_cpu_ms = threadCpuMs() - cpu_start;
     writePageTable(slot, request.cut);
   }
   writeUniforms(slot, request);
@@ -721,6 +752,7 @@ Expected<std::uint64_t> Renderer::submit(const FrameRequest& request) {
   std::memcpy(slot.counter.mapped, &zero, sizeof(zero));
   writeDescriptors(slot, request.plain);
   record(slot, request);
+  slot.submit_cpu_ms = threadCpuMs() - cpu_start;
   VkFence fence = slot.fence.get();
   VK_CHECK(vkResetFences(ctx_.device(), 1, &fence));
   const VkSubmitInfo submit_info{.sType = VK_STRUCTURE_TYPE_SUBMIT_INFO,

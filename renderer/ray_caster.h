@@ -84,7 +84,8 @@ struct RayCastSettings {
   // transition takes no samples of a brick outside its occupied box (the cells where the TF
   // texture can give opacity: occupiedBox), so a ray that misses it goes on to the next box in
   // the same entry pass. The samples it keeps are where they were: the same image (tests/
-  // test_render.cpp, OccupiedBox*); off is for measuring it.
+  // test_render.cpp, OccupiedBox*); off is for measuring it. The boxes come from the atlas's
+  // worker thread, so a brick's first frames may clip with the whole brick (wholeBrickBox).
   bool occupied_box_clip = true;
 };
 inline constexpr float kNoEarlyTermination = 2.0f;
@@ -97,6 +98,11 @@ inline constexpr float kNoEarlyTermination = 2.0f;
 // GpuNode::transition.zw); gpu::kOccupiedNone when no cell is.
 std::uint64_t occupiedBox(const Scalar* samples, std::uint32_t b, std::span<const std::uint32_t> tf_opaque_prefix,
                           glm::vec2 tf_domain);
+// The box of all (b - 1)^3 cells, with which the clip keeps every step: what a brick is drawn with
+// until its occupied box arrives. The renderer's atlas computes the boxes on its worker thread
+// (BrickAtlas::setBrickSummary, AtlasOptions::summary_worker), so the frame that uploads a brick
+// pays nothing for its box; a later frame's page table gets it (FrameStats::boxes_*).
+std::uint64_t wholeBrickBox(std::uint32_t b);
 
 // The reference renderer's settings: finest level everywhere (a plain texture), a small constant
 // step, post-classification, no early ray termination.
@@ -160,6 +166,18 @@ struct FrameStats {
   bool timestamps = false;     // false when the queue has no timestamps
   // GPU time; raycast_ms includes the context geometry pass.
   double upload_ms = 0.0, raycast_ms = 0.0, frame_ms = 0.0;
+  // CPU time of the thread that called submit() (its own clock, so other threads' work is not in
+  // it): submit_cpu_ms from after the wait for the frame slot up to the queue submission (atlas,
+  // page table with its empty-space boxes, uniforms, command recording); atlas_cpu_ms the atlas's
+  // part (brick reads and staging, and the occupied boxes when computed at staging).
+  double submit_cpu_ms = 0.0, atlas_cpu_ms = 0.0;
+  // The occupied boxes at this frame's page table (SummaryStats): cut bricks drawn with the whole
+  // brick's box as theirs is still being computed, boxes that arrived from the atlas's worker, the
+  // most frames one of those took and their sum (frames drawn without it), boxes computed at
+  // staging (AtlasOptions::summary_worker off), and of the pending ones those still waiting for
+  // room in the worker's queue (kSummaryQueueFrames).
+  std::uint32_t boxes_pending = 0, boxes_applied = 0, box_frames_max = 0, box_frames_sum = 0, boxes_inline = 0,
+                boxes_deferred = 0;
 };
 
 struct FrameResult {

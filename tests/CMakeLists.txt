@@ -29,12 +29,14 @@ endforeach()
 
 # Google Benchmark programs (not tests), built when libbenchmark-dev is installed (docs/BENCHMARKS.md,
 # Table 4): bench_empty_space times the empty-space boxes' build and update on the CPU,
-# bench_occupied_box the occupied box the brick atlas computes per staged brick.
+# bench_occupied_box the occupied box the brick atlas computes per staged brick, and the render
+# thread's CPU time per frame with it computed at staging or on the atlas's worker.
 find_package(benchmark CONFIG QUIET)
 if(benchmark_FOUND)
   foreach(name bench_empty_space bench_occupied_box)
     add_executable(${name} ${name}.cpp)
     target_link_libraries(${name} PRIVATE renderer benchmark::benchmark volroam_warnings)
+    target_compile_definitions(${name} PRIVATE VOLROAM_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
   endforeach()
 else()
   message(STATUS "Google Benchmark not found (libbenchmark-dev): bench_empty_space and bench_occupied_box are not built")

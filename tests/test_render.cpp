@@ -7,11 +7,15 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <condition_variable>
 #include <filesystem>
 #include <map>
 #include <random>
 #include <memory>
+#include <mutex>
+#include <set>
 #include <string>
+#include <thread>
 #include <tuple>
 #include <vector>
 
@@ -63,9 +67,11 @@ const RenderScene& sceneWithTf(const std::string& spec, const std::string& key, 
 // Base fixture: skips without Vulkan, fails on any validation error during the test.
 class RenderTest : public GpuTest {
  protected:
+  // `box_worker` false: the occupied boxes are computed as bricks are staged (AtlasOptions::
+  // summary_worker), so that a frame's sample count does not depend on when the worker finishes.
   std::unique_ptr<Renderer> makeRenderer(const RenderScene& s, std::uint32_t size,
                                          std::uint32_t max_bricks, std::uint32_t max_uploads,
-                                         bool preint = false);
+                                         bool preint = false, bool box_worker = true);
   StereoImage draw(Renderer& r, std::span<const std::uint32_t> cut, const Pose& pose,
                    const RayCastSettings& settings, FrameStats* stats = nullptr);
   StereoImage drawPlain(Renderer& r, const Pose& pose, const RayCastSettings& settings,
@@ -85,9 +91,9 @@ class RenderTest : public GpuTest {
 
 std::unique_ptr<Renderer> RenderTest::makeRenderer(const RenderScene& s, std::uint32_t size,
                                                    std::uint32_t max_bricks, std::uint32_t max_uploads,
-                                                   bool preint) {
+                                                   bool preint, bool box_worker) {
   RendererOptions o{.width = size, .height = size,
-                    .atlas = {.max_bricks = max_bricks, .max_uploads = max_uploads},
+                    .atlas = {.max_bricks = max_bricks, .max_uploads = max_uploads, .summary_worker = box_worker},
                     .plain_volume = true, .preintegration = preint, .preint_n = 256};
   auto r = Renderer::create(*ctx_, *s.store, s.tf, o);
   VR_CHECK(r.ok(), "renderer for a test");
@@ -152,6 +158,14 @@ RenderTest::OnAndOff RenderTest::drawOnAndOff(Renderer& r, std::span<const std::
               n(d.off_stats.simd_passes), n(d.on_stats.simd_entry_passes), n(d.off_stats.simd_entry_passes));
   EXPECT_GT(meanAlpha(d.off), 0.01) << what;
   return d;
+}
+
+// Stages `cut` and waits for the worker's occupied boxes, so that every later frame of the cut has
+// them all (its samples then do not depend on the worker's timing).
+void settleOccupiedBoxes(Renderer& r, std::span<const std::uint32_t> cut) {
+  auto frame = r.render({.cut = cut, .view = stereoView(Pose{}, 1.0)});
+  VR_CHECK(frame.ok(), "settling frame");
+  r.atlas().waitForSummaries();
 }
 
 RayCastSettings constantStep(float step, float ert = kNoEarlyTermination) {
@@ -728,6 +742,7 @@ TEST_F(RenderTest, EmptySpaceSkipDrawsTheSameImageInFewerEntryPasses) {
     const Pose outside = frontPose(1.0);
     const auto cut = convergedCut(s, 160, outside);
     auto r = makeRenderer(s, 48, 160, 160, true);
+    settleOccupiedBoxes(*r, cut);
     struct Case {
       const char* name;
       RayCastSettings settings;
@@ -888,6 +903,7 @@ TEST_F(RenderTest, OccupiedBoxClipDrawsTheSameImageInFewerSamples) {
     const Pose outside = frontPose(1.0);
     const auto cut = convergedCut(s, 160, outside);
     auto r = makeRenderer(s, 48, 160, 160, true);
+    settleOccupiedBoxes(*r, cut);
     struct Case {
       const char* name;
       RayCastSettings settings;
@@ -921,14 +937,253 @@ TEST_F(RenderTest, OccupiedBoxClipDrawsTheSameImageInFewerSamples) {
   }
 }
 
+// The occupied boxes come from the atlas's worker thread: the frame that uploads the bricks
+// draws them with the whole brick's box (the clip then keeps every step: the samples of the clip
+// off), a later frame with their boxes, and all three frames are the same image bit for bit;
+// every box that arrives is the one computed at staging (the inline atlas: occupiedBox of the
+// brick's samples). A fresh renderer per case, as only its first frame surely has none.
+TEST_F(RenderTest, OccupiedBoxesFromTheWorkerDrawTheSameImageBeforeAndAfterTheyArrive) {
+  for (const char* phantom : {"angio", "head"}) {
+    const bool angio = std::string(phantom) == "angio";
+    const RenderScene& s = smallBrickScene(phantom);
+    const std::uint32_t b = s.store->layout().brickSize();
+    const Pose outside = frontPose(1.0);
+    const Pose inside{glm::dvec3(0.1, -0.05, 0.2), glm::dquat(1.0, 0.0, 0.0, 0.0)};
+    const auto cut = convergedCut(s, 160, outside);
+    RayCastSettings lod = constantStep(0.5f, 0.99f);
+    lod.sampling = SamplingMode::Lod;
+    const std::pair<const char*, RayCastSettings> cases[] = {{"constant", constantStep(0.5f)}, {"lod+ert", lod}};
+    auto staged = makeRenderer(s, 48, 160, 160, false, false);
+    FrameStats st;
+    const StereoImage inline_image = draw(*staged, cut, outside, constantStep(0.5f), &st);
+    EXPECT_EQ(st.boxes_inline, cut.size()) << phantom;
+    EXPECT_EQ(st.boxes_pending, 0u) << phantom;
+    int clipped = 0;
+    for (std::uint32_t node : cut) clipped += staged->atlas().summaryOfSlot(staged->atlas().slotOf(node)) != wholeBrickBox(b);
+    EXPECT_GT(clipped, 0) << phantom << ": some box must be smaller than its brick";
+    for (int where = 0; where < 2; ++where)
+      for (const auto& [name, settings] : cases) {
+        const std::string what = std::string(phantom) + " " + name + (where == 1 ? " inside" : " outside");
+        const Pose& pose = where == 0 ? outside : inside;
+        auto r = makeRenderer(s, 48, 160, 160);
+        RayCastSettings off = settings;
+        off.occupied_box_clip = false;
+        FrameStats sp, so, sa;
+        const StereoImage pending = draw(*r, cut, pose, settings, &sp);
+        EXPECT_EQ(sp.boxes_pending, cut.size()) << what;
+        EXPECT_EQ(sp.boxes_inline, 0u) << what;
+        EXPECT_EQ(sp.boxes_applied, 0u) << what;
+        for (std::uint32_t node : cut)
+          EXPECT_EQ(r->atlas().summaryOfSlot(r->atlas().slotOf(node)), wholeBrickBox(b)) << what;
+        const StereoImage clip_off = draw(*r, cut, pose, off, &so);
+        r->atlas().waitForSummaries();
+        const StereoImage applied = draw(*r, cut, pose, settings, &sa);
+        EXPECT_EQ(sa.boxes_pending, 0u) << what;
+        EXPECT_EQ(so.boxes_applied + sa.boxes_applied, cut.size()) << what;
+        EXPECT_GE(std::max(so.box_frames_max, sa.box_frames_max), 1u) << what;
+        for (std::uint32_t node : cut)
+          EXPECT_EQ(r->atlas().summaryOfSlot(r->atlas().slotOf(node)),
+                    staged->atlas().summaryOfSlot(staged->atlas().slotOf(node)))
+              << what << ", node " << node;
+        EXPECT_EQ(maxChannelDifference(pending, clip_off), 0.0) << what;
+        EXPECT_EQ(maxChannelDifference(pending, applied), 0.0) << what;
+        EXPECT_EQ(sp.samples, so.samples) << what << ": the whole brick's box clips nothing";
+        EXPECT_LE(sa.samples, sp.samples) << what;
+        if (angio) {
+          EXPECT_LT(sa.samples, sp.samples) << what;
+        }
+        std::printf("%-26s samples pending %llu, clip off %llu, boxes applied %llu (after %u frames at most)\n",
+                    what.c_str(), static_cast<unsigned long long>(sp.samples), static_cast<unsigned long long>(so.samples),
+                    static_cast<unsigned long long>(sa.samples), std::max(so.box_frames_max, sa.box_frames_max));
+        if (where == 0 && std::string(name) == "constant") {
+          EXPECT_EQ(maxChannelDifference(applied, inline_image), 0.0) << what;
+        }
+      }
+  }
+}
+
+// A stand-in for the occupied box that the test holds up: each call on another thread than the
+// one that made the gate (the atlas's worker) records a hash of its brick's samples and waits for
+// a permit (or for the gate to open); every call returns the hash.
+class SummaryGate {
+ public:
+  static std::uint64_t hash(const Scalar* samples, std::size_t n) {
+    std::uint64_t h = 1469598103934665603ull;
+    for (std::size_t i = 0; i < n; ++i) h = (h ^ samples[i]) * 1099511628211ull;
+    return h | 1;  // never 0, the placeholder
+  }
+  std::uint64_t call(const Scalar* samples, std::size_t n) {
+    const std::uint64_t h = hash(samples, n);
+    if (std::this_thread::get_id() == owner_) return h;  // computed at staging
+    std::unique_lock lock(mutex_);
+    entered_.push_back(h);
+    changed_.notify_all();
+    changed_.wait(lock, [&] { return open_ || permits_ > 0; });
+    if (!open_) --permits_;
+    return h;
+  }
+  void release() {
+    std::lock_guard lock(mutex_);
+    ++permits_;
+    changed_.notify_all();
+  }
+  void open() {
+    std::lock_guard lock(mutex_);
+    open_ = true;
+    changed_.notify_all();
+  }
+  // Waits until `count` calls have started; returns the hashes of all calls so far.
+  std::vector<std::uint64_t> waitEntered(std::size_t count) {
+    std::unique_lock lock(mutex_);
+    changed_.wait(lock, [&] { return entered_.size() >= count; });
+    return entered_;
+  }
+
+ private:
+  const std::thread::id owner_ = std::this_thread::get_id();
+  std::mutex mutex_;
+  std::condition_variable changed_;
+  std::vector<std::uint64_t> entered_;
+  int permits_ = 0;
+  bool open_ = false;
+};
+
+// Finest-level nodes of the head at 64^3 / 8^3 whose samples differ pairwise (by hash), with them.
+std::vector<std::pair<std::uint32_t, std::uint64_t>> distinctBricks(const BrickStore& store, std::size_t count) {
+  const OctreeLayout& layout = store.layout();
+  std::vector<Scalar> samples(store.brickSamples());
+  std::vector<std::pair<std::uint32_t, std::uint64_t>> found;
+  std::set<std::uint64_t> seen;
+  for (std::uint32_t id = layout.levelBegin(layout.finest()); id < layout.levelBegin(layout.finest() + 1) && found.size() < count; ++id) {
+    VR_CHECK(store.readBrick(id, samples.data()).ok(), "test brick read");
+    const std::uint64_t h = SummaryGate::hash(samples.data(), samples.size());
+    if (seen.insert(h).second) found.emplace_back(id, h);
+  }
+  VR_CHECK(found.size() == count, "enough distinct bricks");
+  return found;
+}
+
+// A brick's summary still being computed when it leaves its slot and another brick takes the slot
+// is never applied to that brick: the worker is held in the first brick's summary while the slot
+// changes hands, its result arrives at a later prepare and is dropped, and the new brick's own
+// summary is applied when it comes.
+TEST_F(RenderTest, AtlasNeverAppliesASummaryToTheNextBrickOfItsSlot) {
+  const RenderScene& s = smallBrickScene("head");
+  const auto bricks = distinctBricks(*s.store, 3);
+  const auto [x, hx] = bricks[0];
+  const auto [y, hy] = bricks[1];
+  const auto [z, hz] = bricks[2];
+  const std::size_t n = s.store->brickSamples();
+  SummaryGate gate;
+  auto atlas = std::make_unique<BrickAtlas>(*ctx_, *s.store, AtlasOptions{.max_bricks = 1, .max_uploads = 1});
+  struct OpenOnExit {
+    SummaryGate& gate;
+    ~OpenOnExit() { gate.open(); }  // before the atlas joins its worker, also on a failed ASSERT
+  } open_on_exit{gate};
+  atlas->setBrickSummary([&gate, n](const Scalar* samples) { return gate.call(samples, n); }, 0);
+  const auto frame = [&](std::uint32_t node, std::uint32_t frame_slot) {
+    atlas->beginFrame(frame_slot);
+    const std::uint32_t cut[1] = {node};
+    ASSERT_TRUE(atlas->prepare(cut, frame_slot).ok());
+  };
+  frame(x, 0);
+  const std::uint32_t slot = atlas->slotOf(x);
+  EXPECT_EQ(atlas->summaryOfSlot(slot), 0u);
+  EXPECT_EQ(atlas->summaryStats().pending, 1u);
+  EXPECT_EQ(gate.waitEntered(1)[0], hx) << "the worker computes x's summary";
+  frame(y, 1);  // x leaves: its slot is retired to frame slot 0
+  frame(z, 0);  // frame slot 0's fence: x's slot is free again, and z takes it
+  ASSERT_EQ(atlas->slotOf(z), slot) << "the test needs z in x's old slot";
+  // Let the worker go on until it is in z's summary: x's result (and y's, if it computed it) is
+  // then waiting for the next prepare.
+  for (std::size_t calls = 1; gate.waitEntered(calls).back() != hz; ++calls) gate.release();
+  frame(z, 1);
+  EXPECT_EQ(atlas->summaryOfSlot(slot), 0u) << "x's summary must not become z's";
+  EXPECT_EQ(atlas->summaryStats().applied, 0u);
+  EXPECT_EQ(atlas->summaryStats().pending, 1u);
+  gate.open();
+  atlas->waitForSummaries();
+  frame(z, 0);
+  EXPECT_EQ(atlas->summaryOfSlot(slot), hz);
+  EXPECT_EQ(atlas->summaryStats().applied, 1u);
+  EXPECT_EQ(atlas->summaryStats().pending, 0u);
+  EXPECT_EQ(atlas->summaryStats().max_frames, 2u) << "z was staged two prepares before";
+  (void)hy;
+}
+
+// The worker's queue holds kSummaryQueueFrames frames' uploads; a brick staged while it is full
+// keeps the placeholder, waits, and is queued when there is room: every brick gets its own
+// summary in the end, none computed at staging. Destroying the atlas with summaries queued and one
+// being computed drops the queue and joins the worker, which read only samples of bricks it was
+// given. Then a renderer destroyed right after submitting a frame that uploads a whole cut.
+TEST_F(RenderTest, AtlasSummariesQueueBoundedAndDestroyedWithWorkPending) {
+  const RenderScene& s = smallBrickScene("head");
+  const std::uint32_t m = 2, frames = kSummaryQueueFrames + 2;
+  const auto bricks = distinctBricks(*s.store, m * frames);
+  const std::size_t n = s.store->brickSamples();
+  std::set<std::uint64_t> staged;
+  for (const auto& [id, h] : bricks) staged.insert(h);
+  const AtlasOptions options{.max_bricks = m * frames, .max_uploads = m};
+  for (int part = 0; part < 2; ++part) {
+    SummaryGate gate;
+    auto atlas = std::make_unique<BrickAtlas>(*ctx_, *s.store, options);
+    struct OpenOnExit {
+      SummaryGate& gate;
+      ~OpenOnExit() { gate.open(); }
+    } open_on_exit{gate};
+    atlas->setBrickSummary([&gate, n](const Scalar* samples) { return gate.call(samples, n); }, 0);
+    std::vector<std::uint32_t> cut;
+    std::uint32_t f = 0;
+    const auto frame = [&] {
+      atlas->beginFrame(f % kFramesInFlight);
+      ASSERT_TRUE(atlas->prepare(cut, f % kFramesInFlight).ok());
+      EXPECT_EQ(atlas->summaryStats().computed_inline, 0u);
+      ++f;
+    };
+    for (std::uint32_t k = 0; k < frames; ++k) {
+      for (std::uint32_t i = 0; i < m; ++i) cut.push_back(bricks[k * m + i].first);
+      frame();
+      if (k == 0) gate.waitEntered(1);  // the worker holds the first brick: the rest queue
+    }
+    // One brick with the worker, kSummaryQueueFrames * m queued, the rest waiting.
+    EXPECT_EQ(atlas->summaryStats().pending, m * frames);
+    EXPECT_EQ(atlas->summaryStats().deferred, m * frames - 1 - kSummaryQueueFrames * m);
+    gate.open();
+    if (part == 1) {
+      atlas.reset();
+      const std::vector<std::uint64_t> entered = gate.waitEntered(1);
+      EXPECT_LE(entered.size(), 1 + kSummaryQueueFrames * m);
+      for (std::uint64_t h : entered) EXPECT_EQ(staged.count(h), 1u) << "the worker read a brick it was not given";
+      break;
+    }
+    atlas->waitForSummaries();
+    frame();  // applies what the worker finished, queues the deferred bricks
+    EXPECT_EQ(atlas->summaryStats().applied, 1 + kSummaryQueueFrames * m);
+    EXPECT_EQ(atlas->summaryStats().deferred, 0u);
+    atlas->waitForSummaries();
+    frame();
+    EXPECT_EQ(atlas->summaryStats().pending, 0u);
+    for (const auto& [id, h] : bricks) EXPECT_EQ(atlas->summaryOfSlot(atlas->slotOf(id)), h) << "node " << id;
+  }
+
+  const RenderScene& a = smallBrickScene("angio");
+  const Pose outside = frontPose(1.0);
+  const auto big = convergedCut(a, 160, outside);
+  auto r = makeRenderer(a, 48, 160, 160);
+  auto submitted = r->submit({.cut = big, .view = stereoView(outside, 1.0), .settings = constantStep(0.5f)});
+  ASSERT_TRUE(submitted.ok());
+  r.reset();  // the frame in flight, its boxes queued
+}
+
 // The empty-space boxes updated frame by frame as a cut changes (empty_space.h, EmptyBoxUpdater)
 // draw what the skip off draws: a split-and-collapse run towards and around the angiogram (its
 // cut changes its empty cells frame after frame), each frame drawn with the skip on and off.
 // At the end a new renderer (boxes built anew for its first frame) draws the last cut: the same
-// frame; the entry passes of updated against rebuilt boxes are printed (the skip's loss).
+// frame; the entry passes of updated against rebuilt boxes are printed (the skip's loss). The
+// occupied boxes are computed at staging, so that both frames of a pair have the same ones.
 TEST_F(RenderTest, EmptySpaceBoxesUpdatedAcrossCutChangesDrawTheSameImage) {
   const RenderScene& s = smallBrickScene("angio");
-  auto updated = makeRenderer(s, 40, 160, 160);
+  auto updated = makeRenderer(s, 40, 160, 160, false, false);
   CutSession session(*s.store, s.tf, {.max_bricks = 160, .max_uploads = 12});
   const RayCastSettings on = constantStep(0.5f);
   RayCastSettings off = on;
@@ -954,7 +1209,7 @@ TEST_F(RenderTest, EmptySpaceBoxesUpdatedAcrossCutChangesDrawTheSameImage) {
     if (worst > 1e-5) writeArtefacts("empty-space-update-" + std::to_string(f), a, c);
   }
   EXPECT_GE(changes, 8) << "the run should change the cut in most frames";
-  auto rebuilt = makeRenderer(s, 40, 160, 160);
+  auto rebuilt = makeRenderer(s, 40, 160, 160, false, false);
   FrameStats su, sr;
   const StereoImage a = draw(*updated, cut, pose, on, &su);
   const StereoImage b = draw(*rebuilt, cut, pose, on, &sr);
