@@ -397,6 +397,93 @@ TEST(CutUpdate, GreedyNeverBeatsOptimalFrameByFrame) {
   }
 }
 
+// CutTree's per-node data by id (NodeData) against the accessors, and octree children's boxes
+// derived from their parent's box and octant against the children's own boxes, on layouts with
+// clipped border nodes and missing octants; a general tree has no octree boxes.
+TEST(CutTree, OctreeChildBoxesFollowFromTheParent) {
+  const std::pair<glm::u32vec3, std::uint32_t> shapes[] = {
+      {{256, 256, 256}, 16}, {{100, 37, 64}, 8}, {{300, 20, 5}, 4}, {{1, 1, 1}, 16}, {{129, 64, 200}, 32}};
+  for (const auto& [dims, brick] : shapes) {
+    auto layout = OctreeLayout::create(dims, brick);
+    ASSERT_TRUE(layout.ok());
+    SyntheticField f = syntheticField(*layout, 5, true);
+    CutTree tree = CutTree::fromLayout(*layout, f.distortion, f.transparent);
+    ASSERT_TRUE(tree.octreeBoxes()) << dims.x << "x" << dims.y << "x" << dims.z << " B=" << brick;
+    std::uint64_t derived = 0;
+    for (std::uint32_t b = 0; b < tree.size(); ++b) {
+      const CutTree::NodeData& n = tree.data(b);
+      ASSERT_EQ(n.distortion, tree.distortion(b));
+      ASSERT_EQ(n.transparent(), tree.transparent(b));
+      ASSERT_EQ(n.visible_children, tree.visibleChildren(b));
+      tree.setResident(b, b % 3 == 0);
+      ASSERT_EQ(tree.data(b).resident(), b % 3 == 0);
+      ASSERT_EQ(tree.data(b).transparent(), tree.transparent(b));  // the flags are independent
+      if (tree.isLeaf(b)) continue;
+      const glm::vec3 lo(tree.boxLo(b)), hi(tree.boxHi(b));
+      const glm::vec3 mid = glm::min(lo + glm::vec3(tree.childHalf(b)), hi);
+      std::uint32_t octants = 0;
+      for (std::uint32_t c = tree.firstChild(b); c < tree.firstChild(b) + tree.childCount(b); ++c) {
+        glm::vec3 clo, chi;
+        CutTree::octantBox(lo, hi, mid, tree.data(c).octant, clo, chi);
+        ASSERT_EQ(glm::dvec3(clo), tree.boxLo(c)) << "node " << c;
+        ASSERT_EQ(glm::dvec3(chi), tree.boxHi(c)) << "node " << c;
+        ASSERT_EQ(octants & (1u << tree.data(c).octant), 0u) << "two children in one octant";
+        octants |= 1u << tree.data(c).octant;
+        ++derived;
+      }
+    }
+    EXPECT_EQ(derived, tree.size() - 1);
+  }
+  EXPECT_FALSE(twoGroups(1.0, 2.0).octreeBoxes());
+}
+
+// The cut update with children's boxes derived from their parents' (octree boxes) against the
+// same update reading every child's own box: the same cut, uploads, errors and work, frame by
+// frame, for every method, with a TF edit and frusta (the general path of I(b)) in some frames.
+TEST(CutUpdate, DerivedChildBoxesKeepTheMethodUnchanged) {
+  Scene s = makeScene(256, 16, 8, true);
+  const SyntheticField other = syntheticField(s.layout, 33, true);
+  std::uint64_t refinements = 0;
+  for (CutPriority p : kAll) {
+    CutTree tree_a = s.tree, tree_b = s.tree;
+    tree_b.dropOctreeBoxes();
+    ASSERT_TRUE(tree_a.octreeBoxes());
+    CutUpdater a(tree_a, checked(p)), b(tree_b, checked(p));
+    std::mt19937_64 rng(7);
+    std::uniform_real_distribution<double> step(-8.0, 8.0);
+    glm::dvec3 pi{80.0, 140.0, 100.0};
+    for (int f = 0; f < 60; ++f) {
+      pi += glm::dvec3(step(rng), step(rng), step(rng));
+      Importance imp{pi, f % 10 == 5 ? 2.0 : 1.0};
+      if (f % 10 == 7) {  // a frustum that culls the upper half in x
+        Frustum fr;
+        fr.fill(glm::dvec4(0.0, 0.0, 0.0, 1.0));
+        fr[0] = glm::dvec4(-1.0, 0.0, 0.0, 128.0);
+        imp.frusta.push_back(fr);
+      }
+      const CutBudgets budgets{f < 30 ? 300u : 200u, 16u};
+      CutDelta da, db;
+      if (f == 40) {
+        tree_a.setDistortionAndTransparency(other.distortion, other.transparent);
+        tree_b.setDistortionAndTransparency(other.distortion, other.transparent);
+        da = a.updateAfterTfChange(imp, budgets);
+        db = b.updateAfterTfChange(imp, budgets);
+      } else {
+        da = a.update(imp, budgets);
+        db = b.update(imp, budgets);
+      }
+      ASSERT_EQ(sorted(a.cut()), sorted(b.cut())) << priorityName(p) << " frame " << f;
+      ASSERT_EQ(sorted(da.uploads), sorted(db.uploads)) << priorityName(p) << " frame " << f;
+      ASSERT_EQ(a.lastStats().output_error, b.lastStats().output_error) << priorityName(p) << " frame " << f;
+      EXPECT_EQ(a.lastStats().refinements, b.lastStats().refinements) << priorityName(p) << " frame " << f;
+      EXPECT_EQ(a.lastStats().queued, b.lastStats().queued) << priorityName(p) << " frame " << f;
+      EXPECT_EQ(a.lastStats().candidates, b.lastStats().candidates) << priorityName(p) << " frame " << f;
+      refinements += a.lastStats().refinements;
+    }
+  }
+  EXPECT_GT(refinements, 0u);  // the derived path ran
+}
+
 // The work counters the benchmark reports: the plan weighs at most 2M' + 8 splits of S (M' =
 // uploads left; a fixed number, whatever the tree), and `splittable` is S's queue at the refresh.
 TEST(CutUpdate, WorkCountersFollowTheCutAndTheCandidateCap) {

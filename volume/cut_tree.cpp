@@ -7,6 +7,7 @@
 #include <unordered_map>
 
 #include <glm/common.hpp>
+#include <glm/vector_relational.hpp>
 #include <nlohmann/json.hpp>
 
 namespace volroam {
@@ -17,6 +18,7 @@ CutTree CutTree::fromLayout(const OctreeLayout& layout, std::vector<double> dist
   VR_CHECK(distortion.size() == k && transparent.size() == k, "CutTree: per-node arrays of wrong size");
   CutTree t;
   t.hot_.resize(k);
+  t.data_.resize(k);
   t.parent_.resize(k);
   t.voxels_.resize(k);
   t.has_boxes_ = true;
@@ -26,16 +28,44 @@ CutTree CutTree::fromLayout(const OctreeLayout& layout, std::vector<double> dist
     t.parent_[b] = n.parent;
     h.first_child = n.first_child;
     h.child_count = n.child_count;
+    h.level = n.level;
     t.voxels_[b] = n.voxels();
     h.lo = glm::vec3(n.voxel_lo);
     h.hi = glm::vec3(n.voxel_hi);
     const glm::vec3 e = h.hi - h.lo;
-    h.diag = std::sqrt(e.x * e.x + e.y * e.y + e.z * e.z);
-    h.distortion = distortion[b];
+    t.data_[b].diag = std::sqrt(e.x * e.x + e.y * e.y + e.z * e.z);
+    t.data_[b].distortion = distortion[b];
   }
+  for (int level = 0; level < layout.finest(); ++level)
+    t.child_half_.push_back(static_cast<float>(std::uint64_t(layout.interior()) << (layout.finest() - level - 1)));
+  t.child_half_.push_back(0.0f);
   t.total_voxels_ = layout.voxelCount();
   t.finishTopology(transparent);
+  t.checkOctreeBoxes();
   return t;
+}
+
+// Every child's box is its octant of the parent's box (OctreeLayout: split at lo + the child
+// extent, clipped to the volume, so to the parent): then octreeBoxes() and the octants are set,
+// and the cut update derives children's boxes from their parent's instead of reading them.
+void CutTree::checkOctreeBoxes() {
+  octree_boxes_ = false;
+  for (std::uint32_t b = 0; b < size(); ++b) {
+    const Hot& h = hot_[b];
+    if (h.child_count == 0) continue;
+    if (h.level + 1u >= child_half_.size()) return;
+    const float half = child_half_[h.level];
+    const glm::vec3 mid = glm::min(h.lo + glm::vec3(half), h.hi);
+    for (std::uint32_t c = h.first_child; c < h.first_child + h.child_count; ++c) {
+      const Hot& ch = hot_[c];
+      const glm::bvec3 upper = glm::greaterThan(ch.lo, h.lo);
+      data_[c].octant = static_cast<std::uint8_t>((upper.x ? 1 : 0) | (upper.y ? 2 : 0) | (upper.z ? 4 : 0));
+      glm::vec3 lo, hi;
+      octantBox(h.lo, h.hi, mid, data_[c].octant, lo, hi);
+      if (lo != ch.lo || hi != ch.hi || ch.level != h.level + 1) return;
+    }
+  }
+  octree_boxes_ = true;
 }
 
 CutTree CutTree::fromParents(const std::vector<std::uint32_t>& parent, std::vector<double> error,
@@ -47,6 +77,7 @@ CutTree CutTree::fromParents(const std::vector<std::uint32_t>& parent, std::vect
   CutTree t;
   t.parent_ = parent;
   t.hot_.resize(k);
+  t.data_.resize(k);
   for (std::uint32_t b = 1; b < k; ++b) {
     const std::uint32_t p = parent[b];
     VR_CHECK(p < b, "CutTree: parents must precede their children");
@@ -60,8 +91,8 @@ CutTree CutTree::fromParents(const std::vector<std::uint32_t>& parent, std::vect
   t.total_voxels_ = 0;
   for (std::uint32_t b = 0; b < k; ++b) {
     if (t.hot_[b].child_count == 0) t.total_voxels_ += t.voxels_[b];
-    t.hot_[b].distortion = error[b];
-    t.hot_[b].resident = resident[b];
+    t.data_[b].distortion = error[b];
+    t.data_[b].setFlag(NodeData::kResident, resident[b] != 0);
   }
   t.finishTopology(std::vector<std::uint8_t>(k, 0));
   return t;
@@ -69,13 +100,13 @@ CutTree CutTree::fromParents(const std::vector<std::uint32_t>& parent, std::vect
 
 void CutTree::finishTopology(const std::vector<std::uint8_t>& transparent) {
   visible_leaves_.assign(size(), 0);
-  for (std::uint32_t b = 0; b < size(); ++b) hot_[b].transparent = transparent[b] ? 1 : 0;
+  for (std::uint32_t b = 0; b < size(); ++b) data_[b].setFlag(NodeData::kTransparent, transparent[b] != 0);
   normaliseTransparency();
 }
 
 std::vector<double> CutTree::distortions() const {
   std::vector<double> d(size());
-  for (std::uint32_t b = 0; b < size(); ++b) d[b] = hot_[b].distortion;
+  for (std::uint32_t b = 0; b < size(); ++b) d[b] = data_[b].distortion;
   return d;
 }
 
@@ -84,8 +115,8 @@ void CutTree::setDistortionAndTransparency(std::vector<double> distortion,
   VR_CHECK(distortion.size() == size() && transparent.size() == size(),
            "CutTree: per-node arrays of wrong size");
   for (std::uint32_t b = 0; b < size(); ++b) {
-    hot_[b].distortion = distortion[b];
-    hot_[b].transparent = transparent[b] ? 1 : 0;
+    data_[b].distortion = distortion[b];
+    data_[b].setFlag(NodeData::kTransparent, transparent[b] != 0);
   }
   normaliseTransparency();
 }
@@ -93,22 +124,23 @@ void CutTree::setDistortionAndTransparency(std::vector<double> distortion,
 void CutTree::normaliseTransparency() {
   const std::uint32_t k = size();
   for (std::uint32_t b = 1; b < k; ++b)
-    if (hot_[parent_[b]].transparent) hot_[b].transparent = 1;
+    if (data_[parent_[b]].transparent()) data_[b].setFlag(NodeData::kTransparent, true);
   for (std::uint32_t b = k; b-- > 0;) {
-    Hot& h = hot_[b];
+    const Hot& h = hot_[b];
+    NodeData& n = data_[b];
     std::uint32_t visible = 0;
     std::uint64_t leaves = 0;
     for (std::uint32_t i = 0; i < h.child_count; ++i) {
       const std::uint32_t c = h.first_child + i;
-      if (!hot_[c].transparent) {
+      if (!data_[c].transparent()) {
         ++visible;
         leaves += visible_leaves_[c];
       }
     }
-    if (h.child_count > 0 && visible == 0) h.transparent = 1;
-    if (h.child_count == 0 && !h.transparent) leaves = 1;
-    h.visible_children = h.transparent ? 0 : visible;
-    visible_leaves_[b] = h.transparent ? 0 : leaves;
+    if (h.child_count > 0 && visible == 0) n.setFlag(NodeData::kTransparent, true);
+    if (h.child_count == 0 && !n.transparent()) leaves = 1;
+    n.visible_children = static_cast<std::uint16_t>(n.transparent() ? 0 : visible);
+    visible_leaves_[b] = n.transparent() ? 0 : leaves;
   }
 }
 
@@ -124,7 +156,7 @@ bool boxOutsideFrustum(glm::dvec3 lo, glm::dvec3 hi, const Frustum& frustum) {
 double CutTree::importance(std::uint32_t b, const Importance& imp) const {
   if (!has_boxes_) return 1.0;
   const Hot& h = hot_[b];
-  return importanceOf(h.lo, h.hi, h.diag, imp);
+  return importanceOf(h.lo, h.hi, data_[b].diag, imp);
 }
 
 double CutTree::importanceOf(glm::vec3 lo_f, glm::vec3 hi_f, float diag_f, const Importance& imp) {

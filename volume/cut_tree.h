@@ -60,32 +60,33 @@ class CutTree {
 
   // Transparency after normalisation: a node is transparent when flagged, when an ancestor is,
   // or when all its children are (it then covers no visible leaf).
-  bool transparent(std::uint32_t b) const { return hot_[b].transparent != 0; }
+  bool transparent(std::uint32_t b) const { return data_[b].transparent(); }
   // m(b): non-transparent children.
-  std::uint32_t visibleChildren(std::uint32_t b) const { return hot_[b].visible_children; }
+  std::uint32_t visibleChildren(std::uint32_t b) const { return data_[b].visible_children; }
   // Non-transparent leaves below (or equal to) b: the cover the invariant counts.
   std::uint64_t visibleLeaves(std::uint32_t b) const { return visible_leaves_[b]; }
   // A node the split loop may split: visible, with at least one visible child.
-  bool splittable(std::uint32_t b) const { return !transparent(b) && hot_[b].visible_children > 0; }
+  bool splittable(std::uint32_t b) const { return !transparent(b) && data_[b].visible_children > 0; }
 
-  double distortion(std::uint32_t b) const { return hot_[b].distortion; }
+  double distortion(std::uint32_t b) const { return data_[b].distortion; }
   std::vector<double> distortions() const;
   // A TF change: new D for every node and new transparency flags (O(K), outside the frame).
   void setDistortionAndTransparency(std::vector<double> distortion,
                                     std::vector<std::uint8_t> transparent);
 
-  bool resident(std::uint32_t b) const { return hot_[b].resident != 0; }
-  void setResident(std::uint32_t b, bool r) { hot_[b].resident = r ? 1 : 0; }
+  bool resident(std::uint32_t b) const { return data_[b].resident(); }
+  void setResident(std::uint32_t b, bool r) { data_[b].setFlag(NodeData::kResident, r); }
 
   bool hasBoxes() const { return has_boxes_; }
   // I(b) = (diag / (diag + dist(PI, box)))^exponent; 1 without boxes.
   double importance(std::uint32_t b, const Importance& imp) const;
   // E(b) = I(b) * D(b).
   double error(std::uint32_t b, const Importance& imp) const {
+    const NodeData& n = data_[b];
+    if (!has_boxes_) return n.distortion;
     const Hot& h = hot_[b];
-    if (!has_boxes_) return h.distortion;
-    if (imp.frusta.empty() && imp.exponent == 1.0) return distanceImportance(h.lo, h.hi, h.diag, imp.pi) * h.distortion;
-    return importanceOf(h.lo, h.hi, h.diag, imp) * h.distortion;
+    if (imp.frusta.empty() && imp.exponent == 1.0) return distanceImportance(h.lo, h.hi, n.diag, imp.pi) * n.distortion;
+    return importanceOf(h.lo, h.hi, n.diag, imp) * n.distortion;
   }
   // What E(b) needs, as a copy: the updater keeps these in dense arrays indexed by cut position
   // (copied once when a node enters the cut), so its per-frame pass never touches tree-sized
@@ -97,7 +98,43 @@ class CutTree {
   };
   ErrorTerms errorTerms(std::uint32_t b) const {
     const Hot& h = hot_[b];
-    return {h.lo, h.hi, h.diag, h.distortion};
+    const NodeData& n = data_[b];
+    return {h.lo, h.hi, n.diag, n.distortion};
+  }
+
+  // What a node's parent reads of it (a split key made exact, the upload count and bound terms
+  // of a node entering the cut), 16 bytes, in an array by node id: a sibling group (contiguous
+  // ids) is 2-3 cache lines instead of the 6 of its full records (flat time in the tree size).
+  struct NodeData {
+    double distortion = 0.0;
+    float diag = 0.0f;
+    std::uint16_t visible_children = 0;  // m(b)
+    std::uint8_t flags = 0;
+    std::uint8_t octant = 0;  // which octant of its parent's box (octreeBoxes())
+    static constexpr std::uint8_t kTransparent = 1, kResident = 2;
+    bool transparent() const { return (flags & kTransparent) != 0; }
+    bool resident() const { return (flags & kResident) != 0; }
+    void setFlag(std::uint8_t f, bool on) { flags = static_cast<std::uint8_t>(on ? flags | f : flags & ~f); }
+  };
+  static_assert(sizeof(NodeData) == 16);
+  const NodeData& data(std::uint32_t b) const { return data_[b]; }
+  // With octree boxes (fromLayout, checked when built: every child's box is its octant of the
+  // parent's box, split at lo + childHalf(parent) and clipped to the parent), a child's box
+  // follows from its parent's box and its octant, so a parent's children need not be read for
+  // their boxes. 0 when the tree has no such boxes.
+  bool octreeBoxes() const { return octree_boxes_; }
+  float childHalf(std::uint32_t b) const { return octree_boxes_ ? child_half_[hot_[b].level] : 0.0f; }
+  // Makes the cut update read every child's box from the child's own record, as without octree
+  // boxes (tests compare the two paths).
+  void dropOctreeBoxes() { octree_boxes_ = false; }
+  // Child box from the parent's box [lo, hi], mid = min(lo + childHalf(parent), hi) and the
+  // child's octant (bit 0 x, 1 y, 2 z: the upper half); equal to the child's own box when
+  // octreeBoxes().
+  static void octantBox(glm::vec3 lo, glm::vec3 hi, glm::vec3 mid, std::uint32_t octant, glm::vec3& clo,
+                        glm::vec3& chi) {
+    const bool x = (octant & 1u) != 0, y = (octant & 2u) != 0, z = (octant & 4u) != 0;
+    clo = glm::vec3(x ? mid.x : lo.x, y ? mid.y : lo.y, z ? mid.z : lo.z);
+    chi = glm::vec3(x ? hi.x : mid.x, y ? hi.y : mid.y, z ? hi.z : mid.z);
   }
   // E(b) from a copy of its terms; equal to error(b, imp) while D(b) is unchanged.
   double error(const ErrorTerms& t, const Importance& imp) const {
@@ -121,8 +158,8 @@ class CutTree {
   void prefetchChildren(std::uint32_t b) const {
     const Hot& h = hot_[b];
     if (h.child_count == 0) return;
-    const char* p = reinterpret_cast<const char*>(hot_.data() + h.first_child);
-    const char* end = reinterpret_cast<const char*>(hot_.data() + h.first_child + h.child_count);
+    const char* p = reinterpret_cast<const char*>(data_.data() + h.first_child);
+    const char* end = reinterpret_cast<const char*>(data_.data() + h.first_child + h.child_count);
     for (; p < end; p += 64) __builtin_prefetch(p);
     __builtin_prefetch(end - 1);
   }
@@ -133,20 +170,22 @@ class CutTree {
   void finishTopology(const std::vector<std::uint8_t>& transparent);
   void normaliseTransparency();
 
-  // What one frame reads per node, in one 48-byte record: a split or refresh touches one or two
-  // cache lines per node, however large the tree (flat per-frame cost in the dataset size).
-  struct Hot {
+  void checkOctreeBoxes();
+
+  // The rest of a node's record (with NodeData: 48 bytes per node, as one record was before),
+  // aligned so that one record is one cache line's half.
+  struct alignas(32) Hot {
     glm::vec3 lo{0.0f}, hi{0.0f};
-    float diag = 0.0f;
-    std::uint32_t visible_children = 0;
-    double distortion = 0.0;
     std::uint32_t first_child = kNoNode;
     std::uint16_t child_count = 0;
-    std::uint8_t transparent = 0, resident = 0;
+    std::uint8_t level = 0;  // octree level (octreeBoxes())
   };
-  static_assert(sizeof(Hot) == 48);
+  static_assert(sizeof(Hot) == 32);
 
   std::vector<Hot> hot_;
+  std::vector<NodeData> data_;
+  std::vector<float> child_half_;  // per level: the voxel extent of a child (octreeBoxes())
+  bool octree_boxes_ = false;
   std::vector<std::uint32_t> parent_;
   std::vector<std::uint64_t> voxels_, visible_leaves_;
   bool has_boxes_ = false;

@@ -169,22 +169,41 @@ void CutUpdater::copyChildTerms(CutRec& r) const {
   r.child_diag = std::numeric_limits<float>::max();
   double reach = 0.0;
   const glm::dvec3 lo(r.terms.lo), hi(r.terms.hi);
-  const std::uint32_t first = tree_.firstChild(r.id);
-  for (std::uint32_t i = 0; i < tree_.childCount(r.id); ++i) {
-    const std::uint32_t c = first + i;
-    if (tree_.transparent(c)) continue;
-    const CutTree::ErrorTerms t = tree_.errorTerms(c);
-    r.child_distortion += t.distortion;
-    r.child_diag = std::min(r.child_diag, t.diag);
-    // The farthest corner of box(b) from the child's box, axis by axis: the squared distance is a
-    // sum over the axes and each axis picks lo or hi on its own, so the corner of the largest
-    // per-axis terms is the farthest (the same value, bit for bit, as the maximum over all eight
-    // corners: float addition and sqrt are monotone).
-    const glm::dvec3 clo(t.lo), chi(t.hi);
-    const glm::dvec3 dlo = glm::max(glm::max(clo - lo, glm::dvec3(0.0)), lo - chi);
-    const glm::dvec3 dhi = glm::max(glm::max(clo - hi, glm::dvec3(0.0)), hi - chi);
-    const glm::dvec3 d = glm::max(dlo, dhi);
-    reach = std::max(reach, std::sqrt(d.x * d.x + d.y * d.y + d.z * d.z));
+  if (tree_.octreeBoxes()) {  // the same per-axis terms, for the two halves of each axis
+    const glm::dvec3 mid(childMid(r));
+    double sq[3][2];
+    for (int a = 0; a < 3; ++a)
+      for (int u = 0; u < 2; ++u) {
+        const double clo = u ? mid[a] : lo[a], chi = u ? hi[a] : mid[a];
+        const double dlo = std::max(std::max(clo - lo[a], 0.0), lo[a] - chi);
+        const double dhi = std::max(std::max(clo - hi[a], 0.0), hi[a] - chi);
+        const double d = std::max(dlo, dhi);
+        sq[a][u] = d * d;
+      }
+    for (std::uint32_t c = r.first_child; c < r.first_child + r.child_count; ++c) {
+      const CutTree::NodeData& n = tree_.data(c);
+      if (n.transparent()) continue;
+      r.child_distortion += n.distortion;
+      r.child_diag = std::min(r.child_diag, n.diag);
+      const unsigned o = n.octant;
+      reach = std::max(reach, std::sqrt(sq[0][o & 1u] + sq[1][(o >> 1) & 1u] + sq[2][(o >> 2) & 1u]));
+    }
+  } else {
+    for (std::uint32_t c = r.first_child; c < r.first_child + r.child_count; ++c) {
+      if (tree_.transparent(c)) continue;
+      const CutTree::ErrorTerms t = tree_.errorTerms(c);
+      r.child_distortion += t.distortion;
+      r.child_diag = std::min(r.child_diag, t.diag);
+      // The farthest corner of box(b) from the child's box, axis by axis: the squared distance is
+      // a sum over the axes and each axis picks lo or hi on its own, so the corner of the largest
+      // per-axis terms is the farthest (the same value, bit for bit, as the maximum over all
+      // eight corners: float addition and sqrt are monotone).
+      const glm::dvec3 clo(t.lo), chi(t.hi);
+      const glm::dvec3 dlo = glm::max(glm::max(clo - lo, glm::dvec3(0.0)), lo - chi);
+      const glm::dvec3 dhi = glm::max(glm::max(clo - hi, glm::dvec3(0.0)), hi - chi);
+      const glm::dvec3 d = glm::max(dlo, dhi);
+      reach = std::max(reach, std::sqrt(d.x * d.x + d.y * d.y + d.z * d.z));
+    }
   }
   // Rounded up (a float copy), and never more than b's diagonal (the bound used before).
   r.child_reach = std::min(static_cast<float>(reach * (1.0 + 1e-6) + 1e-6), r.terms.diag);
@@ -243,9 +262,51 @@ double CutUpdater::splitBound(const CutRec& r) const {
 double CutUpdater::exactSplitKey(const CutRec& r) const {
   if (opt_.priority == CutPriority::Naive) return r.err;
   double sum = 0.0;
-  for (std::uint32_t c = r.first_child; c < r.first_child + r.child_count; ++c)
-    if (!tree_.transparent(c)) sum += tree_.error(c, imp_);
+  if (simpleOctree()) {
+    const ChildAxes axes = childAxes(r);
+    for (std::uint32_t c = r.first_child; c < r.first_child + r.child_count; ++c) {
+      const CutTree::NodeData& n = tree_.data(c);
+      if (!n.transparent()) sum += childError(axes, n);
+    }
+  } else {
+    const glm::vec3 mid = childMid(r);
+    for (std::uint32_t c = r.first_child; c < r.first_child + r.child_count; ++c)
+      if (!tree_.transparent(c)) sum += childError(r, mid, c);
+  }
   return splitKey(r.err - sum, r.visible_children, r.child_uploads);
+}
+
+// The per-axis squared distances from the PI to the lower and upper halves of r's box (split at
+// childMid): the distance to an octree child's box is then three picks and a sum, the same terms
+// in the same order as CutTree::distanceImportance on the child's own box (bit-identical).
+CutUpdater::ChildAxes CutUpdater::childAxes(const CutRec& r) const {
+  const glm::dvec3 lo(r.terms.lo), hi(r.terms.hi), mid(childMid(r));
+  ChildAxes axes;
+  for (int a = 0; a < 3; ++a) {
+    const double p = imp_.pi[a];
+    const double dl = std::max(std::max(lo[a] - p, 0.0), p - mid[a]);
+    const double du = std::max(std::max(mid[a] - p, 0.0), p - hi[a]);
+    axes.sq[a][0] = dl * dl;
+    axes.sq[a][1] = du * du;
+  }
+  return axes;
+}
+
+// Where b's children's boxes split b's (CutTree::octantBox), for childError.
+glm::vec3 CutUpdater::childMid(const CutRec& r) const {
+  return glm::min(r.terms.lo + glm::vec3(r.child_half), r.terms.hi);
+}
+
+// E(c) for a child c of the cut node of record r, equal to tree_.error(c, imp_) bit for bit: with
+// octree boxes c's box comes from r's box and c's octant, so only c's 16-byte NodeData is read.
+double CutUpdater::childError(const CutRec& r, glm::vec3 mid, std::uint32_t c) const {
+  if (!tree_.hasBoxes() || !tree_.octreeBoxes()) return tree_.error(c, imp_);
+  const CutTree::NodeData& n = tree_.data(c);
+  glm::vec3 lo, hi;
+  CutTree::octantBox(r.terms.lo, r.terms.hi, mid, n.octant, lo, hi);
+  if (imp_.frusta.empty() && imp_.exponent == 1.0)
+    return CutTree::distanceImportance(lo, hi, n.diag, imp_.pi) * n.distortion;
+  return CutTree::importanceOf(lo, hi, n.diag, imp_) * n.distortion;
 }
 
 // A split key from its gain (exact or a bound), m(b) and b's non-resident visible children.
@@ -358,6 +419,7 @@ void CutUpdater::addToCut(std::uint32_t b) {
   r.parent_slot = p != kNoNode ? st_[p].c_pos : kNoNode;
   if (r.splittable) {
     if (uploadKeys()) r.child_uploads = countChildUploads(b);
+    r.child_half = tree_.childHalf(b);
     copyChildTerms(r);
     setKeyTerms(r);
     r.exact = opt_.priority == CutPriority::Naive ? 1 : 0;
@@ -457,6 +519,7 @@ inline bool CutUpdater::pricedBelowFloor(const SplitKeyTerms& t, double lambda, 
   return lhs < t.child - margin;
 }
 
+
 // The O(N) part of a frame: only the dense cut and C records are read and written, in one pass
 // over the cut records (no random access) plus, for the upload-priced keys, a short pass over
 // the few splittable nodes the first pass could not leave out. S's queue holds only the nodes
@@ -520,12 +583,12 @@ void CutUpdater::refreshErrors() {
     if (r.parent_slot != kNoNode) colls[r.parent_slot].child_sum += r.err;
     if (!r.splittable) continue;
     ++splittable;
-    r.exact = naive ? 1 : 0;
-    if (priced) {
+    if (priced) {  // r.exact is cleared where r is keyed into the queue (below, pullBelowThreshold)
       if (test_early && below(splitKeyTerms(r, simple), lambda_guess)) cold[pos] = 1;
       else positions[n_pos++] = pos;
       continue;
     }
+    r.exact = naive ? 1 : 0;
     if (naive) {  // the key is E(b), exact
       if (r.err >= split_floor_) split_items_.push_back({r.err, pos});
       else cold[pos] = 1;
@@ -558,15 +621,20 @@ void CutUpdater::refreshErrors() {
   stats_.retested = n_pos;
   for (std::uint32_t i = 0; i < n_pos; ++i) {
     const std::uint32_t pos = split_pos_[i];
-    const SplitKeyTerms t = splitKeyTerms(cut_rec_[pos], simple);
+    CutRec& r = cut_rec_[pos];
+    const SplitKeyTerms t = splitKeyTerms(r, simple);
     if (split_floor_ > -kInf && below(t, lambda_)) {
       split_cold_[pos] = 1;
       continue;
     }
     const double gain = t.err - (1.0 - 1e-6) * (t.child_diag / t.denom) * t.child_distortion;
     const double key = (gain - lambda_ * t.price) / t.cost;  // splitKey's upload-priced key, bit for bit
-    if (key >= split_floor_) split_items_.push_back({key, pos});
-    else split_cold_[pos] = 1;
+    if (key >= split_floor_) {
+      split_items_.push_back({key, pos});
+      r.exact = 0;
+    } else {
+      split_cold_[pos] = 1;
+    }
   }
   split_.assign(split_items_);
   stats_.queued = static_cast<std::uint32_t>(split_.size());
@@ -576,9 +644,11 @@ void CutUpdater::refreshErrors() {
 // the floor. O(N), at most once per frame.
 void CutUpdater::pullBelowThreshold() {
   split_items_.clear();
+  const std::uint8_t exact = opt_.priority == CutPriority::Naive ? 1 : 0;
   for (std::uint32_t pos = 0; pos < cut_rec_.size(); ++pos)
     if (split_cold_[pos]) {
       split_items_.push_back({splitBound(cut_rec_[pos]), pos});
+      cut_rec_[pos].exact = exact;
       split_cold_[pos] = 0;
     }
   split_.pushAll(split_items_);
@@ -602,6 +672,7 @@ void CutUpdater::rebuildHeaps() {
     r.parent_slot = kNoNode;
     r.child_uploads = r.splittable && uploadKeys() ? countChildUploads(b) : 0;
     if (r.splittable) {
+      r.child_half = tree_.childHalf(b);
       copyChildTerms(r);
       setKeyTerms(r);
       split_.push(pos, 0.0);
@@ -1289,11 +1360,14 @@ bool CutUpdater::planPriced(const CutBudgets& budgets) {
     PlanSplit s{b, rec.err, 0, 0};
     std::uint32_t count = 0;
     const std::uint32_t first = rec.first_child;
+    const bool fast = simpleOctree();
+    const ChildAxes axes = fast ? childAxes(rec) : ChildAxes{};
+    const glm::vec3 mid = childMid(rec);
     for (std::uint32_t i = 0; i < rec.child_count; ++i) {
       std::uint32_t c = first + i;
       if (tree_.transparent(c)) continue;
       for (std::uint32_t next = chainChild(c); next != kNoNode; next = chainChild(c)) c = next;
-      s.gain -= tree_.error(c, imp_);
+      s.gain -= c != first + i ? tree_.error(c, imp_) : fast ? childError(axes, tree_.data(c)) : childError(rec, mid, c);
       s.uploads += tree_.resident(c) ? 0 : 1;
       ++count;
     }
@@ -1551,6 +1625,8 @@ Status CutUpdater::checkInvariant(const CutBudgets& budgets) const {
       if (split_cold_[pos]) ++cold;
       if (uploadKeys() && r.child_uploads != countChildUploads(b))
         return makeError("cached child uploads of node " + std::to_string(b) + " are stale");
+      if (r.child_half != tree_.childHalf(b))
+        return makeError("cut record of node " + std::to_string(b) + " has a stale child split");
       CutRec fresh = r;
       setKeyTerms(fresh);
       if (fresh.key_price != r.key_price || fresh.key_cost != r.key_cost || fresh.child_coef != r.child_coef)

@@ -207,7 +207,9 @@ class CutUpdater {
     std::uint8_t splittable = 0;
     std::uint8_t exact = 0;              // the queue key is exact (else an upper bound, refined lazily)
     std::uint8_t in_dl = 0;              // b is in DL (not resident on the GPU)
+    float child_half = 0.0f;             // CutTree::childHalf(b): b's children's boxes from b's
   };
+  static_assert(sizeof(CutRec) == 128);
   // Per collapsible parent (dense, parallel to coll_).
   struct CollRec {
     CutTree::ErrorTerms terms;
@@ -247,6 +249,23 @@ class CutUpdater {
   double cutChildErrorSum(std::uint32_t p) const;   // children in S: cached E(c)
   double splitBound(const CutRec& r) const;
   double exactSplitKey(const CutRec& r) const;
+  glm::vec3 childMid(const CutRec& r) const;
+  double childError(const CutRec& r, glm::vec3 mid, std::uint32_t c) const;
+  // Children's errors from their parent's cut record and their NodeData alone (octree boxes, I(b)
+  // with exponent 1 and no frusta): see childAxes.
+  struct ChildAxes {
+    double sq[3][2];  // per axis: squared distance term of the lower / upper half
+  };
+  bool simpleOctree() const {
+    return tree_.octreeBoxes() && tree_.hasBoxes() && imp_.frusta.empty() && imp_.exponent == 1.0;
+  }
+  ChildAxes childAxes(const CutRec& r) const;
+  static double childError(const ChildAxes& axes, const CutTree::NodeData& n) {
+    const unsigned o = n.octant;
+    const double dist = std::sqrt(axes.sq[0][o & 1u] + axes.sq[1][(o >> 1) & 1u] + axes.sq[2][(o >> 2) & 1u]);
+    const double diag = static_cast<double>(n.diag);
+    return diag / (diag + dist) * n.distortion;
+  }
   double splitKey(double gain, std::uint32_t visible_children, std::uint32_t child_uploads) const;
   double childErrorLowerBound(const CutRec& r) const;
   void refreshRecord(CutRec& r) const;
