@@ -250,7 +250,7 @@ int runReplay(const ReplayOptions& o) {
   if (!de_mean.empty())
     std::printf("dE against the reference over %zu frames: mean of means %.3f, mean of p95s %.3f\n", de_mean.size(),
                 mean(de_mean), mean(de_p95));
-  std::printf("wrote %s (%s stats.csv, summary.json, summary.png)\n", out_dir.c_str(), o.no_png ? "" : "frame_*.png,");
+  std::printf("wrote %s (%sstats.csv, summary.json, summary.png)\n", out_dir.c_str(), o.no_png ? "" : "frame_*.png, ");
   return 0;
 }
 

@@ -90,13 +90,14 @@ Status writeStatsCsv(const std::filesystem::path& file, const std::vector<FrameR
   std::ofstream out(file);
   out << "frame,time_s,gpu_upload_ms,gpu_raycast_ms,gpu_frame_ms,cpu_cut_ms,uploads,allowance,cut_bricks,"
          "entered,left,cut_error,de_mean,de_p95,de_max,budget_ms,pose_valid,pi_cpu_ms,pi_hit,misses,bricks_read,"
-         "stall_ms\n";
+         "stall_ms,render_cpu_ms,boxes_pending,boxes_applied\n";
   char line[512];
   for (const FrameRow& r : rows) {
-    std::snprintf(line, sizeof line, "%u,%.6f,%.4f,%.4f,%.4f,%.4f,%u,%u,%u,%u,%u,%.8g,%.4f,%.4f,%.4f,%.4f,%d,%.4f,%d,%u,%u,%.4f\n",
+    std::snprintf(line, sizeof line, "%u,%.6f,%.4f,%.4f,%.4f,%.4f,%u,%u,%u,%u,%u,%.8g,%.4f,%.4f,%.4f,%.4f,%d,%.4f,%d,%u,%u,%.4f,%.4f,%u,%u\n",
                   r.frame, r.time, r.gpu_upload_ms, r.gpu_raycast_ms, r.gpu_frame_ms, r.cpu_cut_ms, r.uploads,
                   r.allowance, r.cut_size, r.entered, r.left, r.cut_error, r.de_mean, r.de_p95, r.de_max, r.budget_ms,
-                  r.pose_valid ? 1 : 0, r.pi_cpu_ms, r.pi_hit ? 1 : 0, r.misses, r.bricks_read, r.stall_ms);
+                  r.pose_valid ? 1 : 0, r.pi_cpu_ms, r.pi_hit ? 1 : 0, r.misses, r.bricks_read, r.stall_ms,
+                  r.render_cpu_ms, r.boxes_pending, r.boxes_applied);
     out << line;
   }
   if (!out) return makeError(file.string() + ": cannot write");
@@ -258,6 +259,9 @@ Expected<FrameLoopResult> runFrameLoop(SceneSetup& setup, xr::PoseSource& source
     row.gpu_raycast_ms = st.raycast_ms;
     row.gpu_frame_ms = st.frame_ms;
     row.uploads = st.uploads;
+    row.render_cpu_ms = st.submit_cpu_ms;
+    row.boxes_pending = st.boxes_pending;
+    row.boxes_applied = st.boxes_applied;
     governor.observe(st.frame_ms, st.upload_ms, st.uploads);
     if (auto s = sink.present(i, v, *frame); !s) return s.error();
     if (reference) {

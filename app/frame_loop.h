@@ -37,6 +37,9 @@ struct FrameRow {
   std::uint32_t misses = 0, bricks_read = 0;  // streaming: splits refused (child not in RAM), loader reads
   double stall_ms = 0;                        // streaming: the frame blocked on the cache (0 unless lockstep)
   std::uint32_t read_budget = 0;              // streaming: the loader's read budget as of this frame (not in stats.csv)
+  double render_cpu_ms = 0;        // the render thread's CPU time in Renderer::submit (FrameStats::submit_cpu_ms)
+  std::uint32_t boxes_pending = 0;  // cut bricks drawn with the whole brick's box, theirs still on the atlas's worker
+  std::uint32_t boxes_applied = 0;  // occupied boxes that arrived from the worker at this frame's page table
 };
 
 // Where each rendered frame goes. needsImage(): the loop reads the frame back for present().

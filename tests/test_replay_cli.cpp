@@ -226,10 +226,19 @@ TEST(ReplayCli, StreamsThroughTheRamCacheAndSurvivesCorruptedBricks) {
     EXPECT_EQ(bricks.size(), logged) << "a damaged brick was logged twice:\n" << r.output;
     const auto rows = readCsv(out / "stats.csv");
     ASSERT_EQ(rows.size(), 13u);
-    EXPECT_EQ(rows[0].size(), 22u);
+    EXPECT_EQ(rows[0].size(), 25u);
     EXPECT_EQ(rows[0][19], "misses");
+    EXPECT_EQ(rows[0][22], "render_cpu_ms");
+    EXPECT_EQ(rows[0][23], "boxes_pending");
+    EXPECT_EQ(rows[0][24], "boxes_applied");
     std::size_t read = 0;
-    for (std::size_t i = 1; i < rows.size(); ++i) read += std::stoul(rows[i][20]);
+    double render_cpu_ms = 0;
+    for (std::size_t i = 1; i < rows.size(); ++i) {
+      read += std::stoul(rows[i][20]);
+      render_cpu_ms += std::stod(rows[i][22]);
+      EXPECT_LE(std::stoul(rows[i][23]), std::stoul(rows[i][8])) << "pending boxes are cut bricks' (row " << i << ")";
+    }
+    EXPECT_GT(render_cpu_ms, 0.0);
     const auto summary = nlohmann::json::parse(slurp(out / "summary.json"));
     EXPECT_EQ(summary["stream"], mode);
     EXPECT_EQ(summary["stream_faults"].get<std::size_t>(), logged);
