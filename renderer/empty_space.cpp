@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <array>
+#include <utility>
 #include <vector>
 
 #include "shaders/gpu_shared.h"
@@ -345,6 +346,179 @@ EmptyBoxUpdate EmptyBoxUpdater::update(std::span<std::uint32_t> cells, glm::u32v
   }
   if (swept > 0) next_z_ = o.refresh_z1 >= grid.z ? 0u : o.refresh_z1;
   return u;
+}
+
+EmptyBoxUpdate checkEmptySpaceBoxes(std::span<std::uint32_t> cells, glm::u32vec3 grid,
+                                    std::span<const std::uint32_t> base) {
+  const std::size_t nx = grid.x, ny = grid.y, nz = grid.z;
+  VR_CHECK(cells.size() == nx * ny * nz, "checkEmptySpaceBoxes: the cells do not fill the grid");
+  EmptyBoxUpdate u;
+  const auto isEmpty = [](std::uint32_t cell) { return cell >= gpu::kEmptyCell; };
+  if (base.size() != cells.size()) {  // every empty cell its own cell
+    for (std::uint32_t& cell : cells)
+      if (isEmpty(cell)) {
+        cell = gpu::kEmptyCell;
+        ++u.rebuilt;
+      }
+    u.changed = u.reach = cells.size();
+    return u;
+  }
+  // 1. Cells empty in both grids take their base box for now; the cells that became node cells
+  // counted per 4^3 block (a box can only have lost its emptiness to those), and their bounding box.
+  const Cell n = {nx, ny, nz};
+  Cell clo = n, chi = {0, 0, 0};  // inclusive, of the cells that became node cells
+  constexpr std::size_t kBlock = 4;
+  const Cell nb = {(nx + kBlock - 1) / kBlock, (ny + kBlock - 1) / kBlock, (nz + kBlock - 1) / kBlock};
+  std::vector<std::uint32_t> blocks(nb[0] * nb[1] * nb[2], 0u);
+  std::size_t empties = 0, filled = 0;
+  for (std::size_t z = 0, k = 0; z < nz; ++z)
+    for (std::size_t y = 0; y < ny; ++y)
+      for (std::size_t x = 0; x < nx; ++x, ++k) {
+        const bool now = isEmpty(cells[k]), before = isEmpty(base[k]);
+        if (now) {
+          ++empties;
+          if (before) {
+            cells[k] = base[k];
+          } else {
+            cells[k] = gpu::kEmptyCell;  // became empty: its own cell
+            ++u.changed;
+            ++u.rebuilt;
+          }
+        } else if (before) {
+          ++u.changed;
+          ++filled;
+          clo = {std::min(clo[0], x), std::min(clo[1], y), std::min(clo[2], z)};
+          chi = {std::max(chi[0], x), std::max(chi[1], y), std::max(chi[2], z)};
+          ++blocks[(z / kBlock * nb[1] + y / kBlock) * nb[0] + x / kBlock];
+        }
+      }
+  if (filled == 0) {
+    u.kept = empties - u.rebuilt;
+    return u;
+  }
+  // 2. Only boxes within kEmptyBoxMax of a cell that became a node cell can hold one: each such
+  // box is tested against the blocks it meets and, if any holds one, shrunk to its cell.
+  const std::size_t w = gpu::kEmptyBoxMax;
+  Cell rlo, rhi;
+  for (int a = 0; a < 3; ++a) {
+    rlo[a] = clo[a] - std::min(clo[a], w);
+    rhi[a] = std::min(chi[a] + w + 1, n[a]);
+  }
+  u.reach = (rhi[0] - rlo[0]) * (rhi[1] - rlo[1]) * (rhi[2] - rlo[2]);
+  const BoxSums<std::uint32_t> changes({0, 0, 0}, nb, [&](std::size_t x, std::size_t y, std::size_t z) {
+    return blocks[(z * nb[1] + y) * nb[0] + x];
+  });
+  const auto clear = [&](const Cell& lo, const Cell& hi) {  // no block that [lo, hi) meets holds one
+    return changes.in({lo[0] / kBlock, lo[1] / kBlock, lo[2] / kBlock},
+                      {(hi[0] + kBlock - 1) / kBlock, (hi[1] + kBlock - 1) / kBlock,
+                       (hi[2] + kBlock - 1) / kBlock}) == 0u;
+  };
+  const auto clip = [](const Cell& c, std::size_t r, const Cell& lo, const Cell& hi, Cell& blo, Cell& bhi) {
+    for (int a = 0; a < 3; ++a) {
+      blo[a] = std::max(lo[a], c[a] - std::min(r, c[a]));
+      bhi[a] = std::min(hi[a], c[a] + r + 1);
+    }
+  };
+  for (std::size_t z = rlo[2]; z < rhi[2]; ++z)
+    for (std::size_t y = rlo[1]; y < rhi[1]; ++y)
+      for (std::size_t x = rlo[0], k = (z * ny + y) * nx + rlo[0]; x < rhi[0]; ++x, ++k) {
+        if (cells[k] <= gpu::kEmptyCell) continue;  // a node cell or already its own cell
+        const Cell c = {x, y, z};
+        Cell lo, hi;
+        decode(cells[k], c, lo, hi);
+        ++u.checked;
+        if (clear(lo, hi)) continue;
+        // Blocked: the largest cube around c, clipped to the base box, that meets no such block
+        // (inside the base box, so empty in `base`; clear of the new node cells; bisection, as
+        // clearness is monotone in the radius).
+        std::size_t r0 = 0, r1 = gpu::kEmptyBoxMax;
+        Cell blo, bhi;
+        while (r0 < r1) {
+          const std::size_t mid = (r0 + r1 + 1) / 2;
+          clip(c, mid, lo, hi, blo, bhi);
+          if (clear(blo, bhi)) {
+            r0 = mid;
+          } else {
+            r1 = mid - 1;
+          }
+        }
+        clip(c, r0, lo, hi, blo, bhi);
+        cells[k] = encode(c, blo, bhi);
+        ++u.blocked;
+      }
+  u.kept = empties - u.rebuilt - u.blocked;
+  return u;
+}
+
+EmptyBoxWorker::EmptyBoxWorker(std::size_t rebuild_budget)
+    : updater_(0, rebuild_budget), thread_([this] { run(); }) {}
+
+EmptyBoxWorker::~EmptyBoxWorker() {
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    stop_ = true;
+  }
+  wake_.notify_all();
+  thread_.join();
+}
+
+void EmptyBoxWorker::submit(std::span<const std::uint32_t> cells, glm::u32vec3 grid) {
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    pending_.assign(cells.begin(), cells.end());
+    pending_grid_ = grid;
+    has_pending_ = true;
+  }
+  wake_.notify_one();
+}
+
+bool EmptyBoxWorker::take(std::vector<std::uint32_t>& boxes) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  if (!has_result_) return false;
+  boxes.swap(result_);
+  has_result_ = false;
+  return true;
+}
+
+void EmptyBoxWorker::waitIdle() {
+  std::unique_lock<std::mutex> lock(mutex_);
+  idle_.wait(lock, [&] { return stop_ || (!has_pending_ && !busy_ && !updater_.sweeping()); });
+}
+
+std::uint64_t EmptyBoxWorker::updates() const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  return updates_;
+}
+
+void EmptyBoxWorker::run() {
+  std::vector<std::uint32_t> boxes, next, published;  // boxes: the last result, for `grid`
+  glm::u32vec3 grid{0u};
+  std::unique_lock<std::mutex> lock(mutex_);
+  for (;;) {
+    wake_.wait(lock, [&] { return stop_ || has_pending_ || updater_.sweeping(); });
+    if (stop_) break;
+    bool same = true;
+    if (has_pending_) {
+      next.swap(pending_);
+      same = pending_grid_ == grid;
+      grid = pending_grid_;
+      has_pending_ = false;
+    } else {
+      next = boxes;  // a sweep frame: the same grid
+    }
+    busy_ = true;
+    lock.unlock();
+    updater_.update(next, grid, same ? std::span<const std::uint32_t>(boxes) : std::span<const std::uint32_t>());
+    boxes.swap(next);
+    published = boxes;  // copied outside the lock
+    lock.lock();
+    result_.swap(published);
+    has_result_ = true;
+    busy_ = false;
+    ++updates_;
+    if (!has_pending_ && !updater_.sweeping()) idle_.notify_all();
+  }
+  idle_.notify_all();
 }
 
 }  // namespace volroam

@@ -4,9 +4,13 @@
 // changed cell can reach, so that a cut change costs the render thread little more than the grid.
 #pragma once
 
+#include <condition_variable>
 #include <cstddef>
 #include <cstdint>
+#include <mutex>
 #include <span>
+#include <thread>
+#include <vector>
 
 #include <glm/vec3.hpp>
 
@@ -85,6 +89,52 @@ class EmptyBoxUpdater {
   std::uint32_t slices_;
   std::size_t budget_, maximal_cells_;
   std::uint32_t next_z_ = 0, left_ = 0;
+};
+
+// The render thread's part when the exact update runs elsewhere (EmptyBoxWorker): `base` is any
+// grid of the same size with valid boxes for its own empty cells (a worker's result for an older
+// grid, or the last frame's). Cells empty in both take their base box if no 4^3 block the box
+// meets holds a cell that is empty in `base` and a node cell in `cells` (a "new node cell");
+// else the largest cube around the cell, clipped to the base box, that meets no such block (its
+// own cell at worst); cells that became empty get their own cell as their box. So every box is
+// empty, none maximal for sure. One O(cells) comparison, a summed-volume table of the blocks (it
+// fits the cache), one O(1) lookup per box within kEmptyBoxMax of a new node cell, a bisection
+// per box shrunk: no growth, no table of the cells. `u.blocked`: boxes shrunk; `u.rebuilt`: cells
+// that became empty. Another size or no base: every empty cell its own cell.
+EmptyBoxUpdate checkEmptySpaceBoxes(std::span<std::uint32_t> cells, glm::u32vec3 grid,
+                                    std::span<const std::uint32_t> base);
+
+// EmptyBoxUpdater on a thread of its own: `submit` hands it a copy of a grid (node cells and
+// kEmptyCell), the worker updates its last result to it (EmptyBoxUpdater: the rebuild budget and
+// the sweep, the sweep going on by itself while no grid comes) and publishes the boxes; `take`
+// gives the newest published boxes to the render thread, which applies them with
+// checkEmptySpaceBoxes (a result for an older grid is checked against the grid of the frame, never
+// used as it is). A grid submitted while another waits replaces it.
+class EmptyBoxWorker {
+ public:
+  explicit EmptyBoxWorker(std::size_t rebuild_budget);
+  ~EmptyBoxWorker();  // stops the worker (the update under way finishes first)
+  EmptyBoxWorker(const EmptyBoxWorker&) = delete;
+  EmptyBoxWorker& operator=(const EmptyBoxWorker&) = delete;
+
+  void submit(std::span<const std::uint32_t> cells, glm::u32vec3 grid);
+  // The newest result if it is newer than the one last taken: swapped into `boxes` (true).
+  bool take(std::vector<std::uint32_t>& boxes);
+  // Blocks until the worker has nothing left to do (no grid waiting, no sweep): tests and benchmarks.
+  void waitIdle();
+  std::uint64_t updates() const;  // updates run so far (sweep frames included)
+
+ private:
+  void run();
+  mutable std::mutex mutex_;
+  std::condition_variable wake_, idle_;
+  EmptyBoxUpdater updater_;              // the worker's own (no lock needed: only it touches it)
+  std::vector<std::uint32_t> pending_;   // the grid waiting, if has_pending_
+  glm::u32vec3 pending_grid_{0u};
+  std::vector<std::uint32_t> result_;    // the newest published boxes, if has_result_
+  bool has_pending_ = false, has_result_ = false, busy_ = false, stop_ = false;
+  std::uint64_t updates_ = 0;
+  std::thread thread_;                   // last: started once the rest is built
 };
 
 }  // namespace volroam

@@ -20,9 +20,14 @@ constexpr std::uint32_t kQueriesPerFrame = 4;  // begin, after uploads, after ra
 constexpr std::uint32_t kBindingCount = 12;
 // Blocked empty-space boxes grown anew per frame (EmptyBoxUpdateOptions::rebuild_budget); the
 // rest are cut to cubes until the updater's sweep (1/32 of the grid's slices a frame) grows them.
-// Grids up to 32^3 cells get the maximal update (under a millisecond at 19^3: docs/BENCHMARKS.md).
+// Grids up to 32^3 cells get the maximal update on the render thread (under a millisecond at 19^3:
+// docs/BENCHMARKS.md); grids above 48^3 cells the updater on a worker (EmptyBoxWorker), the render
+// thread only checking the worker's newest boxes against the frame's grid (checkEmptySpaceBoxes:
+// at 74^3 1.2-2.1x less render-thread CPU and no more entry passes; at 37^3 it saved too little
+// for 1.1-1.2x the passes, so grids in between keep the updater on the render thread).
 constexpr std::size_t kEmptyBoxRebuildBudget = 4096;
 constexpr std::size_t kEmptyBoxMaximalCells = 32 * 32 * 32;
+constexpr std::size_t kEmptyBoxWorkerCells = 48 * 48 * 48;
 
 // This thread's CPU time in ms.
 double threadCpuMs() {
@@ -96,6 +101,9 @@ struct Renderer::FrameSlot {
   // boxes are updated from it (empty_space.h), with the updater that wrote it.
   std::vector<std::uint32_t> cells;
   EmptyBoxUpdater boxes{0, kEmptyBoxRebuildBudget, kEmptyBoxMaximalCells};
+  // Grids above kEmptyBoxWorkerCells: the worker that updates the boxes, one for all slots.
+  std::shared_ptr<EmptyBoxWorker> box_worker;
+  std::vector<std::uint32_t> box_taken;  // the worker's boxes last taken (swapped in and out)
 };
 
 Renderer::Renderer(const Context& ctx, const BrickStore& store, const RendererOptions& options)
@@ -392,9 +400,12 @@ void Renderer::createFrameSlots() {
   const glm::u32vec3 grid = store_.layout().levelBricks(store_.layout().finest());
   const VkDeviceSize cells = VkDeviceSize(grid.x) * grid.y * grid.z;
   const VkDeviceSize pixels = VkDeviceSize(options_.width) * options_.height * 2;
+  const auto box_worker =
+      cells > kEmptyBoxWorkerCells ? std::make_shared<EmptyBoxWorker>(kEmptyBoxRebuildBudget) : nullptr;
   for (std::uint32_t i = 0; i < kFramesInFlight; ++i) {
     auto slot = std::make_unique<FrameSlot>();
     slot->index = i;
+    slot->box_worker = box_worker;
     const std::string prefix = "frame" + std::to_string(i) + "/";
     const VkCommandBufferAllocateInfo alloc{.sType = VK_STRUCTURE_TYPE_COMMAND_BUFFER_ALLOCATE_INFO,
                                             .commandPool = ctx_.commandPool(),
@@ -528,12 +539,20 @@ void Renderer::writePageTable(FrameSlot& slot, std::span<const std::uint32_t> cu
   }
   // The empty boxes depend only on which cells are empty: updated from the latest grid written
   // (any slot's grid is a valid base for its own empty cells; a comparison when they did not
-  // change), the updater's sweep carried along with it.
+  // change), the updater's sweep carried along with it. With a worker: the worker's newest boxes
+  // (for an older grid) or else the latest grid written, checked against this grid, which goes to
+  // the worker if it changed.
   const FrameSlot* base = nullptr;
   for (const auto& other : slots_)
     if (other->cells.size() == cells.size() && (!base || other->frame > base->frame)) base = other.get();
-  if (base) slot.boxes = base->boxes;
-  slot.boxes.update(cells, grid, base ? std::span<const std::uint32_t>(base->cells) : std::span<const std::uint32_t>());
+  std::span<const std::uint32_t> from = base ? std::span<const std::uint32_t>(base->cells) : std::span<const std::uint32_t>();
+  if (slot.box_worker) {
+    if (slot.box_worker->take(slot.box_taken) && slot.box_taken.size() == cells.size()) from = slot.box_taken;
+    if (checkEmptySpaceBoxes(cells, grid, from).changed > 0) slot.box_worker->submit(cells, grid);
+  } else {
+    if (base) slot.boxes = base->boxes;
+    slot.boxes.update(cells, grid, from);
+  }
   std::memcpy(slot.grid.mapped, cells.data(), cells.size() * sizeof(std::uint32_t));
   slot.cells = std::move(cells);
   const std::vector<std::uint32_t>& table = slot.cells;

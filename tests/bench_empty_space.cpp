@@ -17,7 +17,9 @@
 #include <array>
 #include <cmath>
 #include <cstdint>
+#include <chrono>
 #include <random>
+#include <thread>
 #include <vector>
 
 #include <glm/vec3.hpp>
@@ -237,9 +239,85 @@ void BM_Updater(benchmark::State& state) {
   state.counters["vs_full"] = mine / theirs;
 }
 
+// The render thread's share per changing frame, the two ways side by side (arg "worker"): 0, the
+// renderer's EmptyBoxUpdater (budget 4096) on the render thread; 1, checkEmptySpaceBoxes on the
+// render thread against the newest boxes of an EmptyBoxWorker (budget 4096) on its own thread,
+// the frame's grid handed to it. The CPU column is the benchmark thread's own CPU time (the
+// worker's is not in it). Frames are paced at 90 Hz (the rest of each 11.1 ms frame sleeps,
+// untimed) so that the worker lags by what its update costs, as it would in the VR loop. The
+// passes per ray against the full build's boxes of the same grid are averaged over every 4th
+// frame while the cut changes; "quiet_vs_full" (worker only): after the changes stop and the
+// worker's sweep is done, one more frame's boxes.
+void BM_RenderThread(benchmark::State& state) {
+  const int g = int(state.range(0));
+  CutChanges changes(g, double(state.range(1)) / 100.0, int(state.range(2)), state.range(3) != 0);
+  const bool worker = state.range(4) != 0;
+  std::vector<std::uint32_t> base = changes.cells(), table, taken;
+  volroam::writeEmptySpaceBoxes(base, changes.grid());
+  volroam::EmptyBoxUpdater updater(0, 4096);
+  volroam::EmptyBoxWorker boxes(4096);
+  boxes.submit(changes.cells(), changes.grid());
+  boxes.waitIdle();
+  double shrunk = 0, results = 0, ratio = 0, samples = 0;
+  std::uint64_t frame = 0;
+  const auto period = std::chrono::microseconds(11111);
+  auto start = std::chrono::steady_clock::now();
+  for (auto _ : state) {
+    state.PauseTiming();
+    std::this_thread::sleep_until(start + period);
+    start = std::chrono::steady_clock::now();
+    changes.next();
+    table = changes.cells();
+    state.ResumeTiming();
+    if (worker) {
+      if (boxes.take(taken)) {
+        base.swap(taken);
+        results += 1;
+      }
+      const EmptyBoxUpdate u = volroam::checkEmptySpaceBoxes(table, changes.grid(), base);
+      boxes.submit(changes.cells(), changes.grid());
+      shrunk += double(u.blocked + u.rebuilt);
+    } else {
+      updater.update(table, changes.grid(), base);
+    }
+    benchmark::DoNotOptimize(table.data());
+    state.PauseTiming();
+    std::swap(base, table);
+    if (frame++ % 4 == 0) {
+      std::vector<std::uint32_t> full = changes.cells();
+      volroam::writeEmptySpaceBoxes(full, changes.grid());
+      ratio += passesPerRay(base, g) / passesPerRay(full, g);
+      samples += 1;
+    }
+    state.ResumeTiming();
+  }
+  const double frames = double(state.iterations());
+  state.counters["vs_full"] = ratio / std::max(samples, 1.0);
+  if (worker) {
+    state.counters["shrunk"] = shrunk / frames;
+    state.counters["results/frame"] = results / frames;
+    boxes.waitIdle();
+    if (boxes.take(taken)) base.swap(taken);
+    table = changes.cells();
+    volroam::checkEmptySpaceBoxes(table, changes.grid(), base);
+    std::vector<std::uint32_t> full = changes.cells();
+    volroam::writeEmptySpaceBoxes(full, changes.grid());
+    state.counters["quiet_vs_full"] = passesPerRay(table, g) / passesPerRay(full, g);
+  }
+}
+void renderThreadArgs(benchmark::internal::Benchmark* b) {
+  for (int g : {37, 74})
+    for (int p : {1, 5, 20})
+      for (int local : {0, 1})
+        for (int worker : {0, 1}) b->Args({g, p, 64, local, worker});
+  b->ArgNames({"G", "p%", "M", "local", "worker"});
+  b->Unit(benchmark::kMillisecond);
+}
+
 BENCHMARK(BM_FullBuild)->Apply(args);
 BENCHMARK(BM_Update)->Apply(args);
 BENCHMARK(BM_Updater)->Apply(updaterArgs);
+BENCHMARK(BM_RenderThread)->Apply(renderThreadArgs);
 
 }  // namespace
 

@@ -243,5 +243,116 @@ TEST(EmptySpaceUpdate, ChangesReachOnlyNearbyBoxes) {
   EXPECT_GT(u.rebuilt, 0u);
 }
 
+// Empty cells of `g` whose box in `boxes` (written for another grid) holds a node cell of `g`:
+// what a stale result would get wrong if it were used as it is. Brute force.
+std::size_t staleBoxes(const Grid& g, const std::vector<std::uint32_t>& boxes) {
+  std::size_t stale = 0;
+  for (int z = 0; z < int(g.n.z); ++z)
+    for (int y = 0; y < int(g.n.y); ++y)
+      for (int x = 0; x < int(g.n.x); ++x) {
+        const std::uint32_t b = boxes[g.at(x, y, z)];
+        if (g.cells[g.at(x, y, z)] != gpu::kEmptyCell || b < gpu::kEmptyCell) continue;
+        const std::uint32_t box = b - gpu::kEmptyCell;
+        bool hit = false;
+        for (int k = z - int(box >> 20 & 31u); k <= z + int(box >> 25 & 31u) && !hit; ++k)
+          for (int j = y - int(box >> 10 & 31u); j <= y + int(box >> 15 & 31u) && !hit; ++j)
+            for (int i = x - int(box & 31u); i <= x + int(box >> 5 & 31u) && !hit; ++i)
+              hit = g.cells[g.at(i, j, k)] != gpu::kEmptyCell;
+        stale += hit ? 1u : 0u;
+      }
+  return stale;
+}
+
+// The render thread's check (checkEmptySpaceBoxes) against bases up to 5 grids old, as a worker's
+// late result is: every box empty after every change, on grids of several shapes (one longer than
+// kEmptyBoxMax + 1 on two axes) and densities. The bases hold boxes that the new grid's node cells
+// block (counted by brute force, so the check had something to reject), and the check keeps boxes too.
+TEST(EmptySpaceCheck, BoxesStayEmptyAgainstStaleBases) {
+  std::mt19937 rng(17);
+  std::size_t stale = 0, shrunk = 0, kept = 0, newly_empty = 0;
+  for (const glm::u32vec3 shape : {glm::u32vec3{1, 1, 1}, glm::u32vec3{9, 4, 6}, glm::u32vec3{14, 12, 13},
+                                   glm::u32vec3{70, 5, 40}})
+    for (double density : {0.0, 0.05, 0.3})
+      for (int changes : {1, 8}) {
+        Grid g = randomGrid(shape, density, rng);
+        std::vector<std::vector<std::uint32_t>> history = {fullBuild(g)};  // each grid's full build
+        std::vector<std::uint32_t> last = history.back();                  // the last frame's checked boxes
+        for (int step = 0; step < 8; ++step) {
+          changeBlocks(g, changes, rng);
+          const std::string where = std::to_string(shape.x) + "x" + std::to_string(shape.y) + "x" +
+                                    std::to_string(shape.z) + ", density " + std::to_string(density) + ", " +
+                                    std::to_string(changes) + " changes, step " + std::to_string(step);
+          // Odd steps: the last frame's checked boxes; even ones: a result 1-5 grids old.
+          const std::size_t age = std::min<std::size_t>(history.size(), 1 + std::size_t(step) % 5);
+          const std::vector<std::uint32_t>& base = step % 2 ? last : history[history.size() - age];
+          stale += staleBoxes(g, base);
+          std::vector<std::uint32_t> next = g.cells;
+          const EmptyBoxUpdate u = checkEmptySpaceBoxes(next, g.n, base);
+          expectValidBoxes(g, next, where, /*maximal=*/false);
+          if (HasFatalFailure()) return;
+          const std::size_t empties = std::size_t(std::count(g.cells.begin(), g.cells.end(), gpu::kEmptyCell));
+          EXPECT_EQ(u.kept + u.blocked + u.rebuilt, empties) << where;
+          shrunk += u.blocked;
+          newly_empty += u.rebuilt;
+          kept += u.kept;
+          last = std::move(next);
+          history.push_back(fullBuild(g));
+        }
+      }
+  EXPECT_GT(stale, 0u) << "no base box was blocked: the check was not tested";
+  EXPECT_GT(shrunk, 0u);
+  EXPECT_GT(newly_empty, 0u);
+  EXPECT_GT(kept, 0u);
+  // Another size or no base: every empty cell its own cell.
+  Grid g = randomGrid({5, 6, 7}, 0.1, rng);
+  std::vector<std::uint32_t> next = g.cells;
+  checkEmptySpaceBoxes(next, g.n, {});
+  EXPECT_EQ(next, g.cells);
+}
+
+// The worker path as the renderer would run it: each frame takes the worker's newest boxes (for
+// whichever older grid it finished last), checks them against the frame's grid and hands the
+// grid over, not waiting for it (every 8th frame waits for the worker, so that results come).
+// Every frame's boxes empty; results arrive late (some frames
+// take none, and some taken are for an older grid than the frame's, with boxes that grid's node
+// cells block); once the worker is idle (its sweep done), its boxes for the last grid are maximal.
+TEST(EmptySpaceCheck, TheWorkersLateBoxesAreCheckedAndEndMaximal) {
+  std::mt19937 rng(19);
+  for (const glm::u32vec3 shape : {glm::u32vec3{14, 12, 13}, glm::u32vec3{50, 6, 41}})
+    for (double density : {0.02, 0.2}) {
+      const std::string where = std::to_string(shape.x) + "x" + std::to_string(shape.y) + "x" +
+                                std::to_string(shape.z) + ", density " + std::to_string(density);
+      Grid g = randomGrid(shape, density, rng);
+      EmptyBoxWorker worker(3);
+      std::vector<std::uint32_t> boxes, taken;  // the last frame's boxes
+      std::size_t results = 0, stale = 0;
+      for (int step = 0; step < 40; ++step) {
+        if (step % 8 == 7) worker.waitIdle();  // some results for sure, one frame late
+        changeBlocks(g, 4, rng);
+        if (worker.take(taken)) {
+          ++results;
+          stale += staleBoxes(g, taken);
+          boxes.swap(taken);
+        }
+        std::vector<std::uint32_t> next = g.cells;
+        checkEmptySpaceBoxes(next, g.n, boxes);
+        expectValidBoxes(g, next, where + ", frame " + std::to_string(step), /*maximal=*/false);
+        if (HasFatalFailure()) return;
+        worker.submit(g.cells, g.n);
+        boxes = std::move(next);
+      }
+      worker.waitIdle();
+      ASSERT_TRUE(worker.take(taken)) << where;
+      expectValidBoxes(g, taken, where + ", the worker idle");
+      std::vector<std::uint32_t> next = g.cells;
+      const EmptyBoxUpdate u = checkEmptySpaceBoxes(next, g.n, taken);
+      EXPECT_EQ(next, taken) << where << ": the same grid";
+      EXPECT_EQ(u.changed, 0u) << where;
+      EXPECT_GT(worker.updates(), 0u) << where;
+      EXPECT_GT(stale, 0u) << where << ": no late result was blocked by a newer grid";
+      EXPECT_GE(results, 5u) << where;
+    }
+}
+
 }  // namespace
 }  // namespace volroam::test
