@@ -315,7 +315,8 @@ PathRun replayInCore(CutSession& session, const VolumeInfo& info, const xr::Head
 Expected<PathRun> replayPath(const BrickStore& store, const TransferFunction& tf, const xr::HeadPath& path,
                              CachePolicy policy, bool grouped, bool view_restricted, std::uint32_t reads,
                              std::uint32_t startup, CutPriority s_plus, const std::string& label,
-                             const StreamOptions& o, bool incore = false, double refuse_share = 0.0) {
+                             const StreamOptions& o, bool incore = false, double refuse_share = 0.0,
+                             bool refused_first = true) {
   CutSession session(store, tf, {.max_bricks = o.bricks, .max_uploads = o.uploads}, gpuCutOptions(o));
   if (incore) return replayInCore(session, store.info(), path, o, refuse_share);
   BrickCacheOptions co;
@@ -328,6 +329,7 @@ Expected<PathRun> replayPath(const BrickStore& store, const TransferFunction& tf
   co.readahead = o.readahead;
   co.io = parseIoPath(o.io).value();  // checked by the flag's validator
   co.view_restricted = view_restricted;
+  co.refused_first = refused_first;
   co.pi_lead_frames = o.pi_lead;
   co.record_steps = o.frame_detail;
   co.startup_bricks = startup;
@@ -862,6 +864,7 @@ int runBench(const StreamOptions& o) {
     bool incore = false;      // no cache (replayInCore)
     CutPriority s_plus = CutPriority::Improved;  // extended: S+'s priority
     std::string label;        // the policy as printed (with S+'s method when several are run)
+    bool refused_first = true;  // extended: BrickCacheOptions::refused_first
   };
   auto part = [&](const char* name) { return std::find(o.parts.begin(), o.parts.end(), name) != o.parts.end(); };
   std::vector<Config> configs;
@@ -878,7 +881,9 @@ int runBench(const StreamOptions& o) {
       for (Config c : {Config{p, CachePolicy::ExtendedCut, true, false, "extended"},
                        Config{p, CachePolicy::ExtendedCut, true, true, "extended+view"},
                        Config{p, CachePolicy::Lru, true, false, "lru"},
-                       Config{p, CachePolicy::ExtendedCut, false, false, "extended-single"}})
+                       Config{p, CachePolicy::ExtendedCut, false, false, "extended-single"},
+                       Config{p, CachePolicy::ExtendedCut, true, false, "extended-no-refused", 0, 0, false,
+                              CutPriority::Improved, "", false}})
         if (std::find(o.policies.begin(), o.policies.end(), c.name) != o.policies.end() &&
             (c.grouped || p == &*def || o.policies.size() == 1)) {
           c.reads = reads;
@@ -903,7 +908,7 @@ int runBench(const StreamOptions& o) {
       const Config& c = configs[k];
       const bool dropped = o.drop_caches && dropPageCache();
       auto r = replayPath(st, *tf, *c.path, c.policy, c.grouped, c.view, c.reads, c.startup, c.s_plus, c.label, o,
-                          c.incore, c.label == "in-core+refuse" ? o.refuse_share : 0.0);
+                          c.incore, c.label == "in-core+refuse" ? o.refuse_share : 0.0, c.refused_first);
       if (!r) return fail(r.error().message);
       json j = runJson(*r, o.frame_detail);
       j["page_cache_dropped"] = dropped;
@@ -1071,7 +1076,8 @@ const BenchRegistrar reg("stream", [](CLI::App& bench, int& exit_code) {
   cmd->add_option("--paths", o->paths, "Head paths to replay: default, fast-roam")->delimiter(',')->capture_default_str();
   cmd->add_option("--policies", o->policies,
                   "Runs per path: in-core (no cache: every brick available), extended, extended+view, lru, "
-                  "extended-single (single-brick reads; default path only unless it is the only one), in-core+refuse "
+                  "extended-single (single-brick reads; default path only unless it is the only one), extended-no-refused "
+                  "(a control: S+'s update alone, without first splitting the GPU cut's refused splits), in-core+refuse "
                   "(a control: no cache, --refuse-share of the GPU cut's splits refused at random)")
       ->delimiter(',')
       ->capture_default_str();

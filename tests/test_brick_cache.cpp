@@ -321,11 +321,12 @@ TEST(CutHooks, RefusedSplitsAreSetAsideAndVetoedCollapsesKept) {
 // `gpu`: the GPU cut's priority (the renderer's is lagrangian, renderer/cut_session.h: it asks the
 // cache about the candidates of its plan as well as the splits of its loop).
 void runInvariants(CachePolicy policy, bool lockstep, IoPath io = IoPath::Buffered,
-                   CutPriority gpu = CutPriority::Improved) {
+                   CutPriority gpu = CutPriority::Improved, bool refused_first = true) {
   Fixture f;
   BrickCacheOptions o;
   o.policy = policy;
   o.io = io;
+  o.refused_first = refused_first;
   // LRU holds only what the cut asked for (no prefetch): a smaller N+ makes it evict too.
   o.capacity = policy == CachePolicy::ExtendedCut ? 80 : 50;
   o.reads_per_frame = 16;
@@ -384,6 +385,91 @@ TEST(BrickCache, ExtendedInvariantsWithTheRenderersCut) {
 }
 TEST(BrickCache, LruInvariantsWithTheRenderersCut) {
   runInvariants(CachePolicy::Lru, true, IoPath::Direct, CutPriority::Lagrangian);
+}
+// The control without the refused splits first (BrickCacheOptions::refused_first false).
+TEST(BrickCache, ExtendedInvariantsWithoutRefusedSplitsFirst) {
+  runInvariants(CachePolicy::ExtendedCut, true, IoPath::Buffered, CutPriority::Lagrangian, false);
+  runInvariants(CachePolicy::ExtendedCut, false, IoPath::Buffered, CutPriority::Improved, false);
+}
+TEST(BrickCache, ExtendedInvariantsWithRefusedSplitsFirstLockstep) {
+  runInvariants(CachePolicy::ExtendedCut, true, IoPath::Buffered, CutPriority::Lagrangian);
+}
+
+// refused_first: the step first reads the sibling groups of the GPU cut's refused splits that are
+// leaves of S+, in the order the GPU cut asked, while they fit the read budget; they are still in
+// RAM when the step ends. Without it, S+'s own update leaves some of them unread.
+TEST(BrickCache, RefusedSplitsGroupsAreReadFirstWithinTheBudget) {
+  const VirtualTree v = virtualTree();
+  for (bool first : {true, false}) {
+    BrickCacheOptions o = virtualTreeOptions();
+    o.refused_first = first;
+    auto cache = makeCache(nullptr, v.tree, o);
+    ASSERT_TRUE(cache);
+    CutTree tree = v.tree;
+    CutUpdateOptions uo;
+    uo.priority = CutPriority::Lagrangian;
+    CutUpdater gpu(tree, uo);
+    const CutHooks inner = cache->renderHooks();
+    std::vector<std::uint32_t> refused;
+    gpu.setHooks({.may_split =
+                      [&](std::uint32_t b) {
+                        const bool ok = inner.may_split(b);
+                        if (!ok && std::find(refused.begin(), refused.end(), b) == refused.end()) refused.push_back(b);
+                        return ok;
+                      },
+                  .may_collapse = inner.may_collapse});
+    std::size_t expected_total = 0, unread = 0;
+    for (int frame = 0; frame < 40; ++frame) {
+      const Importance imp = movingPi(v.layout, 3 * frame);
+      refused.clear();
+      cache->beginFrame(imp);
+      const CutDelta d = gpu.update(imp, {256, 32});
+      // What the step should read first (the loader is idle: lockstep).
+      std::vector<std::uint32_t> s_plus = cache->extendedCut();
+      std::sort(s_plus.begin(), s_plus.end());
+      std::vector<std::uint32_t> expected;
+      std::uint32_t reads = 0, subtree = cache->totals().resident;
+      for (std::uint32_t b : refused) {
+        if (!std::binary_search(s_plus.begin(), s_plus.end(), b) || !v.tree.splittable(b) || !cache->inRam(b)) continue;
+        std::uint32_t need = 0;
+        for (std::uint32_t i = 0; i < v.tree.childCount(b); ++i)
+          need += !v.tree.transparent(v.tree.firstChild(b) + i) && !cache->inRam(v.tree.firstChild(b) + i);
+        if (need == 0) continue;
+        // Within the budget and the slots free now (the rooted subtree of S+ is all in RAM).
+        if (reads + need > o.reads_per_frame || subtree + need > o.capacity) break;
+        expected.push_back(b);
+        reads += need;
+        subtree += need;
+      }
+      cache->endFrame(gpu, d);
+      const auto x = cache->extendedStepStats();
+      ASSERT_TRUE(x);
+      if (first) {
+        EXPECT_EQ(x->refused_splits, expected.size()) << "frame " << frame;
+        EXPECT_EQ(x->refused_reads, reads) << "frame " << frame;
+      } else {
+        EXPECT_EQ(x->refused_splits, 0u);
+      }
+      for (std::uint32_t b : expected)
+        for (std::uint32_t i = 0; i < v.tree.childCount(b); ++i) {
+          const std::uint32_t c = v.tree.firstChild(b) + i;
+          if (v.tree.transparent(c)) continue;
+          if (first) {
+            EXPECT_TRUE(cache->inRam(c)) << "frame " << frame << ": child " << c << " of refused split " << b;
+          }
+          unread += !cache->inRam(c);
+        }
+      expected_total += expected.size();
+      const Status inv = cache->checkInvariant(gpu);
+      ASSERT_TRUE(inv.ok()) << "frame " << frame << ": " << inv.error().message;
+    }
+    EXPECT_GT(expected_total, 0u) << "the GPU cut should be refused splits of S+ leaves";
+    if (first) {
+      EXPECT_EQ(unread, 0u);
+    } else {
+      EXPECT_GT(unread, 0u) << "without refused_first S+'s update should leave some refused groups unread";
+    }
+  }
 }
 
 void corruptBrick(const BrickStore& store, std::uint32_t id);
@@ -725,7 +811,7 @@ TEST(BrickCache, ExtendedStepStatsDescribeTheLatestStep) {
       EXPECT_GE(x->rounds, 1u);
       EXPECT_LE(x->splittable, x->s_plus + 7 * x->collapses);  // counted before the step's operations
       EXPECT_LE(x->c_plus, x->s_plus);
-      ops += x->splits + x->collapses;
+      ops += x->splits + x->collapses + x->refused_splits;
     }
     if (policy == CachePolicy::ExtendedCut) {
       EXPECT_EQ(ops, cache->totals().s_plus_operations);

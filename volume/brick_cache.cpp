@@ -74,6 +74,7 @@ BrickCache::BrickCache(const BrickStore* store, const CutTree& tree, const Brick
     last_used_[b].store(0, std::memory_order_relaxed);
   }
   member_.assign(k, 0);
+  pinned_.assign(k, 0);
   counted_.assign(k, 0);
 }
 
@@ -268,7 +269,7 @@ CacheFrameStats BrickCache::endFrame(const CutUpdater& gpu, const CutDelta& delt
   if (opt_.pi_lead_frames > 0.0 && last_pi_) m.imp.pi += opt_.pi_lead_frames * (frame_imp_.pi - *last_pi_);
   last_pi_ = frame_imp_.pi;
   if (!opt_.view_restricted) m.imp.frusta.clear();
-  if (opt_.policy == CachePolicy::Lru) m.misses = misses_;
+  if (opt_.policy == CachePolicy::Lru || opt_.refused_first) m.misses = misses_;
   CacheFrameStats s;
   m.demand = demandOf(misses_, s.refused);
   s.misses = gpu.lastStats().blocked_splits;
@@ -414,6 +415,7 @@ bool BrickCache::loaderMaySplit(std::uint32_t b) const {
 
 // Withdraw first, then look at the parent's mark (the handshake of the header comment).
 bool BrickCache::loaderMayCollapse(std::uint32_t p) {
+  if (pinned_[p]) return false;  // split for the GPU cut's refused split this step
   const std::size_t mark = withdrawn_.size();
   const std::uint32_t first = tree_.firstChild(p);
   for (std::uint32_t i = 0; i < tree_.childCount(p); ++i) {
@@ -444,12 +446,54 @@ void BrickCache::stepExtended(const Mailbox& m, std::uint32_t budget) {
   constexpr int kRounds = 8;
   step_stats_ = {};
   std::uint32_t left = budget;
+  if (opt_.refused_first) splitRefused(m, budget);  // read by the first round (its uploads)
   for (int round = 0; round < kRounds && left >= 8; ++round) {
     const std::uint32_t asked = extendedRound(m, left);
-    if (stop_.load() || has_fatal_.load()) return;
-    if (asked == 0 || plus_->lastStats().blocked_splits == 0) return;
+    if (stop_.load() || has_fatal_.load()) break;
+    if (asked == 0 || plus_->lastStats().blocked_splits == 0) break;
     left -= std::min(left, asked);
   }
+  for (std::uint32_t b : pinned_list_) pinned_[b] = 0;
+  pinned_list_.clear();
+}
+
+// refused_first: splits the S+ leaves among the GPU cut's refused splits (in the order it asked)
+// while their bricks not in RAM fit in `budget`, before the round's update. CutUpdater::split
+// between two updates: the children enter S+ and its DL, so the next update counts them against
+// its upload allowance (the round's budget) and lists them in its uploads, which the round reads;
+// S+'s own splits get what is left. The split nodes stay interior (in RAM) and are pinned against
+// collapses for the step; the update brings S+ back within its share of N+ by other collapses
+// (or, when every collapse is vetoed, stays over it and splits nothing). Returns the bricks to read.
+std::uint32_t BrickCache::splitRefused(const Mailbox& m, std::uint32_t budget) {
+  std::uint32_t reads = 0;
+  for (std::uint32_t b : m.misses) {
+    if (!plus_->inCut(b) || !tree_.splittable(b) || !loaderMaySplit(b)) continue;
+    const std::uint32_t first = tree_.firstChild(b);
+    std::uint32_t need = 0, members = 0;
+    for (std::uint32_t i = 0; i < tree_.childCount(b); ++i) {
+      need += !tree_.transparent(first + i) && state_[first + i].load() == kAbsent;
+      members += !tree_.transparent(first + i) && !member_[first + i];
+    }
+    if (need == 0) continue;
+    // Within the budget, and within the slots free now: the update may not find collapses to
+    // make room (the GPU cut's parents and the pinned nodes are vetoed), so these reads must fit
+    // without them.
+    if (reads + need > budget || subtree_count_ + members > opt_.capacity) break;
+    plus_->split(b);
+    pinned_[b] = 1;
+    pinned_list_.push_back(b);
+    for (std::uint32_t i = 0; i < tree_.childCount(b); ++i) {
+      const std::uint32_t c = first + i;
+      if (tree_.transparent(c) || member_[c]) continue;
+      member_[c] = 1;
+      ++subtree_count_;
+    }
+    reads += need;
+    ++step_stats_.refused_splits;
+  }
+  step_stats_.refused_reads = reads;
+  plus_ops_.fetch_add(step_stats_.refused_splits, std::memory_order_relaxed);
+  return reads;
 }
 
 // One update of S+ with `budget` reads, then its reads; returns the bricks it asked for.

@@ -103,6 +103,13 @@ struct BrickCacheOptions {
   // 10 (docs/BENCHMARKS.md, Streaming); 10 is not the default because the lead multiplies the
   // PI's frame-to-frame jitter, which these smooth paths do not have.
   double pi_lead_frames = 4.0;
+  // Extended: each step first splits the S+ leaves whose split the GPU cut was refused in the
+  // frame handed over (CacheFrameStats::misses and the plan's refused candidates, in the order the
+  // GPU cut asked), reading their sibling groups within the read budget; S+'s own split-and-collapse
+  // then runs with the budget left, and may not collapse those nodes again within the step. The
+  // lagrangian GPU cut asks for more splits a frame than S+ (improved, no frusta) holds; LRU reads
+  // exactly those. false: S+'s update alone (the behaviour before, a control).
+  bool refused_first = true;
   // Tests: called inside each timed disk read with the number of bricks it reads, on the loader
   // thread (a stand-in for a slower disk: the test sleeps there). Empty in every real run.
   std::function<void(std::uint32_t bricks)> on_read;
@@ -204,6 +211,7 @@ class BrickCache : public BrickSource {
     std::uint32_t rounds = 0;      // S+ updates in the step (it plans again after refused splits)
     std::uint32_t splittable = 0;  // S+ nodes in the updater's split queue at the first refresh
     std::uint32_t refinements = 0, splits = 0, collapses = 0;  // sums over the rounds
+    std::uint32_t refused_splits = 0, refused_reads = 0;  // refused_first: S+ leaves split first, their bricks
     std::size_t s_plus = 0, c_plus = 0;  // |S+| and |C+| after the step
   };
   std::optional<ExtendedStepStats> extendedStepStats() const;
@@ -216,7 +224,8 @@ class BrickCache : public BrickSource {
     std::uint64_t frame = 0;
     std::chrono::steady_clock::time_point time;  // the hand-over (frame period for the budget)
     Importance imp;
-    std::vector<std::uint32_t> misses;  // lru: nodes whose split the GPU cut wanted, best first
+    // lru, extended with refused_first: nodes whose split the GPU cut wanted, in the order it asked
+    std::vector<std::uint32_t> misses;
     std::uint32_t demand = 0;           // CacheFrameStats::demand (the auto budget's floor)
   };
 
@@ -228,6 +237,7 @@ class BrickCache : public BrickSource {
   std::uint32_t planReads(const Mailbox& m);
   void stepExtended(const Mailbox& m, std::uint32_t reads);
   std::uint32_t extendedRound(const Mailbox& m, std::uint32_t reads);
+  std::uint32_t splitRefused(const Mailbox& m, std::uint32_t reads);
   void stepLru(const Mailbox& m, std::uint32_t reads);
   bool loaderMaySplit(std::uint32_t b) const;
   bool loaderMayCollapse(std::uint32_t p);
@@ -275,6 +285,8 @@ class BrickCache : public BrickSource {
   // Loader thread only.
   std::vector<std::uint32_t> withdrawn_;  // children withdrawn by may_collapse this step
   std::vector<std::uint8_t> member_;      // extended: in the rooted subtree of S+
+  std::vector<std::uint8_t> pinned_;      // extended: split by splitRefused this step (no collapse)
+  std::vector<std::uint32_t> pinned_list_;
   std::uint32_t subtree_count_ = 0;
   std::vector<std::uint64_t> lru_order_;
   ReadBudget budget_;
