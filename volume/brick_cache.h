@@ -5,6 +5,7 @@
 //             kept by split-and-collapse (CutUpdater, priority improved: extendedCutOptions()) on S+
 //             and C+ under N+ and the read budget, so bricks are fetched and evicted in the order
 //             the GPU cut will want them; the children of one split are one contiguous read.
+//             Each step first splits the S+ leaves the GPU cut was refused (refused_first).
 //   lru       the baseline, demand paging: the GPU cut's refused splits become requests, read in
 //             that order within the budget, and the least recently used bricks are evicted.
 // The GPU cut only splits into bricks in RAM (renderHooks()), and no policy evicts a GPU-cut node or

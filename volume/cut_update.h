@@ -165,7 +165,8 @@ class CutUpdater {
   // reaches the floor.
   Status checkSplitKeys() const;
 
-  // Exposed for unit tests: one Split or Collapse exactly as section 4 defines them.
+  // One Split or Collapse exactly as section 4 defines them (unit tests; BrickCache splits S+ nodes
+  // between two updates: the next update counts the new nodes of DL against its upload budget).
   void split(std::uint32_t b);
   void collapse(std::uint32_t p);
   // Error-reduction priority of splitting b / error-increase priority of collapsing p.
