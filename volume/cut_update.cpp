@@ -1,5 +1,8 @@
 #include "volume/cut_update.h"
 
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
@@ -73,6 +76,8 @@ Status CutUpdater::setCut(std::span<const std::uint32_t> cut) {
   cut_.clear();
   cut_rec_.clear();
   split_cold_.clear();
+  split_slot_.clear();
+  split_terms_ = SplitTermArrays{};
   coll_.clear();
   coll_rec_.clear();
   st_.assign(k, NodeState{});
@@ -426,7 +431,11 @@ void CutUpdater::addToCut(std::uint32_t b) {
   }
   cut_rec_.push_back(r);
   split_cold_.push_back(0);
-  if (r.splittable) split_.push(pos, splitBound(r));
+  split_slot_.push_back(kNoNode);
+  if (r.splittable) {
+    addSplitSlot(pos);
+    split_.push(pos, splitBound(r));
+  }
   if (!tree_.resident(b)) {
     st_[b].dl_pos = static_cast<std::uint32_t>(dl_.size());
     dl_.push_back(b);
@@ -441,17 +450,21 @@ void CutUpdater::removeFromCut(std::uint32_t b) {
   touch(b);
   const std::uint32_t i = st_[b].cut_pos;
   if (split_.contains(i)) split_.remove(i);
+  if (split_slot_[i] != kNoNode) removeSplitSlot(i);
   const auto last = static_cast<std::uint32_t>(cut_.size() - 1);
   if (i != last) {
     cut_[i] = cut_[last];
     cut_rec_[i] = cut_rec_[last];
     split_cold_[i] = split_cold_[last];
+    split_slot_[i] = split_slot_[last];
+    if (split_slot_[i] != kNoNode) split_terms_.pos[split_slot_[i]] = i;
     st_[cut_[i]].cut_pos = i;
     if (split_.contains(last)) split_.rename(last, i);
   }
   cut_.pop_back();
   cut_rec_.pop_back();
   split_cold_.pop_back();
+  split_slot_.pop_back();
   st_[b].cut_pos = kNoNode;
   if (st_[b].dl_pos != kNoNode) {
     const std::uint32_t j = st_[b].dl_pos;
@@ -491,6 +504,78 @@ void CutUpdater::collapse(std::uint32_t p) {
   addToCut(p);
 }
 
+// ---- the floor test's arrays (split_terms_) ----------------------------------------------
+
+// The splittable cut node at pos gets a slot at the end of split_terms_.
+void CutUpdater::addSplitSlot(std::uint32_t pos) {
+  SplitTermArrays& a = split_terms_;
+  split_slot_[pos] = a.size();
+  a.pos.push_back(pos);
+  for (std::vector<double>* v : {&a.err, &a.dist, &a.price, &a.cost, &a.coef, &a.cdiag, &a.creach}) v->push_back(0.0);
+  syncSplitSlot(pos);
+}
+
+// The slot of the cut node at pos is freed: the last slot moves into it.
+void CutUpdater::removeSplitSlot(std::uint32_t pos) {
+  SplitTermArrays& a = split_terms_;
+  const std::uint32_t s = split_slot_[pos], last = a.size() - 1;
+  if (s != last) {
+    a.pos[s] = a.pos[last];
+    for (std::vector<double>* v : {&a.err, &a.dist, &a.price, &a.cost, &a.coef, &a.cdiag, &a.creach}) (*v)[s] = (*v)[last];
+    split_slot_[a.pos[s]] = s;
+  }
+  a.pos.pop_back();
+  for (std::vector<double>* v : {&a.err, &a.dist, &a.price, &a.cost, &a.coef, &a.cdiag, &a.creach}) v->pop_back();
+  split_slot_[pos] = kNoNode;
+}
+
+// The slot's key terms from the cut record (after setKeyTerms or copyChildTerms).
+void CutUpdater::syncSplitSlot(std::uint32_t pos) {
+  const CutRec& r = cut_rec_[pos];
+  SplitTermArrays& a = split_terms_;
+  const std::uint32_t s = split_slot_[pos];
+  a.err[s] = r.err;
+  a.dist[s] = r.dist;
+  a.price[s] = r.key_price;
+  a.cost[s] = r.key_cost;
+  a.coef[s] = r.child_coef;
+  a.cdiag[s] = static_cast<double>(r.child_diag);
+  a.creach[s] = static_cast<double>(r.child_reach);
+}
+
+// Every splittable cut node a slot again, in cut order (rebuildHeaps).
+void CutUpdater::rebuildSplitSlots() {
+  split_terms_ = SplitTermArrays{};
+  split_slot_.assign(cut_rec_.size(), kNoNode);
+  for (std::uint32_t pos = 0; pos < cut_rec_.size(); ++pos)
+    if (cut_rec_[pos].splittable) addSplitSlot(pos);
+}
+
+// The arrays against the records: one slot per splittable cut node and its terms bit for bit.
+Status CutUpdater::checkSplitSlots() const {
+  const SplitTermArrays& a = split_terms_;
+  if (split_slot_.size() != cut_rec_.size()) return makeError("split slots out of step with the cut");
+  for (const std::vector<double>* v : {&a.err, &a.dist, &a.price, &a.cost, &a.coef, &a.cdiag, &a.creach})
+    if (v->size() != a.pos.size()) return makeError("floor test arrays of different lengths");
+  std::uint32_t splittable = 0;
+  for (std::uint32_t pos = 0; pos < cut_rec_.size(); ++pos) {
+    const CutRec& r = cut_rec_[pos];
+    const std::uint32_t s = split_slot_[pos];
+    if (!r.splittable) {
+      if (s != kNoNode) return makeError("cut node " + std::to_string(r.id) + " has a split slot but is not splittable");
+      continue;
+    }
+    ++splittable;
+    if (s == kNoNode || s >= a.size() || a.pos[s] != pos)
+      return makeError("splittable cut node " + std::to_string(r.id) + " has no valid split slot");
+    if (a.price[s] != r.key_price || a.cost[s] != r.key_cost || a.coef[s] != r.child_coef ||
+        a.cdiag[s] != static_cast<double>(r.child_diag) || a.creach[s] != static_cast<double>(r.child_reach))
+      return makeError("floor test terms of node " + std::to_string(r.id) + " are stale");
+  }
+  if (splittable != a.size()) return makeError("floor test arrays hold slots that are not in the cut");
+  return Ok{};
+}
+
 // ---- the frame ---------------------------------------------------------------------------
 
 // The terms of b's key bound (see SplitKeyTerms), from its cut record.
@@ -519,6 +604,63 @@ inline bool CutUpdater::pricedBelowFloor(const SplitKeyTerms& t, double lambda, 
   return lhs < t.child - margin;
 }
 
+// pricedBelowFloor for every slot of split_terms_ at `lambda` (the same operations in the same
+// order on the same doubles, so the same result bit for bit; SSE2 has no fused multiply-add),
+// without branches. The refresh has set every splittable node's left-out flag; the nodes that
+// reach the floor (a bit per slot in split_keep_, then per cut position in split_hot_) get it
+// cleared and are written to split_pos_ in cut order (S's queue is built from them in that order,
+// as before). Returns their count.
+std::uint32_t CutUpdater::floorTestSlots(double lambda) {
+  const SplitTermArrays& a = split_terms_;
+  const std::uint32_t n = a.size();
+  split_keep_.assign((n + 63) / 64, 0);
+  std::uint64_t* const keep = split_keep_.data();
+  // Local pointers: the byte stores to the flags may alias anything, which would make the
+  // compiler reload the vectors' data on every step.
+  const double *const err_v = a.err.data(), *const dist_v = a.dist.data(), *const price_v = a.price.data();
+  const double *const cost_v = a.cost.data(), *const coef_v = a.coef.data(), *const cdiag_v = a.cdiag.data();
+  const double* const creach_v = a.creach.data();
+  const double floor_key = split_floor_;
+  std::uint32_t s = 0;
+#if defined(__SSE2__)
+  const __m128d lam = _mm_set1_pd(lambda), flo = _mm_set1_pd(floor_key), eps = _mm_set1_pd(1e-9);
+  const __m128d sign = _mm_set1_pd(-0.0);
+  for (; s + 2 <= n; s += 2) {  // s even: a pair's two bits lie in one word
+    const __m128d err = _mm_loadu_pd(err_v + s), dist = _mm_loadu_pd(dist_v + s);
+    const __m128d child = _mm_loadu_pd(coef_v + s);
+    const __m128d denom = _mm_add_pd(_mm_loadu_pd(cdiag_v + s), _mm_add_pd(dist, _mm_loadu_pd(creach_v + s)));
+    const __m128d x = _mm_mul_pd(lam, _mm_loadu_pd(price_v + s));
+    const __m128d lim = _mm_mul_pd(flo, _mm_loadu_pd(cost_v + s));
+    const __m128d lhs = _mm_mul_pd(_mm_sub_pd(_mm_sub_pd(err, x), lim), denom);
+    const __m128d sum = _mm_add_pd(_mm_add_pd(_mm_andnot_pd(sign, err), _mm_andnot_pd(sign, x)), _mm_andnot_pd(sign, lim));
+    const __m128d margin = _mm_mul_pd(eps, _mm_add_pd(_mm_mul_pd(sum, denom), _mm_andnot_pd(sign, child)));
+    const unsigned below = static_cast<unsigned>(_mm_movemask_pd(_mm_cmplt_pd(lhs, _mm_sub_pd(child, margin))));
+    keep[s >> 6] |= static_cast<std::uint64_t>(~below & 3u) << (s & 63u);
+  }
+#endif
+  for (; s < n; ++s) {
+    const SplitKeyTerms t{err_v[s], cdiag_v[s] + (dist_v[s] + creach_v[s]), cdiag_v[s], 0.0, coef_v[s], price_v[s], cost_v[s]};
+    keep[s >> 6] |= static_cast<std::uint64_t>(pricedBelowFloor(t, lambda, floor_key) ? 0u : 1u) << (s & 63u);
+  }
+  split_hot_.assign((cut_rec_.size() + 63) / 64, 0);
+  std::uint64_t* const hot = split_hot_.data();
+  std::uint8_t* const cold = split_cold_.data();
+  const std::uint32_t* const pos = a.pos.data();
+  const auto keep_words = static_cast<std::uint32_t>(split_keep_.size());
+  for (std::uint32_t w = 0; w < keep_words; ++w)
+    for (std::uint64_t bits = keep[w]; bits != 0; bits &= bits - 1) {
+      const std::uint32_t p = pos[w * 64 + static_cast<std::uint32_t>(__builtin_ctzll(bits))];
+      cold[p] = 0;
+      hot[p >> 6] |= std::uint64_t{1} << (p & 63u);
+    }
+  std::uint32_t* const out = split_pos_.data();
+  std::uint32_t k = 0;
+  const auto words = static_cast<std::uint32_t>(split_hot_.size());
+  for (std::uint32_t w = 0; w < words; ++w)
+    for (std::uint64_t bits = hot[w]; bits != 0; bits &= bits - 1)
+      out[k++] = w * 64 + static_cast<std::uint32_t>(__builtin_ctzll(bits));
+  return k;
+}
 
 // The O(N) part of a frame: only the dense cut and C records are read and written, in one pass
 // over the cut records (no random access) plus, for the upload-priced keys, a short pass over
@@ -569,6 +711,12 @@ void CutUpdater::refreshErrors() {
   const auto n_cut = static_cast<std::uint32_t>(cut_rec_.size());
   const glm::dvec3 pi = imp_.pi;
   std::uint32_t splittable = 0;
+  // Simple priced frames with a floor: the pass stores each splittable node's err and dist in its
+  // slot of split_terms_, and floorTestSlots() then tests every slot at the guess.
+  const bool test_arrays = test_early && simple;
+  const std::uint32_t* const slots = split_slot_.data();
+  double* const slot_err = split_terms_.err.data();
+  double* const slot_dist = split_terms_.dist.data();
   for (std::uint32_t pos = 0; pos < n_cut; ++pos) {
     CutRec& r = recs[pos];
     if (simple) {  // refreshRecord inline: this loop runs over every cut node
@@ -584,8 +732,16 @@ void CutUpdater::refreshErrors() {
     if (!r.splittable) continue;
     ++splittable;
     if (priced) {  // r.exact is cleared where r is keyed into the queue (below, pullBelowThreshold)
-      if (test_early && below(splitKeyTerms(r, simple), lambda_guess)) cold[pos] = 1;
-      else positions[n_pos++] = pos;
+      if (test_arrays) {  // tested below, all slots in one loop
+        const std::uint32_t s = slots[pos];
+        slot_err[s] = r.err;
+        slot_dist[s] = r.dist;
+        cold[pos] = 1;  // floorTestSlots clears it where the node reaches the floor
+      } else if (test_early && below(splitKeyTerms(r, simple), lambda_guess)) {
+        cold[pos] = 1;
+      } else {
+        positions[n_pos++] = pos;
+      }
       continue;
     }
     r.exact = naive ? 1 : 0;
@@ -601,6 +757,7 @@ void CutUpdater::refreshErrors() {
     else cold[pos] = 1;
   }
   stats_.splittable = splittable;
+  if (test_arrays) n_pos = floorTestSlots(lambda_guess);
   for (CollRec& c : coll_rec_) c.err = tree_.error(c.terms, imp_);
   collapse_.rekeyAll([&](std::uint32_t slot) { return collapseKey(coll_rec_[slot]); });
   lambda_ = 0.0;
@@ -678,6 +835,7 @@ void CutUpdater::rebuildHeaps() {
       split_.push(pos, 0.0);
     }
   }
+  rebuildSplitSlots();
   for (std::uint32_t pos = 0; pos < cut_.size(); ++pos) {
     const std::uint32_t p = tree_.parent(cut_[pos]);
     if (p != kNoNode) updateCollapsible(p);
@@ -1572,6 +1730,7 @@ CutDelta CutUpdater::finishFrame(const CutBudgets& budgets) {
         CutRec& r = cut_rec_[st_[p].cut_pos];
         r.child_uploads = countChildUploads(p);
         setKeyTerms(r);
+        syncSplitSlot(st_[p].cut_pos);
       }
     }
   return delta;
@@ -1637,6 +1796,7 @@ Status CutUpdater::checkInvariant(const CutBudgets& budgets) const {
   if (non_resident != dl_.size()) return makeError("DL holds nodes that are not in the cut");
   if (splittable != split_.size() + cold) return makeError("S's queue holds nodes that are not in the cut");
   if (split_cold_.size() != cut_.size()) return makeError("S's left-out flags out of step with the cut");
+  VR_TRY_STATUS(checkSplitSlots());
   std::size_t collapsible = 0;
   for (std::uint32_t p : parents) {
     std::uint32_t actual = 0;

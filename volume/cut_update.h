@@ -314,6 +314,26 @@ class CutUpdater {
   std::vector<std::uint32_t> split_pos_;
   std::vector<IndexedHeap<true>::Entry> split_items_;
   std::vector<std::uint8_t> split_cold_;  // per cut position: splittable, left out of S's queue
+  // The floor test's terms of the splittable cut nodes only, structure-of-arrays by slot (one slot
+  // per splittable cut node, in no particular order; kept as nodes enter and leave the cut and as
+  // their key terms change): the refresh stores err and dist, then tests every slot in one
+  // branch-free loop (SSE2, two nodes a step). price, cost, coef are CutRec::key_price, key_cost,
+  // child_coef; cdiag, creach CutRec::child_diag, child_reach as doubles; pos the cut position.
+  struct SplitTermArrays {
+    std::vector<std::uint32_t> pos;
+    std::vector<double> err, dist, price, cost, coef, cdiag, creach;
+    std::uint32_t size() const { return static_cast<std::uint32_t>(pos.size()); }
+  };
+  SplitTermArrays split_terms_;
+  std::vector<std::uint32_t> split_slot_;  // per cut position: its slot in split_terms_, or kNoNode
+  std::vector<std::uint64_t> split_keep_;  // the refresh: bits by slot, kept by the floor test
+  std::vector<std::uint64_t> split_hot_;   // the same bits by cut position
+  std::uint32_t floorTestSlots(double lambda);
+  void addSplitSlot(std::uint32_t pos);
+  void removeSplitSlot(std::uint32_t pos);
+  void syncSplitSlot(std::uint32_t pos);
+  void rebuildSplitSlots();
+  Status checkSplitSlots() const;
   std::vector<std::uint8_t> coll_mark_;   // per C slot: parent of a plan candidate (planPriced)
   // Splittable cut nodes outside S's queue have a key bound below split_floor_ (-inf: none).
   double split_floor_ = -std::numeric_limits<double>::infinity();
