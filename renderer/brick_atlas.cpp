@@ -195,11 +195,11 @@ BrickAtlas::BrickAtlas(const Context& ctx, const BrickStore& store, const AtlasO
 
 BrickAtlas::~BrickAtlas() = default;
 
-void BrickAtlas::setBrickSummary(std::function<std::uint64_t(const Scalar*)> summary, std::uint64_t placeholder) {
+void BrickAtlas::setBrickSummary(std::function<std::uint64_t(const Scalar*)> summary, std::uint64_t stand_in) {
   VR_CHECK(prepares_ == 0, "BrickAtlas::setBrickSummary after the first prepare");
   worker_.reset();
   summary_ = std::move(summary);
-  placeholder_ = placeholder;
+  stand_in_ = stand_in;
   if (summary_ && options_.summary_worker)
     worker_ = std::make_unique<SummaryWorker>(summary_, capacity_, std::size_t(kSummaryQueueFrames) * options_.max_uploads);
 }
@@ -231,7 +231,7 @@ Status BrickAtlas::readBrick(std::uint32_t node, Scalar* out) const {
 
 // Bricks staged while the worker's queue was full, oldest first, read again and queued while
 // there is room; those that left their slot since are dropped. A brick whose read fails keeps the
-// placeholder (the same image, without the clip's saving).
+// stand-in (the same image, without the clip's saving).
 void BrickAtlas::queueDeferredSummaries() {
   std::vector<Scalar> samples;
   std::size_t kept = 0;
@@ -251,7 +251,7 @@ void BrickAtlas::queueDeferredSummaries() {
   if (!samples.empty()) worker_->giveBack(std::move(samples));
 }
 
-// The summary a newly staged brick's slot holds: the placeholder while the worker computes it
+// The summary a newly staged brick's slot holds: the stand-in while the worker computes it
 // (queued now, or deferred while its queue is full), or computed here without a worker. Takes
 // `samples` when it queues them.
 std::uint64_t BrickAtlas::stageSummary(std::uint32_t slot, std::vector<Scalar>& samples) {
@@ -260,7 +260,7 @@ std::uint64_t BrickAtlas::stageSummary(std::uint32_t slot, std::vector<Scalar>& 
     summary_pending_[slot] = 1;
     staged_at_[slot] = prepares_;
     if (!worker_->push(slot, generation, samples)) deferred_.push_back({slot, generation});
-    return placeholder_;
+    return stand_in_;
   }
   ++summary_stats_.computed_inline;
   return summary_(samples.data());

@@ -3,7 +3,7 @@
 // the cut frees its slot only when the last frame that could sample it has finished: slots go to
 // a per-frame-slot retire queue that empties when that frame slot's fence has signalled.
 // Each staged brick can carry a summary of its samples (the renderer's occupied box), computed on
-// a worker thread off the frame: until it arrives the brick is drawn with a placeholder that
+// a worker thread off the frame: until it arrives the brick is drawn with a stand-in that
 // draws the same image, and a per-slot generation keeps a late result off a slot's next brick.
 #pragma once
 
@@ -33,7 +33,7 @@ struct AtlasOptions {
   // frame never reads the disk (streaming).
   const BrickSource* source = nullptr;
   // Where the brick summaries (setBrickSummary) are computed: on the atlas's worker thread, off
-  // the thread that calls prepare (the brick holds the placeholder until a later prepare applies
+  // the thread that calls prepare (the brick holds the stand-in until a later prepare applies
   // the result), or, false, as each brick is staged, on the calling thread (every frame then has
   // every summary: deterministic sample counts; and the cost as it was, for measuring it).
   bool summary_worker = true;
@@ -41,7 +41,7 @@ struct AtlasOptions {
 
 // What happened to the brick summaries at the last prepare.
 struct SummaryStats {
-  std::uint32_t pending = 0;     // resident bricks that still hold the placeholder
+  std::uint32_t pending = 0;     // resident bricks that still hold the stand-in
   std::uint32_t applied = 0;     // results from the worker applied to their bricks
   std::uint32_t max_frames = 0;  // of those, the most prepares since their brick was staged,
   std::uint32_t frames_sum = 0;  // and the sum over them (the frames they were drawn without it)
@@ -50,7 +50,7 @@ struct SummaryStats {
 };
 
 // The worker's queue holds at most this many frames' uploads (M each): memory for one brick's
-// samples per queued job. A brick staged while it is full keeps the placeholder and waits; a later
+// samples per queued job. A brick staged while it is full keeps the stand-in and waits; a later
 // prepare reads it again from the source when the queue has room (a copy from RAM or the page
 // cache), so the thread that calls prepare never computes a summary when there is a worker.
 inline constexpr std::uint32_t kSummaryQueueFrames = 4;
@@ -80,7 +80,7 @@ class BrickAtlas {
   // Makes `cut` resident for a frame in `frame_slot`: summaries the worker finished are applied to
   // their bricks (if still in the slot they were staged into), nodes that left the previous cut
   // are retired, missing ones are read from the store into this frame slot's staging range (their
-  // summaries queued for the worker, the slots holding the placeholder meanwhile). An error when more
+  // summaries queued for the worker, the slots holding the stand-in meanwhile). An error when more
   // than M bricks are missing or the cut exceeds N (the atlas is then unchanged), or when a read
   // fails (the bricks read before it stay resident).
   Expected<std::uint32_t> prepare(std::span<const std::uint32_t> cut, std::uint32_t frame_slot);
@@ -92,9 +92,9 @@ class BrickAtlas {
   // ray_caster.cpp, occupiedBox): computed by `summary` on the worker thread (it must not touch
   // anything the caller changes; it gets a copy of the brick's samples), or at staging without
   // the worker (AtlasOptions::summary_worker). Until its summary arrives a slot holds
-  // `placeholder`, which must be a valid summary of any brick. Set before the first prepare.
+  // `stand_in`, which must be a valid summary of any brick. Set before the first prepare.
   // 0 without a summary.
-  void setBrickSummary(std::function<std::uint64_t(const Scalar*)> summary, std::uint64_t placeholder);
+  void setBrickSummary(std::function<std::uint64_t(const Scalar*)> summary, std::uint64_t stand_in);
   std::uint64_t summaryOfSlot(std::uint32_t slot) const { return summary_of_slot_[slot]; }
   const SummaryStats& summaryStats() const { return summary_stats_; }
   // Blocks until the worker has computed every queued summary; the next prepare applies them.
@@ -131,9 +131,9 @@ class BrickAtlas {
   Status readBrick(std::uint32_t node, Scalar* out) const;
 
   std::function<std::uint64_t(const Scalar*)> summary_;
-  std::uint64_t placeholder_ = 0;
+  std::uint64_t stand_in_ = 0;
   std::vector<std::uint64_t> summary_of_slot_;
-  std::vector<std::uint8_t> summary_pending_;    // per slot: holds the placeholder
+  std::vector<std::uint8_t> summary_pending_;    // per slot: holds the stand-in
   std::vector<std::uint64_t> staged_at_;         // per slot: the prepare that staged its brick
   struct Deferred {
     std::uint32_t slot, generation;

@@ -1002,7 +1002,7 @@ TEST_F(RenderTest, OccupiedBoxesFromTheWorkerDrawTheSameImageBeforeAndAfterTheyA
   }
 }
 
-// A stand-in for the occupied box that the test holds up: each call on another thread than the
+// A summary in place of the occupied box that the test holds up: each call on another thread than the
 // one that made the gate (the atlas's worker) records a hash of its brick's samples and waits for
 // a permit (or for the gate to open); every call returns the hash.
 class SummaryGate {
@@ -1010,7 +1010,7 @@ class SummaryGate {
   static std::uint64_t hash(const Scalar* samples, std::size_t n) {
     std::uint64_t h = 1469598103934665603ull;
     for (std::size_t i = 0; i < n; ++i) h = (h ^ samples[i]) * 1099511628211ull;
-    return h | 1;  // never 0, the placeholder
+    return h | 1;  // never 0, the stand-in the test gives the atlas
   }
   std::uint64_t call(const Scalar* samples, std::size_t n) {
     const std::uint64_t h = hash(samples, n);
@@ -1112,7 +1112,7 @@ TEST_F(RenderTest, AtlasNeverAppliesASummaryToTheNextBrickOfItsSlot) {
 }
 
 // The worker's queue holds kSummaryQueueFrames frames' uploads; a brick staged while it is full
-// keeps the placeholder, waits, and is queued when there is room: every brick gets its own
+// keeps the stand-in, waits, and is queued when there is room: every brick gets its own
 // summary in the end, none computed at staging. Destroying the atlas with summaries queued and one
 // being computed drops the queue and joins the worker, which read only samples of bricks it was
 // given. Then a renderer destroyed right after submitting a frame that uploads a whole cut.
