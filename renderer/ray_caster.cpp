@@ -21,13 +21,12 @@ constexpr std::uint32_t kBindingCount = 12;
 // Blocked empty-space boxes grown anew per frame (EmptyBoxUpdateOptions::rebuild_budget); the
 // rest are cut to cubes until the updater's sweep (1/32 of the grid's slices a frame) grows them.
 // Grids up to 32^3 cells get the maximal update on the render thread (under a millisecond at 19^3:
-// docs/BENCHMARKS.md); grids above 48^3 cells the updater on a worker (EmptyBoxWorker), the render
-// thread only checking the worker's newest boxes against the frame's grid (checkEmptySpaceBoxes:
+// docs/BENCHMARKS.md); grids above 48^3 cells (the default of RendererOptions::
+// empty_box_worker_cells) the updater on a worker (EmptyBoxWorker), the render thread only checking the worker's newest boxes against the frame's grid (checkEmptySpaceBoxes:
 // at 74^3 1.2-2.1x less render-thread CPU and no more entry passes; at 37^3 it saved too little
 // for 1.1-1.2x the passes, so grids in between keep the updater on the render thread).
 constexpr std::size_t kEmptyBoxRebuildBudget = 4096;
 constexpr std::size_t kEmptyBoxMaximalCells = 32 * 32 * 32;
-constexpr std::size_t kEmptyBoxWorkerCells = 48 * 48 * 48;
 
 // This thread's CPU time in ms.
 double threadCpuMs() {
@@ -101,7 +100,8 @@ struct Renderer::FrameSlot {
   // boxes are updated from it (empty_space.h), with the updater that wrote it.
   std::vector<std::uint32_t> cells;
   EmptyBoxUpdater boxes{0, kEmptyBoxRebuildBudget, kEmptyBoxMaximalCells};
-  // Grids above kEmptyBoxWorkerCells: the worker that updates the boxes, one for all slots.
+  // Grids above RendererOptions::empty_box_worker_cells: the worker that updates the boxes, one
+  // for all slots.
   std::shared_ptr<EmptyBoxWorker> box_worker;
   std::vector<std::uint32_t> box_taken;  // the worker's boxes last taken (swapped in and out)
 };
@@ -401,7 +401,7 @@ void Renderer::createFrameSlots() {
   const VkDeviceSize cells = VkDeviceSize(grid.x) * grid.y * grid.z;
   const VkDeviceSize pixels = VkDeviceSize(options_.width) * options_.height * 2;
   const auto box_worker =
-      cells > kEmptyBoxWorkerCells ? std::make_shared<EmptyBoxWorker>(kEmptyBoxRebuildBudget) : nullptr;
+      cells > options_.empty_box_worker_cells ? std::make_shared<EmptyBoxWorker>(kEmptyBoxRebuildBudget) : nullptr;
   for (std::uint32_t i = 0; i < kFramesInFlight; ++i) {
     auto slot = std::make_unique<FrameSlot>();
     slot->index = i;

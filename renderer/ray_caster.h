@@ -118,6 +118,11 @@ struct RendererOptions {
   float preint_h0 = 0.125f;     // first slice; slices double up to h0 * 2^(k-1)
   int preint_slices = 9;
   std::uint32_t tf_texels = 4096;
+  // Finest-level grids of more cells than this update their empty-space boxes on a worker thread
+  // (EmptyBoxWorker; the render thread checks the worker's newest boxes against each frame's
+  // grid), smaller ones on the render thread. 0: always on the worker (tests drive that path on
+  // small grids).
+  std::size_t empty_box_worker_cells = 48 * 48 * 48;
   // The display transform applied at the final colour write (uploaded at create(), so the LUT
   // need not outlive the call); null: the image stays scene-linear.
   const DisplayLut* display_lut = nullptr;

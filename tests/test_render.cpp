@@ -71,7 +71,8 @@ class RenderTest : public GpuTest {
   // summary_worker), so that a frame's sample count does not depend on when the worker finishes.
   std::unique_ptr<Renderer> makeRenderer(const RenderScene& s, std::uint32_t size,
                                          std::uint32_t max_bricks, std::uint32_t max_uploads,
-                                         bool preint = false, bool box_worker = true);
+                                         bool preint = false, bool box_worker = true,
+                                         std::size_t empty_box_worker_cells = RendererOptions{}.empty_box_worker_cells);
   StereoImage draw(Renderer& r, std::span<const std::uint32_t> cut, const Pose& pose,
                    const RayCastSettings& settings, FrameStats* stats = nullptr);
   StereoImage drawPlain(Renderer& r, const Pose& pose, const RayCastSettings& settings,
@@ -91,10 +92,11 @@ class RenderTest : public GpuTest {
 
 std::unique_ptr<Renderer> RenderTest::makeRenderer(const RenderScene& s, std::uint32_t size,
                                                    std::uint32_t max_bricks, std::uint32_t max_uploads,
-                                                   bool preint, bool box_worker) {
+                                                   bool preint, bool box_worker, std::size_t empty_box_worker_cells) {
   RendererOptions o{.width = size, .height = size,
                     .atlas = {.max_bricks = max_bricks, .max_uploads = max_uploads, .summary_worker = box_worker},
-                    .plain_volume = true, .preintegration = preint, .preint_n = 256};
+                    .plain_volume = true, .preintegration = preint, .preint_n = 256,
+                    .empty_box_worker_cells = empty_box_worker_cells};
   auto r = Renderer::create(*ctx_, *s.store, s.tf, o);
   VR_CHECK(r.ok(), "renderer for a test");
   return std::move(r).value();
@@ -1181,43 +1183,53 @@ TEST_F(RenderTest, AtlasSummariesQueueBoundedAndDestroyedWithWorkPending) {
 // At the end a new renderer (boxes built anew for its first frame) draws the last cut: the same
 // frame; the entry passes of updated against rebuilt boxes are printed (the skip's loss). The
 // occupied boxes are computed at staging, so that both frames of a pair have the same ones.
+// Twice: the boxes updated on the render thread (this grid's default), and on the worker
+// (EmptyBoxWorker, whose late boxes the render thread checks against each frame's grid), so the
+// renderer's worker path runs on the GPU. This run seldom fills a cell that a late box covers: with
+// the check's shrink removed it still passes; the shrink itself is proven by EmptySpaceCheck's
+// brute-force tests (tests/test_render_empty_space.cpp).
 TEST_F(RenderTest, EmptySpaceBoxesUpdatedAcrossCutChangesDrawTheSameImage) {
-  const RenderScene& s = smallBrickScene("angio");
-  auto updated = makeRenderer(s, 40, 160, 160, false, false);
-  CutSession session(*s.store, s.tf, {.max_bricks = 160, .max_uploads = 12});
-  const RayCastSettings on = constantStep(0.5f);
-  RayCastSettings off = on;
-  off.empty_space_skip = false;
-  std::vector<std::uint32_t> cut;
-  Pose pose;
-  int changes = 0;
-  for (int f = 0; f < 16; ++f) {
-    const double t = f / 15.0;
-    pose = Pose{glm::dvec3(0.3 * std::sin(3.0 * t), 0.1 * t, 1.4 - 0.8 * t),
-                glm::angleAxis(0.3 * std::sin(3.0 * t), glm::dvec3(0, 1, 0))};
-    const CutDelta d = session.step(pose);
-    changes += d.entered.empty() && d.left.empty() ? 0 : 1;
-    cut = session.cut();
-    FrameStats su, so;
+  for (const std::size_t worker_cells : {RendererOptions{}.empty_box_worker_cells, std::size_t{0}}) {
+    SCOPED_TRACE(worker_cells == 0 ? "boxes on the worker" : "boxes on the render thread");
+    const RenderScene& s = smallBrickScene("angio");
+    auto updated = makeRenderer(s, 40, 160, 160, false, false, worker_cells);
+    CutSession session(*s.store, s.tf, {.max_bricks = 160, .max_uploads = 12});
+    const RayCastSettings on = constantStep(0.5f);
+    RayCastSettings off = on;
+    off.empty_space_skip = false;
+    std::vector<std::uint32_t> cut;
+    Pose pose;
+    int changes = 0;
+    for (int f = 0; f < 16; ++f) {
+      const double t = f / 15.0;
+      pose = Pose{glm::dvec3(0.3 * std::sin(3.0 * t), 0.1 * t, 1.4 - 0.8 * t),
+                  glm::angleAxis(0.3 * std::sin(3.0 * t), glm::dvec3(0, 1, 0))};
+      const CutDelta d = session.step(pose);
+      changes += d.entered.empty() && d.left.empty() ? 0 : 1;
+      cut = session.cut();
+      FrameStats su, so;
+      const StereoImage a = draw(*updated, cut, pose, on, &su);
+      const StereoImage c = draw(*updated, cut, pose, off, &so);
+      const std::string what = "frame " + std::to_string(f);
+      const double worst = maxChannelDifference(a, c);
+      EXPECT_LE(worst, 1e-5) << what;
+      EXPECT_EQ(su.samples, so.samples) << what;
+      EXPECT_LE(su.simd_entry_passes, so.simd_entry_passes) << what;
+      if (worst > 1e-5) writeArtefacts("empty-space-update-" + std::to_string(f), a, c);
+    }
+    EXPECT_GE(changes, 8) << "the run should change the cut in most frames";
+    auto rebuilt = makeRenderer(s, 40, 160, 160, false, false, worker_cells);
+    FrameStats su, sr;
     const StereoImage a = draw(*updated, cut, pose, on, &su);
-    const StereoImage c = draw(*updated, cut, pose, off, &so);
-    const std::string what = "frame " + std::to_string(f);
-    const double worst = maxChannelDifference(a, c);
-    EXPECT_LE(worst, 1e-5) << what;
-    EXPECT_EQ(su.samples, so.samples) << what;
-    EXPECT_LE(su.simd_entry_passes, so.simd_entry_passes) << what;
-    if (worst > 1e-5) writeArtefacts("empty-space-update-" + std::to_string(f), a, c);
+    const StereoImage b = draw(*rebuilt, cut, pose, on, &sr);
+    EXPECT_LE(maxChannelDifference(a, b), 1e-5);
+    EXPECT_EQ(su.samples, sr.samples);
+    std::printf("boxes on the %s: last frame's entry passes: updated boxes %llu, rebuilt boxes %llu (%.3fx); "
+                "%d cut changes\n",
+                worker_cells == 0 ? "worker" : "render thread", static_cast<unsigned long long>(su.simd_entry_passes),
+                static_cast<unsigned long long>(sr.simd_entry_passes),
+                double(su.simd_entry_passes) / double(sr.simd_entry_passes), changes);
   }
-  EXPECT_GE(changes, 8) << "the run should change the cut in most frames";
-  auto rebuilt = makeRenderer(s, 40, 160, 160, false, false);
-  FrameStats su, sr;
-  const StereoImage a = draw(*updated, cut, pose, on, &su);
-  const StereoImage b = draw(*rebuilt, cut, pose, on, &sr);
-  EXPECT_LE(maxChannelDifference(a, b), 1e-5);
-  EXPECT_EQ(su.samples, sr.samples);
-  std::printf("last frame's entry passes: updated boxes %llu, rebuilt boxes %llu (%.3fx); %d cut changes\n",
-              static_cast<unsigned long long>(su.simd_entry_passes), static_cast<unsigned long long>(sr.simd_entry_passes),
-              double(su.simd_entry_passes) / double(sr.simd_entry_passes), changes);
 }
 
 TEST(ImageMetric, KnownDifferences) {
