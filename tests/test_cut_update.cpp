@@ -437,6 +437,25 @@ TEST(CutTree, OctreeChildBoxesFollowFromTheParent) {
   EXPECT_FALSE(twoGroups(1.0, 2.0).octreeBoxes());
 }
 
+// One frame of two updaters that must agree (one method run two ways): both step, after a TF
+// change to `tf` when one is given, and must leave the same cut, uploads and E(S).
+void stepBoth(CutTree& tree_a, CutUpdater& a, CutTree& tree_b, CutUpdater& b, const SyntheticField* tf,
+              const Importance& imp, const CutBudgets& budgets, const std::string& what) {
+  CutDelta da, db;
+  if (tf) {
+    tree_a.setDistortionAndTransparency(tf->distortion, tf->transparent);
+    tree_b.setDistortionAndTransparency(tf->distortion, tf->transparent);
+    da = a.updateAfterTfChange(imp, budgets);
+    db = b.updateAfterTfChange(imp, budgets);
+  } else {
+    da = a.update(imp, budgets);
+    db = b.update(imp, budgets);
+  }
+  ASSERT_EQ(sorted(a.cut()), sorted(b.cut())) << what;
+  ASSERT_EQ(sorted(da.uploads), sorted(db.uploads)) << what;
+  ASSERT_EQ(a.lastStats().output_error, b.lastStats().output_error) << what;
+}
+
 // The cut update with children's boxes derived from their parents' (octree boxes) against the
 // same update reading every child's own box: the same cut, uploads, errors and work, frame by
 // frame, for every method, with a TF edit and frusta (the general path of I(b)) in some frames.
@@ -462,19 +481,9 @@ TEST(CutUpdate, DerivedChildBoxesKeepTheMethodUnchanged) {
         imp.frusta.push_back(fr);
       }
       const CutBudgets budgets{f < 30 ? 300u : 200u, 16u};
-      CutDelta da, db;
-      if (f == 40) {
-        tree_a.setDistortionAndTransparency(other.distortion, other.transparent);
-        tree_b.setDistortionAndTransparency(other.distortion, other.transparent);
-        da = a.updateAfterTfChange(imp, budgets);
-        db = b.updateAfterTfChange(imp, budgets);
-      } else {
-        da = a.update(imp, budgets);
-        db = b.update(imp, budgets);
-      }
-      ASSERT_EQ(sorted(a.cut()), sorted(b.cut())) << priorityName(p) << " frame " << f;
-      ASSERT_EQ(sorted(da.uploads), sorted(db.uploads)) << priorityName(p) << " frame " << f;
-      ASSERT_EQ(a.lastStats().output_error, b.lastStats().output_error) << priorityName(p) << " frame " << f;
+      stepBoth(tree_a, a, tree_b, b, f == 40 ? &other : nullptr, imp, budgets,
+               std::string(priorityName(p)) + " frame " + std::to_string(f));
+      if (HasFatalFailure()) return;
       EXPECT_EQ(a.lastStats().refinements, b.lastStats().refinements) << priorityName(p) << " frame " << f;
       EXPECT_EQ(a.lastStats().queued, b.lastStats().queued) << priorityName(p) << " frame " << f;
       EXPECT_EQ(a.lastStats().candidates, b.lastStats().candidates) << priorityName(p) << " frame " << f;
@@ -533,20 +542,9 @@ TEST(CutUpdate, SplitThresholdKeepsTheMethodUnchanged) {
       if (phase == 1 && f % 4 == 0) pi = glm::dvec3(anywhere(rng), anywhere(rng), anywhere(rng));
       const CutBudgets budgets{f < 60 ? 300u : 180u, static_cast<std::uint32_t>(f % 7 == 3 ? 2 : 16)};
       const Importance imp{pi, 1.0};
-      CutDelta da, db;
-      if (f == 70 || f == 95) {
-        const SyntheticField& next = f == 70 ? other : first;
-        tree_a.setDistortionAndTransparency(next.distortion, next.transparent);
-        tree_b.setDistortionAndTransparency(next.distortion, next.transparent);
-        da = a.updateAfterTfChange(imp, budgets);
-        db = b.updateAfterTfChange(imp, budgets);
-      } else {
-        da = a.update(imp, budgets);
-        db = b.update(imp, budgets);
-      }
-      ASSERT_EQ(sorted(a.cut()), sorted(b.cut())) << priorityName(p) << " frame " << f;
-      ASSERT_EQ(sorted(da.uploads), sorted(db.uploads)) << priorityName(p) << " frame " << f;
-      ASSERT_EQ(a.lastStats().output_error, b.lastStats().output_error) << priorityName(p) << " frame " << f;
+      stepBoth(tree_a, a, tree_b, b, f == 70 ? &other : f == 95 ? &first : nullptr, imp, budgets,
+               std::string(priorityName(p)) + " frame " + std::to_string(f));
+      if (HasFatalFailure()) return;
       EXPECT_EQ(a.lastStats().splittable, b.lastStats().splittable);
       EXPECT_EQ(b.lastStats().queued, b.lastStats().splittable);  // without the threshold: all keyed
       EXPECT_EQ(b.lastStats().pulled, 0u);
