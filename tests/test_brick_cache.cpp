@@ -1105,18 +1105,30 @@ TEST(BenchStreamCli, RejectsAnUnknownCutMethodInOneLineBeforeTouchingTheStore) {
                            {"--s-plus-methods: unknown cut priority \"fast\"", "improved-upload"});
 }
 
+// Runs `volroam bench stream ARGS` with its store, outputs and JSON in `dir` (no chart) and parses
+// the JSON into `j` (its printout into `output`); a failed run fails the test (check
+// HasFatalFailure()).
+void runBenchStream(const ScratchDir& dir, const std::string& args, nlohmann::json& j, std::string* output = nullptr) {
+  const auto json_path = dir / "bench.json";
+  const auto r = test::runVolroam("bench stream " + args + " --store " + (dir / "s.vrs").string() + " --out-dir " +
+                                  (dir / "out").string() + " --chart '' --json " + json_path.string());
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  if (output) *output = r.output;
+  std::ifstream in(json_path);
+  j = nlohmann::json::parse(in);
+}
+
 // The cost curve on tiny virtual trees: only the variants asked, --frames steps per replay (one
 // loader step per frame, lockstep), and its statistics consistent with the replays' medians.
 TEST(BenchStreamCli, CostCurveRunsTheVariantsAskedForTheFramesAsked) {
   ScratchDir dir("bench-stream-cost");
-  const auto json_path = dir / "cost.json";
-  const auto r = test::runVolroam("bench stream --parts cost --generator angio:48 --store " + (dir / "s.vrs").string() +
-                                  " --cost-gib 0.01,0.08 --cost-variants extended,extended+flushed --cost-flush-mib 1"
-                                  " --cost-repeats 3 --frames 12 --out-dir " + (dir / "out").string() +
-                                  " --chart '' --json " + json_path.string());
-  ASSERT_EQ(r.exit_code, 0) << r.output;
-  std::ifstream in(json_path);
-  const nlohmann::json j = nlohmann::json::parse(in);
+  nlohmann::json j;
+  std::string output;
+  runBenchStream(dir,
+                 "--parts cost --generator angio:48 --cost-gib 0.01,0.08 --cost-variants extended,extended+flushed"
+                 " --cost-flush-mib 1 --cost-repeats 3 --frames 12",
+                 j, &output);
+  if (HasFatalFailure()) return;
   const nlohmann::json& cost = j.at("cache_update_cost");
   ASSERT_EQ(cost.size(), 4u) << cost.dump(1);  // 2 sizes x 2 variants, no lru
   std::set<std::string> policies;
@@ -1136,21 +1148,19 @@ TEST(BenchStreamCli, CostCurveRunsTheVariantsAskedForTheFramesAsked) {
     }
   }
   EXPECT_EQ(policies, (std::set<std::string>{"extended", "extended+flushed"}));
-  EXPECT_NE(r.output.find("largest / smallest over the sizes"), std::string::npos) << r.output;
+  EXPECT_NE(output.find("largest / smallest over the sizes"), std::string::npos) << output;
 }
 
 // The control in-core+refuse: no cache, but the GPU cut is refused splits at random; plain in-core
 // is refused none. Both replay the frames asked.
 TEST(BenchStreamCli, InCoreRefuseControlRefusesSplitsAndInCoreNone) {
   ScratchDir dir("bench-stream-refuse");
-  const auto json_path = dir / "paths.json";
-  const auto r = test::runVolroam("bench stream --parts paths --paths default --policies in-core,in-core+refuse"
-                                  " --refuse-share 0.5 --generator angio:160 --store " + (dir / "s.vrs").string() +
-                                  " --bricks 64 --uploads 8 --repeats 1 --frames 30 --no-drop-caches --out-dir " +
-                                  (dir / "out").string() + " --chart '' --json " + json_path.string());
-  ASSERT_EQ(r.exit_code, 0) << r.output;
-  std::ifstream in(json_path);
-  const nlohmann::json j = nlohmann::json::parse(in);
+  nlohmann::json j;
+  runBenchStream(dir,
+                 "--parts paths --paths default --policies in-core,in-core+refuse --refuse-share 0.5"
+                 " --generator angio:160 --bricks 64 --uploads 8 --repeats 1 --frames 30 --no-drop-caches",
+                 j);
+  if (HasFatalFailure()) return;
   std::set<std::string> seen;
   for (const nlohmann::json& run : j.at("runs")) {
     const std::string policy = run.at("policy").get<std::string>();
@@ -1172,14 +1182,12 @@ TEST(BenchStreamCli, InCoreRefuseControlRefusesSplitsAndInCoreNone) {
 // the cache's (BrickCacheOptions::cut), as the JSON records.
 TEST(BenchStreamCli, CostCurveRunsTheExtendedCutOncePerSPlusMethod) {
   ScratchDir dir("bench-stream-s-plus-methods");
-  const auto json_path = dir / "cost.json";
-  const auto r = test::runVolroam("bench stream --parts cost --generator angio:48 --store " + (dir / "s.vrs").string() +
-                                  " --cost-gib 0.01 --cost-variants extended,lru --s-plus-methods improved,lagrangian"
-                                  " --cost-repeats 1 --frames 8 --out-dir " + (dir / "out").string() +
-                                  " --chart '' --json " + json_path.string());
-  ASSERT_EQ(r.exit_code, 0) << r.output;
-  std::ifstream in(json_path);
-  const nlohmann::json j = nlohmann::json::parse(in);
+  nlohmann::json j;
+  runBenchStream(dir,
+                 "--parts cost --generator angio:48 --cost-gib 0.01 --cost-variants extended,lru"
+                 " --s-plus-methods improved,lagrangian --cost-repeats 1 --frames 8",
+                 j);
+  if (HasFatalFailure()) return;
   EXPECT_EQ(j.at("gpu_method").get<std::string>(), "lagrangian");
   EXPECT_EQ(j.at("s_plus_methods").get<std::vector<std::string>>(), (std::vector<std::string>{"improved", "lagrangian"}));
   std::set<std::pair<std::string, std::string>> runs;
