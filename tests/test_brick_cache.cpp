@@ -11,12 +11,14 @@
 #include <atomic>
 #include <chrono>
 #include <cmath>
+#include <cstring>
 #include <fstream>
 #include <iterator>
 #include <set>
 #include <thread>
 #include <fcntl.h>
 #include <sys/mman.h>
+#include <sys/mount.h>
 #include <unistd.h>
 
 #include <nlohmann/json.hpp>
@@ -241,23 +243,87 @@ TEST(BrickStoreGroups, DirectReadsMatchBufferedReadsAndSeeDamage) {
   EXPECT_FALSE(parseIoPath("mmap").ok());
 }
 
+// A directory on a filesystem that refuses O_DIRECT, for the fallback test below, removed (and
+// unmounted) at the end. tmpfs at /dev/shm refused O_DIRECT before Linux 6.6; where it accepts it,
+// a private ramfs (which has no direct I/O on any kernel) is mounted on a fresh directory, which
+// needs CAP_SYS_ADMIN (root in CI). `why_not` says what was tried when neither works.
+struct NoDirectDir {
+  std::filesystem::path dir;
+  bool mounted = false;
+  std::string why_not;
+
+  NoDirectDir() {
+    const std::string tag = "volroam-test-direct-" + std::to_string(::getpid());
+    if (tryDir(std::filesystem::path("/dev/shm") / tag)) return;
+    const std::filesystem::path mnt = std::filesystem::temp_directory_path() / (tag + "-ramfs");
+    std::error_code ec;
+    std::filesystem::create_directories(mnt, ec);
+    if (ec) {
+      why_not += "; cannot create " + mnt.string() + ": " + ec.message();
+      return;
+    }
+    if (::mount("volroam-test", mnt.c_str(), "ramfs", MS_NOSUID | MS_NODEV, nullptr) != 0) {
+      why_not += "; cannot mount a ramfs on " + mnt.string() + ": " + std::strerror(errno);
+      std::filesystem::remove(mnt, ec);
+      return;
+    }
+    if (!tryDir(mnt)) {
+      ::umount2(mnt.c_str(), MNT_DETACH);
+      std::filesystem::remove(mnt, ec);
+      why_not += " (a ramfs)";
+      return;
+    }
+    mounted = true;
+  }
+  ~NoDirectDir() {
+    std::error_code ec;
+    if (dir.empty()) return;
+    std::filesystem::remove_all(dir, ec);
+    if (mounted) {
+      ::umount2(dir.c_str(), MNT_DETACH);
+      std::filesystem::remove(dir, ec);
+    }
+  }
+  bool found() const { return !dir.empty(); }
+
+ private:
+  // Keeps `d` as the directory when a file on it cannot be opened with O_DIRECT.
+  bool tryDir(const std::filesystem::path& d) {
+    std::error_code ec;
+    const bool existed = std::filesystem::exists(d, ec);
+    std::filesystem::create_directories(d, ec);
+    if (ec) {
+      why_not += "cannot create " + d.string() + ": " + ec.message();
+      return false;
+    }
+    const std::filesystem::path probe = d / "probe";
+    { std::ofstream(probe) << "probe"; }
+    const int fd = ::open(probe.c_str(), O_RDONLY | O_DIRECT);
+    const bool refused = fd < 0;
+    if (fd >= 0) ::close(fd);
+    std::filesystem::remove(probe, ec);
+    if (refused) {
+      dir = d;
+      return true;
+    }
+    if (!existed) std::filesystem::remove(d, ec);
+    if (why_not.empty()) why_not = d.string() + " accepts O_DIRECT";
+    else why_not += "; " + d.string() + " accepts O_DIRECT";
+    return false;
+  }
+};
+
 // The fallback from O_DIRECT to buffered reads (BrickCache::create, BrickStore::directIoStatus):
 // on a filesystem that refuses O_DIRECT the cache warns once, names the reason, reads through the
-// page cache (options().io says buffered) and serves the same bricks. tmpfs refused O_DIRECT
-// before Linux 6.6; where it accepts it (or no tmpfs is mounted at /dev/shm) the test skips.
+// page cache (options().io says buffered) and serves the same bricks. Skips only where no such
+// filesystem can be had (tmpfs accepts O_DIRECT and a ramfs cannot be mounted).
 TEST(BrickCache, DirectReadsFallBackToBufferedWhereTheFilesystemRefusesThem) {
-  const std::filesystem::path shm = "/dev/shm";
-  std::error_code ec;
-  if (!std::filesystem::is_directory(shm, ec)) GTEST_SKIP() << "no /dev/shm to hold a store on tmpfs";
-  const std::filesystem::path dir = shm / ("volroam-test-direct-" + std::to_string(::getpid()));
-  std::filesystem::create_directories(dir);
-  struct Remove {
-    std::filesystem::path p;
-    ~Remove() {
-      std::error_code e;
-      std::filesystem::remove_all(p, e);
-    }
-  } remove{dir};
+  NoDirectDir nodirect;
+  if (!nodirect.found()) {
+    const std::string why = nodirect.why_not;
+    GTEST_SKIP() << "no filesystem here refuses O_DIRECT (" << why << "): the fallback is not exercised";
+  }
+  const std::filesystem::path dir = nodirect.dir;
   auto source = makeProcedural({"angio", 64, 1});
   ASSERT_TRUE(source.ok());
   BuildOptions build;
@@ -265,8 +331,9 @@ TEST(BrickCache, DirectReadsFallBackToBufferedWhereTheFilesystemRefusesThem) {
   ASSERT_TRUE(buildBrickStore(**source, dir / "s.vrs", build).ok());
   auto store = BrickStore::open(dir / "s.vrs");
   ASSERT_TRUE(store.ok()) << store.error().message;
-  if ((*store)->directIoStatus().ok())
-    GTEST_SKIP() << "tmpfs at /dev/shm accepts O_DIRECT on this kernel: the fallback is not exercised";
+  const Status direct = (*store)->directIoStatus();
+  ASSERT_FALSE(direct.ok()) << "the probe file was refused O_DIRECT on " << dir << ", the store was not";
+  EXPECT_NE(direct.error().message.find("O_DIRECT"), std::string::npos) << direct.error().message;
   auto tf = TransferFunction::load(std::string(VOLROAM_SOURCE_DIR) + "/scenes/tf/angio.json");
   ASSERT_TRUE(tf.ok());
   const CutTree tree = CutTree::fromLayout((*store)->layout(), (*store)->distortions(*tf), (*store)->transparency(*tf));
