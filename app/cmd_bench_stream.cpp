@@ -10,27 +10,29 @@
 // (no cache, every brick available; with the renderer's lagrangian cut not a bound: the cached
 // runs can be below it, docs/BENCHMARKS.md) and, as a control, in-core+refuse (random
 // refusals). Then single-brick against grouped reads of sibling groups in the cache's order
-// (MB/s, page cache dropped, rounds with the modes rotated), and the cache update's CPU cost against the volume size on virtual
-// trees (SYNTHETIC D; sizes interleaved, repeated, medians; the loader thread's CPU time beside
-// its wall time). A gnuplot chart of E(cut), misses and the read budget per frame.
+// (MB/s and ms per read, page cache dropped, rounds with the modes rotated) on stores of several
+// brick sizes side by side (app/bench_stream_reads.h), and the cache update's CPU cost against the
+// volume size on virtual trees (SYNTHETIC D; sizes interleaved, repeated, medians; the loader
+// thread's CPU time beside its wall time). On request (loader-groups), the sibling groups the
+// loader reads per step and how many lie back to back on disk. Gnuplot charts of E(cut), misses
+// and the read budget per frame, and of the reads.
 #include <algorithm>
 #include <charconv>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <fstream>
+#include <map>
 #include <random>
 #include <sstream>
 #include <thread>
 #include <ctime>
-#include <fcntl.h>
-#include <sys/mman.h>
-#include <sys/stat.h>
 #include <unistd.h>
 
 #include <glm/gtc/quaternion.hpp>
 #include <nlohmann/json.hpp>
 
+#include "app/bench_stream_reads.h"
 #include "app/bench_util.h"
 #include "app/command.h"
 #include "app/volume_input.h"
@@ -45,6 +47,12 @@ namespace {
 using Clock = std::chrono::steady_clock;
 using nlohmann::json;
 
+std::vector<std::string> defaultReadModeKeys() {
+  std::vector<std::string> keys;
+  for (const ReadMode& m : allReadModes()) keys.push_back(m.key);
+  return keys;
+}
+
 struct StreamOptions {
   std::string json_path, chart = "docs/charts/stream.png";
   std::string store = "out/cache/stream-angio-1470-b32.vrs";
@@ -58,7 +66,15 @@ struct StreamOptions {
   std::uint32_t frames = 0;  // 0: whole paths
   std::uint64_t read_seed = 7;  // which random sibling groups the reads part reads
   std::uint32_t frame_detail = 0;  // per-frame data of the first this many frames in the JSON
-  std::uint32_t read_groups = 400, read_rounds = 3, cost_repeats = 5, repeats = 3, cost_flush_mib = 64;
+  // The reads part: its stores (store: --store; a brick edge: a store of that brick size from
+  // read_generator, generated once into read_store_dir), the modes, and the bytes per pass.
+  std::vector<std::string> read_stores = {"store"};
+  std::string read_generator = "angio:1024", read_store_dir = "out/cache";
+  std::vector<std::string> read_modes = defaultReadModeKeys();
+  std::string read_chart = "docs/charts/stream-reads.png";
+  double read_pass_mib = 200;    // bytes per pass when read_groups is 0 (400 groups of 32^3 bricks)
+  double read_target = 2.5;      // issue 7: grouped reads at least 2.5x single reads
+  std::uint32_t read_groups = 0, read_rounds = 3, cost_repeats = 5, repeats = 3, cost_flush_mib = 64;
   std::vector<double> cost_gib = {1, 8, 64};
   std::vector<std::string> paths = {"default", "fast-roam"};
   std::vector<std::string> parts = {"paths", "reads", "cost"};
@@ -105,33 +121,56 @@ double rssMiB() {
   return 0.0;
 }
 
-// Drops the page cache so reads hit the disk (root only); false when not allowed.
-bool dropPageCache() {
-  ::sync();
-  std::ofstream f("/proc/sys/vm/drop_caches");
-  f << "3\n";
-  f.flush();
-  return bool(f);
-}
-
-Expected<std::unique_ptr<BrickStore>> openOrGenerate(const StreamOptions& o) {
-  if (std::filesystem::exists(o.store))
-    if (auto s = BrickStore::open(o.store)) return s;
+// Opens `path`, or generates it from `generator` with bricks of `brick` samples first (once: the
+// next run opens it), with a progress line every 5%.
+Expected<std::unique_ptr<BrickStore>> openOrGenerate(const std::filesystem::path& path, const std::string& generator,
+                                                     std::uint32_t brick = BuildOptions{}.brick_size) {
+  if (std::filesystem::exists(path))
+    if (auto s = BrickStore::open(path)) return s;
   std::error_code ec;
-  const std::filesystem::path out(o.store);
-  if (out.has_parent_path()) std::filesystem::create_directories(out.parent_path(), ec);
-  VR_TRY(auto source, openVolume(o.generator));
-  std::fprintf(stderr, "bench stream: generating %s into %s once (minutes; cached afterwards)\n", o.generator.c_str(),
-               o.store.c_str());
+  if (path.has_parent_path()) std::filesystem::create_directories(path.parent_path(), ec);
+  VR_TRY(auto source, openVolume(generator));
+  std::fprintf(stderr, "bench stream: generating %s (%u^3 bricks) into %s once (minutes; cached afterwards)\n",
+               generator.c_str(), brick, path.c_str());
   BuildOptions build;
+  build.brick_size = brick;
   int last = -1;
   build.progress = [&](double f, const char* phase) {
     const int pct = static_cast<int>(f * 100.0);
     if (pct / 5 != last / 5) std::fprintf(stderr, "bench stream: %s %d%%\n", phase, pct);
     last = pct;
   };
-  VR_TRY_STATUS(buildBrickStore(*source, out, build));
-  return BrickStore::open(out);
+  VR_TRY_STATUS(buildBrickStore(*source, path, build));
+  return BrickStore::open(path);
+}
+
+// A store of the reads part (--read-stores): `store` is --store; a brick edge names a store of
+// that brick size, generated once from --read-generator into --read-store-dir.
+struct ReadStoreSpec {
+  std::string label;
+  std::filesystem::path path;
+  std::string generator;
+  std::uint32_t brick = 0;  // 0: --store as it is
+};
+
+Expected<std::vector<ReadStoreSpec>> readStoreSpecs(const StreamOptions& o) {
+  std::vector<ReadStoreSpec> out;
+  std::string slug = o.read_generator;
+  std::replace(slug.begin(), slug.end(), ':', '-');
+  for (const std::string& v : o.read_stores) {
+    if (v == "store") {
+      out.push_back({"store", o.store, o.generator, 0});
+      continue;
+    }
+    std::uint32_t b = 0;
+    const auto [end, ec] = std::from_chars(v.data(), v.data() + v.size(), b);
+    if (ec != std::errc() || end != v.data() + v.size() || b < 4 || b > 256)
+      return makeError("\"" + v + "\" is neither store nor a brick edge 4..256");
+    out.push_back({"b" + v, std::filesystem::path(o.read_store_dir) / ("stream-reads-" + slug + "-b" + v + ".vrs"),
+                   o.read_generator, b});
+  }
+  if (out.empty()) return makeError("no store given (store or brick edges)");
+  return out;
 }
 
 // A fast roam: the head circles the volume a full turn every 4 s (90 degrees/s), swinging
@@ -151,27 +190,6 @@ xr::HeadPath fastRoam(std::size_t frames, double fps) {
     path.frames.push_back(f);
   }
   return path;
-}
-
-// Bytes of `path` in the page cache now (mincore over a read-only mapping); -1 when unknown.
-double pageCacheBytes(const std::filesystem::path& path) {
-  const int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
-  if (fd < 0) return -1.0;
-  struct stat st {};
-  double bytes = -1.0;
-  if (::fstat(fd, &st) == 0 && st.st_size > 0) {
-    const auto size = static_cast<std::size_t>(st.st_size);
-    void* map = ::mmap(nullptr, size, PROT_READ, MAP_SHARED, fd, 0);
-    if (map != MAP_FAILED) {
-      const std::size_t page = static_cast<std::size_t>(::sysconf(_SC_PAGESIZE));
-      std::vector<unsigned char> in_core((size + page - 1) / page);
-      if (::mincore(map, size, in_core.data()) == 0)
-        bytes = double(page) * double(std::count_if(in_core.begin(), in_core.end(), [](unsigned char c) { return c & 1; }));
-      ::munmap(map, size);
-    }
-  }
-  ::close(fd);
-  return bytes;
 }
 
 struct PathRun {
@@ -477,117 +495,6 @@ json runJson(const PathRun& r, std::size_t detail) {
           {"first_frames", detail > 0 ? frameDetail(r, detail) : json(nullptr)}};
 }
 
-// Single-brick against grouped reads of the bricks the cache asks for: random sibling groups of
-// 8, each group's bricks in id order (BrickCache::readNodes' order), either one read per brick
-// (with the kernel's readahead on, the OS default, or off as the cache has it) or one read per
-// group (readahead off; a random 512 KiB read is read as is either way), through the page cache
-// (buffered) and with O_DIRECT (the loader's default), so each I/O path has its own single against
-// grouped pair; a control reads single bricks of each group in descending order (O_DIRECT: the
-// kernel reads nothing ahead, so what differs is the host's handling of ascending reads). Every pass
-// starts from a dropped page cache and reads its own groups: the virtual disk's host serves a
-// second read of the same blocks faster (dd iflag=direct: 324 then 695 MB/s), so reading the
-// same bricks twice would favour whichever pass went second. The mode order rotates per round;
-// the page cache's growth during a pass shows what the kernel read besides the bricks asked for.
-json measureReads(const BrickStore& store, std::uint32_t groups, std::uint32_t rounds, bool drop, std::uint64_t seed) {
-  const OctreeLayout& layout = store.layout();
-  std::vector<std::uint32_t> parents;
-  for (std::uint32_t id = 0; id < layout.nodeCount(); ++id)
-    if (layout.node(id).child_count == 8) parents.push_back(id);
-  std::mt19937_64 rng(seed);
-  std::shuffle(parents.begin(), parents.end(), rng);
-  struct Mode {
-    const char* name;
-    bool grouped, readahead;
-    IoPath io;
-    bool reversed = false;  // a control: each group's bricks in descending id order (not the cache's)
-  };
-  const bool direct = store.directIoStatus().ok();
-  if (!direct) std::printf("  (no O_DIRECT rows: %s)\n", store.directIoStatus().error().message.c_str());
-  std::vector<Mode> modes = {{"single, readahead on (OS default)", false, true, IoPath::Buffered},
-                             {"single, readahead off", false, false, IoPath::Buffered},
-                             {"grouped (8 siblings, one read)", true, false, IoPath::Buffered}};
-  if (direct) {
-    modes.push_back({"single, O_DIRECT", false, false, IoPath::Direct});
-    modes.push_back({"grouped, O_DIRECT", true, false, IoPath::Direct});
-    modes.push_back({"single, O_DIRECT, descending (control)", false, false, IoPath::Direct, true});
-  }
-  AlignedBuffer aligned(store.directAlignment());
-  auto* buf = static_cast<Scalar*>(aligned.reserve(8 * store.brickBytes()));
-  std::size_t next = 0;
-  json passes = json::array();
-  for (std::uint32_t round = 0; round < rounds; ++round)
-    for (std::size_t k = 0; k < modes.size(); ++k) {
-      const Mode& m = modes[(k + round) % modes.size()];
-      if (next + groups > parents.size()) next = 0;  // more passes than disjoint groups: reuse
-      (void)store.setReadahead(m.readahead);
-      const bool dropped = drop && dropPageCache();
-      const double cached_before = pageCacheBytes(store.path());
-      std::uint64_t bytes = 0, calls = 0;
-      const auto t0 = Clock::now();
-      for (std::uint32_t g = 0; g < groups; ++g) {
-        const std::uint32_t first = layout.node(parents[next + g]).first_child;
-        if (m.grouped) {
-          calls += 1;
-          if (store.readBricks(first, 8, buf, m.io)) bytes += 8 * store.brickBytes();
-        } else {
-          for (std::uint32_t i = 0; i < 8; ++i, ++calls) {
-            const std::uint32_t c = m.reversed ? 7 - i : i;
-            if (store.readBricks(first + c, 1, buf + c * store.brickSamples(), m.io)) bytes += store.brickBytes();
-          }
-        }
-      }
-      const double sec = std::chrono::duration<double>(Clock::now() - t0).count();
-      const double cached_after = pageCacheBytes(store.path());
-      next += groups;
-      passes.push_back({{"round", round}, {"reads", m.name}, {"grouped", m.grouped}, {"readahead", m.readahead},
-                        {"io", ioPathName(m.io)}, {"read_calls", calls},
-                        {"bytes_per_read", (m.grouped ? 8 : 1) * store.brickBytes()},
-                        {"mb", double(bytes) / 1e6}, {"seconds", sec}, {"mb_per_s", double(bytes) / 1e6 / sec},
-                        {"page_cache_mb_added", cached_before >= 0 && cached_after >= 0 ? (cached_after - cached_before) / 1e6 : -1.0},
-                        {"page_cache_dropped", dropped}});
-    }
-  (void)store.setReadahead(false);
-  json summary = json::array();
-  for (const Mode& m : modes) {
-    std::vector<double> rate, added;
-    for (const json& p : passes)
-      if (p["reads"] == m.name) rate.push_back(p["mb_per_s"].get<double>()), added.push_back(p["page_cache_mb_added"].get<double>());
-    summary.push_back({{"reads", m.name}, {"io", ioPathName(m.io)}, {"mb_per_s_median", percentile(rate, 0.5)},
-                       {"mb_per_s_min", percentile(rate, 0.0)}, {"mb_per_s_max", percentile(rate, 1.0)},
-                       {"page_cache_mb_added_median", percentile(added, 0.5)},
-                       {"mb_asked_per_pass", double(groups) * 8.0 * double(store.brickBytes()) / 1e6}});
-  }
-  // Side by side: a grouped mode over a single mode within the same round, then the median. The
-  // pairs on one I/O path (buffered without readahead; direct) isolate grouping.
-  struct Pair {
-    const char* key;
-    std::size_t grouped, single;
-  };
-  std::vector<Pair> pairs = {{"grouped_over_single_readahead_on", 2, 0}, {"grouped_over_single_readahead_off", 2, 1}};
-  if (direct) {
-    pairs.push_back({"direct_grouped_over_direct_single", 4, 3});
-    pairs.push_back({"direct_grouped_over_single_readahead_off", 4, 1});
-    pairs.push_back({"direct_grouped_over_single_readahead_on", 4, 0});
-    pairs.push_back({"direct_grouped_over_direct_single_descending", 4, 5});
-  }
-  json ratios = json::object();
-  for (const Pair& pr : pairs) {
-    std::vector<double> r;
-    for (std::uint32_t round = 0; round < rounds; ++round) {
-      double g = 0, s1 = 0;
-      for (const json& p : passes)
-        if (p["round"] == round) {
-          if (p["reads"] == modes[pr.grouped].name) g = p["mb_per_s"].get<double>();
-          if (p["reads"] == modes[pr.single].name) s1 = p["mb_per_s"].get<double>();
-        }
-      if (s1 > 0) r.push_back(g / s1);
-    }
-    ratios[pr.key] = {{"median", percentile(r, 0.5)}, {"per_round", r}};
-  }
-  return {{"passes", passes}, {"summary", summary}, {"ratio_median", ratios}, {"groups_per_pass", groups},
-          {"rounds", rounds}, {"seed", seed}, {"direct_alignment", store.directAlignment()}};
-}
-
 // A virtual volume of `gib` GiB of 16-bit voxels: layout and tree with SYNTHETIC D.
 struct VirtualTree {
   double gib = 0;
@@ -787,6 +694,181 @@ void writeChart(const std::filesystem::path& dat, const std::string& png, const 
   if (runGnuplot(s.str())) std::printf("chart: %s\n", png.c_str());
 }
 
+// Lockstep replays of the paths (the render thread waits for each loader step, so every step's
+// reads are seen alone; paced at the path's frame times like the path runs) with the extended cache
+// and with LRU on --store: after each step, the bricks that entered RAM, grouped by parent as the
+// loader reads them (BrickCache::readNodes: one read per sibling group, from its first to its last
+// brick wanted), and the runs of those groups that lie back to back on disk (one group's last brick
+// right before the next one's first: in the store's breadth-first order, the children of nodes with
+// consecutive ids), which one larger read could cover if the loader issued a step's reads together.
+// The extended loader plans a step in rounds (CacheFrameStats: rounds per step), each round's reads
+// one call, so the runs within a step are an upper bound of what one call could merge.
+Expected<json> measureLoaderGroups(const BrickStore& store, const TransferFunction& tf,
+                                   const std::vector<const xr::HeadPath*>& paths, const StreamOptions& o,
+                                   std::uint32_t reads, std::uint32_t startup, CutPriority s_plus) {
+  const OctreeLayout& layout = store.layout();
+  json out = json::array();
+  for (const xr::HeadPath* path : paths)
+    for (CachePolicy policy : {CachePolicy::ExtendedCut, CachePolicy::Lru}) {
+      if (o.drop_caches) (void)dropPageCache();
+      CutSession session(store, tf, {.max_bricks = o.bricks, .max_uploads = o.uploads}, gpuCutOptions(o));
+      BrickCacheOptions co;
+      co.cut = sPlusCutOptions(s_plus);
+      co.policy = policy;
+      co.capacity = o.ram_bricks;
+      co.reads_per_frame = reads;
+      co.gpu_uploads = o.uploads;
+      co.readahead = o.readahead;
+      co.io = parseIoPath(o.io).value();  // checked by the flag's validator
+      co.pi_lead_frames = o.pi_lead;
+      co.startup_bricks = startup;
+      co.lockstep = true;
+      VR_TRY(auto cache, BrickCache::create(&store, session.tree(), co));
+      session.attachCache(cache.get());
+      std::vector<std::uint8_t> was(layout.nodeCount());
+      for (std::uint32_t id = 0; id < layout.nodeCount(); ++id) was[id] = cache->inRam(id);
+      const std::uint64_t calls_before = cache->totals().read_calls;
+      xr::ReplayPoseSource source(*path, replaySettings());
+      const std::size_t total = framesToRun(source, o);
+      std::uint64_t groups = 0, runs = 0, bricks = 0, steps_with_reads = 0, rounds = 0, steps = 0;
+      std::vector<std::uint64_t> by_length(5, 0);  // groups in runs of 1, 2, 3-4, 5-8, more groups
+      std::uint64_t longest = 0;
+      const auto start = Clock::now();
+      double t_first = 0.0;
+      for (std::size_t i = 0; i < total; ++i) {
+        auto views = source.next();
+        if (!views) return views.error();
+        if (!*views) break;
+        const xr::FrameViews& v = **views;
+        if (i == 0) t_first = v.time;
+        StereoView view;
+        for (int e = 0; e < 2; ++e) {
+          view.eye[e].eye_from_world = v.eyes[e].eye_from_world;
+          view.eye[e].clip_from_eye = v.eyes[e].clip_from_eye;
+        }
+        (void)session.step({v.head.position, v.head.orientation}, view);
+        if (auto fatal = cache->fatalError()) return *fatal;
+        ++steps;
+        if (const auto x = cache->extendedStepStats()) rounds += x->rounds;
+        std::map<std::uint32_t, std::pair<std::uint32_t, std::uint32_t>> spans;  // parent: first, last brick read
+        for (std::uint32_t id = 0; id < layout.nodeCount(); ++id) {
+          const std::uint8_t now = cache->inRam(id);
+          if (now && !was[id]) {
+            const std::uint32_t p = layout.node(id).parent;
+            auto [it, fresh] = spans.try_emplace(p, id, id);
+            if (!fresh) it->second = {std::min(it->second.first, id), std::max(it->second.second, id)};
+            ++bricks;
+          }
+          was[id] = now;
+        }
+        std::vector<std::pair<std::uint32_t, std::uint32_t>> sorted;
+        for (const auto& [p, span] : spans) sorted.push_back(span);
+        std::sort(sorted.begin(), sorted.end());
+        steps_with_reads += !sorted.empty();
+        for (std::size_t a = 0; a < sorted.size();) {
+          std::size_t b = a + 1;
+          while (b < sorted.size() && sorted[b].first == sorted[b - 1].second + 1) ++b;
+          const std::uint64_t len = b - a;
+          by_length[len == 1 ? 0 : len == 2 ? 1 : len <= 4 ? 2 : len <= 8 ? 3 : 4] += len;
+          longest = std::max(longest, len);
+          groups += len;
+          ++runs;
+          a = b;
+        }
+        std::this_thread::sleep_until(start + std::chrono::duration_cast<Clock::duration>(
+                                                  std::chrono::duration<double>(v.time - t_first + 1.0 / 30.0)));
+      }
+      const double g = double(std::max<std::uint64_t>(groups, 1));
+      json j = {{"path", path->name}, {"policy", cachePolicyName(policy)}, {"read_budget", readBudgetName(reads)},
+                {"startup_bricks", startup}, {"steps", steps}, {"steps_with_reads", steps_with_reads},
+                {"bricks_read", bricks}, {"groups", groups}, {"loader_read_calls", cache->totals().read_calls - calls_before},
+                {"runs", runs}, {"groups_per_run", runs ? double(groups) / double(runs) : 0.0},
+                {"groups_per_step_with_reads", steps_with_reads ? double(groups) / double(steps_with_reads) : 0.0},
+                {"share_of_groups_in_runs_of", {{"1", by_length[0] / g}, {"2", by_length[1] / g}, {"3-4", by_length[2] / g},
+                                                 {"5-8", by_length[3] / g}, {"9+", by_length[4] / g}}},
+                {"longest_run", longest}, {"rounds_per_step", policy == CachePolicy::ExtendedCut && steps ? double(rounds) / double(steps) : 1.0},
+                {"bytes_per_read_if_runs_merged", runs ? double(bricks) * double(store.brickBytes()) / double(runs) : 0.0},
+                {"bytes_per_read_now", groups ? double(bricks) * double(store.brickBytes()) / double(groups) : 0.0}};
+      std::printf("  %-10s %-8s budget %-5s steps %llu (%llu with reads), %llu bricks in %llu groups (loader's read calls %llu): "
+                  "%llu runs back to back on disk, %.2f groups per run (longest %llu); share of groups in runs of 1 / 2 / "
+                  "3-4 / 5-8 / 9+: %.3f / %.3f / %.3f / %.3f / %.3f; %.2f rounds per step; bytes per read %.0f now, %.0f merged\n",
+                  path->name.c_str(), std::string(cachePolicyName(policy)).c_str(), readBudgetName(reads).c_str(),
+                  static_cast<unsigned long long>(steps), static_cast<unsigned long long>(steps_with_reads),
+                  static_cast<unsigned long long>(bricks), static_cast<unsigned long long>(groups),
+                  static_cast<unsigned long long>(j["loader_read_calls"].get<std::uint64_t>()),
+                  static_cast<unsigned long long>(runs), j["groups_per_run"].get<double>(),
+                  static_cast<unsigned long long>(longest), by_length[0] / g, by_length[1] / g, by_length[2] / g,
+                  by_length[3] / g, by_length[4] / g, j["rounds_per_step"].get<double>(),
+                  j["bytes_per_read_now"].get<double>(), j["bytes_per_read_if_runs_merged"].get<double>());
+      std::fflush(stdout);
+      out.push_back(j);
+    }
+  return out;
+}
+
+// The reads part over --read-stores: measureReads on each (bytes per pass the same for every brick
+// size unless --read-groups fixes the groups), its table, the time-per-read model over them, and
+// the chart.
+Expected<json> measureReadStores(const StreamOptions& o, const BrickStore& main_store, const std::vector<ReadStoreSpec>& specs,
+                                 const std::vector<ReadMode>& modes) {
+  std::vector<json> stores;
+  for (const ReadStoreSpec& spec : specs) {
+    std::unique_ptr<BrickStore> own;
+    if (spec.brick > 0) {
+      VR_TRY(own, openOrGenerate(spec.path, spec.generator, spec.brick));
+      if (own->layout().brickSize() != spec.brick)
+        return makeError(spec.path.string() + " holds " + std::to_string(own->layout().brickSize()) + "^3 bricks, not " +
+                         std::to_string(spec.brick) + "^3 (--read-stores); remove it to regenerate");
+    }
+    const BrickStore& st = own ? *own : main_store;
+    ReadsOptions ro{.groups = readGroupsPerPass(o.read_groups, o.read_pass_mib, st.brickBytes()), .rounds = o.read_rounds,
+                    .drop = o.drop_caches, .seed = o.read_seed, .modes = modes};
+    std::printf("\nreads, %s (%s, %.2f GiB, %u^3 bricks of %zu KiB): %u random sibling groups per pass (%.1f MB), %u rounds, "
+                "page cache dropped before each pass; load average %.2f:\n",
+                spec.label.c_str(), st.path().c_str(), double(st.fileBytes()) / double(1ull << 30), st.layout().brickSize(),
+                st.brickBytes() / 1024, ro.groups, double(ro.groups) * 8.0 * double(st.brickBytes()) / 1e6, ro.rounds,
+                loadAverage());
+    const double load_start = loadAverage();
+    json r = measureReads(st, ro);
+    for (const json& p : r["passes"])
+      std::printf("  round %d %-40s %7llu reads of %7llu B %8.1f MB in %7.3f s: %8.1f MB/s, %.4f ms per read; page cache +%.1f MB%s%s\n",
+                  p["round"].get<int>(), p["reads"].get<std::string>().c_str(),
+                  static_cast<unsigned long long>(p["read_calls"].get<std::uint64_t>()),
+                  static_cast<unsigned long long>(p["bytes_per_read"].get<std::uint64_t>()), p["mb"].get<double>(),
+                  p["seconds"].get<double>(), p["mb_per_s"].get<double>(), p["ms_per_read"].get<double>(),
+                  p["page_cache_mb_added"].get<double>(), p["page_cache_dropped"].get<bool>() ? "" : " (page cache NOT dropped)",
+                  p["groups_read_before"].get<bool>() ? " (groups read before in this run)" : "");
+    for (const json& m : r["summary"])
+      std::printf("  median %-40s %8.1f MB/s (min %.1f, max %.1f), %.4f ms per read of %llu B; page cache +%.1f MB for %.1f MB asked\n",
+                  m["reads"].get<std::string>().c_str(), m["mb_per_s_median"].get<double>(), m["mb_per_s_min"].get<double>(),
+                  m["mb_per_s_max"].get<double>(), m["ms_per_read_median"].get<double>(),
+                  static_cast<unsigned long long>(m["bytes_per_read"].get<std::uint64_t>()),
+                  m["page_cache_mb_added_median"].get<double>(), m["mb_asked_per_pass"].get<double>());
+    for (const auto& [key, x] : r["ratio_median"].items()) {
+      std::printf("  %-46s median of the per-round ratios %.2fx (rounds:", key.c_str(), x["median"].get<double>());
+      for (const json& v : x["per_round"]) std::printf(" %.2f", v.get<double>());
+      std::printf(")\n");
+    }
+    if (r["reused_passes"].get<std::uint32_t>() > 0)
+      std::printf("  NOTE: %u of the passes read groups read before in this run (the store has %zu groups of 8; fewer "
+                  "--read-pass-mib or --read-rounds, or a larger store, avoid it): the host's cache may serve them\n",
+                  r["reused_passes"].get<std::uint32_t>(), r["groups_in_store"].get<std::size_t>());
+    stores.push_back({{"store", spec.label}, {"path", st.path().string()}, {"generator", spec.brick ? spec.generator : o.generator},
+                      {"brick_size", st.layout().brickSize()}, {"brick_bytes", st.brickBytes()},
+                      {"store_gib", double(st.fileBytes()) / double(1ull << 30)}, {"load_average_start", load_start},
+                      {"load_average_end", loadAverage()}, {"reads", r}});
+  }
+  const json model = readTimeModel(stores, o.read_target);
+  for (const auto& [io, m] : model.items())
+    std::printf("  model, %s: %.4f ms per read + %.1f MB/s (from %zu medians; equal cost at %.0f B per read); grouping 8 "
+                "reaches %.2gx for bricks up to %.0f B\n",
+                io.c_str(), m["ms_per_request"].get<double>(), m["mb_per_s_transfer"].get<double>(), m["points"].get<std::size_t>(),
+                m["bytes_at_equal_cost"].get<double>(), o.read_target, m["largest_brick_bytes_for_target"].get<double>());
+  if (!o.read_chart.empty())
+    writeReadsChart(stores, model, o.read_target, std::filesystem::path(o.out_dir) / "stream-reads", o.read_chart);
+  return json{{"stores", stores}, {"model", model}, {"target", o.read_target}};
+}
+
 int runBench(const StreamOptions& o) {
   std::vector<std::uint32_t> budgets;  // checked before the store is opened or generated
   for (const std::string& r : o.reads) {
@@ -817,8 +899,16 @@ int runBench(const StreamOptions& o) {
   }
   if (s_plus_methods.empty()) return fail("bench stream: --s-plus-methods: no method given");
   if (o.cost_reads < 8) return fail("bench stream: --cost-reads " + std::to_string(o.cost_reads) + " is below one sibling group (8)");
+  for (const std::string& p : o.parts)
+    if (p != "paths" && p != "reads" && p != "cost" && p != "loader-groups")
+      return fail("bench stream: --parts: unknown part \"" + p + "\" (expected paths, reads, cost, loader-groups)");
+  auto read_specs = readStoreSpecs(o);
+  if (!read_specs) return fail("bench stream: --read-stores: " + read_specs.error().message);
+  auto read_modes = parseReadModes(o.read_modes);
+  if (!read_modes) return fail("bench stream: --read-modes: " + read_modes.error().message);
+  if (!(o.read_pass_mib > 0.0)) return fail("bench stream: --read-pass-mib must be above 0");
   const double load_start = loadAverage();
-  auto store = openOrGenerate(o);
+  auto store = openOrGenerate(o.store, o.generator);
   if (!store) return fail(store.error().message);
   const BrickStore& st = **store;
   auto tf = TransferFunction::load(scenesDir() + "/tf/angio.json");
@@ -970,23 +1060,23 @@ int runBench(const StreamOptions& o) {
     medians.push_back(m);
   }
 
-  std::printf("\nreads: %u random sibling groups (8 x %zu KiB) per pass, %u rounds, page cache dropped before each pass:\n",
-              o.read_groups, st.brickBytes() / 1024, o.read_rounds);
-  const json reads = part("reads") ? measureReads(st, o.read_groups, o.read_rounds, o.drop_caches, o.read_seed)
-                                    : json{{"passes", json::array()}, {"summary", json::array()}, {"ratio_median", json::object()}};
-  for (const json& p : reads["passes"])
-    std::printf("  round %d %-36s %6llu reads %8.1f MB in %7.3f s: %8.1f MB/s; page cache +%.1f MB%s\n", p["round"].get<int>(),
-                p["reads"].get<std::string>().c_str(), static_cast<unsigned long long>(p["read_calls"].get<std::uint64_t>()),
-                p["mb"].get<double>(), p["seconds"].get<double>(), p["mb_per_s"].get<double>(),
-                p["page_cache_mb_added"].get<double>(), p["page_cache_dropped"].get<bool>() ? "" : " (page cache NOT dropped)");
-  for (const json& m : reads["summary"])
-    std::printf("  median %-36s %8.1f MB/s (min %.1f, max %.1f); page cache +%.1f MB for %.1f MB asked\n",
-                m["reads"].get<std::string>().c_str(), m["mb_per_s_median"].get<double>(), m["mb_per_s_min"].get<double>(),
-                m["mb_per_s_max"].get<double>(), m["page_cache_mb_added_median"].get<double>(), m["mb_asked_per_pass"].get<double>());
-  for (const auto& [key, r] : reads["ratio_median"].items()) {
-    std::printf("  %-42s median of the per-round ratios %.2fx (rounds:", key.c_str(), r["median"].get<double>());
-    for (const json& x : r["per_round"]) std::printf(" %.2f", x.get<double>());
-    std::printf(")\n");
+  json reads = json::object();
+  if (part("reads")) {
+    auto r = measureReadStores(o, st, *read_specs, *read_modes);
+    if (!r) return fail(r.error().message);
+    reads = std::move(r).value();
+  }
+
+  json loader_groups = json::array();
+  if (part("loader-groups")) {
+    std::printf("\nthe loader's sibling groups per step and the runs of them back to back on disk (lockstep replays, "
+                "read budget %s, start-up %u bricks):\n", readBudgetName(budgets.front()).c_str(), startups.front());
+    std::vector<const xr::HeadPath*> ps;
+    for (const xr::HeadPath* p : {&*def, &fast})
+      if (std::find(o.paths.begin(), o.paths.end(), p->name) != o.paths.end()) ps.push_back(p);
+    auto g = measureLoaderGroups(st, *tf, ps, o, budgets.front(), startups.front(), s_plus_methods.front());
+    if (!g) return fail(g.error().message);
+    loader_groups = std::move(g).value();
   }
 
   std::printf("\ncache update CPU cost per frame against volume size (virtual trees, SYNTHETIC D, default path):\n");
@@ -1047,7 +1137,7 @@ int runBench(const StreamOptions& o) {
                     {"cost_read_budget", o.cost_reads}, {"load_average_start", load_start},
                     {"load_average_end", loadAverage()},
                     {"runs", runs}, {"run_medians", medians}, {"readahead", o.readahead}, {"io", o.io}, {"gpu_method", o.gpu_method},
-                    {"s_plus_methods", o.s_plus_methods}, {"gpu_skip_unaffordable", o.gpu_skip_unaffordable}, {"pi_lead_frames", o.pi_lead}, {"read_throughput", reads}, {"cache_update_cost", cost}};
+                    {"s_plus_methods", o.s_plus_methods}, {"gpu_skip_unaffordable", o.gpu_skip_unaffordable}, {"pi_lead_frames", o.pi_lead}, {"read_throughput", reads}, {"loader_groups", loader_groups}, {"cache_update_cost", cost}};
     if (auto s = writeJsonAtomically(o.json_path, j); !s) return fail(s.error().message);
     std::printf("wrote %s\n", o.json_path.c_str());
   }
@@ -1072,7 +1162,10 @@ const BenchRegistrar reg("stream", [](CLI::App& bench, int& exit_code) {
       ->capture_default_str();
   cmd->add_option("--bricks", o->bricks, "N: bricks of the GPU cut")->capture_default_str();
   cmd->add_option("--uploads", o->uploads, "M: uploads per frame")->capture_default_str();
-  cmd->add_option("--parts", o->parts, "What to measure: paths, reads, cost")->delimiter(',')->capture_default_str();
+  cmd->add_option("--parts", o->parts,
+                  "What to measure: paths, reads, cost, loader-groups (the loader's sibling groups per step and the runs "
+                  "of them back to back on disk: lockstep replays of --paths on --store with the first of --reads and "
+                  "--startup-bricks; not in the default)")->delimiter(',')->capture_default_str();
   cmd->add_option("--paths", o->paths, "Head paths to replay: default, fast-roam")->delimiter(',')->capture_default_str();
   cmd->add_option("--policies", o->policies,
                   "Runs per path: in-core (no cache: every brick available), extended, extended+view, lru, "
@@ -1091,7 +1184,38 @@ const BenchRegistrar reg("stream", [](CLI::App& bench, int& exit_code) {
                   "Per-frame data of each path run's first this many frames in the JSON (E(cut), misses, demand, "
                   "uploads, cut size, read budget, loader lag, bricks read) and the loader's steps over them (0: none)")
       ->capture_default_str();
-  cmd->add_option("--read-groups", o->read_groups, "Sibling groups read per pass of the read-throughput test")->capture_default_str();
+  cmd->add_option("--read-groups", o->read_groups,
+                  "Sibling groups read per pass of the read-throughput test (0: as many as --read-pass-mib holds, "
+                  "so every brick size reads the same bytes per pass)")
+      ->capture_default_str();
+  cmd->add_option("--read-pass-mib", o->read_pass_mib,
+                  "MiB read per pass of the read-throughput test when --read-groups is 0 (200: 400 groups of 32^3 bricks)")
+      ->capture_default_str();
+  cmd->add_option("--read-stores", o->read_stores,
+                  "Stores of the read-throughput test, each side by side: store (--store) or a brick edge (e.g. 16, 32, "
+                  "64: a store of that brick size from --read-generator in --read-store-dir, generated once)")
+      ->delimiter(',')
+      ->capture_default_str();
+  cmd->add_option("--read-generator", o->read_generator,
+                  "Procedural volume of the --read-stores given as brick edges")
+      ->capture_default_str();
+  cmd->add_option("--read-store-dir", o->read_store_dir,
+                  "Folder of the --read-stores given as brick edges (stream-reads-GENERATOR-bEDGE.vrs)")
+      ->capture_default_str();
+  cmd->add_option("--read-modes", o->read_modes,
+                  "Read modes of the read-throughput test: " + readModeKeys() +
+                      " (single: one read per brick; grouped: one per sibling group; -direct: O_DIRECT, else buffered; "
+                      "single-readahead: with the kernel's readahead, the OS default; descending: a control)")
+      ->delimiter(',')
+      ->capture_default_str();
+  cmd->add_option("--read-chart", o->read_chart,
+                  "Chart PNG of the read-throughput test: ms per read and MB/s against bytes per read, grouped over "
+                  "single per brick size (empty: none)")
+      ->capture_default_str();
+  cmd->add_option("--read-target", o->read_target,
+                  "Grouped over single that the model and the chart are compared with (issue 7: 2.5)")
+      ->check(CLI::Range(1.01, 7.99))
+      ->capture_default_str();
   cmd->add_option("--repeats", o->repeats, "Replays of every path and policy (interleaved; the summary takes medians)")->capture_default_str();
   cmd->add_option("--cost-repeats", o->cost_repeats, "Replays per volume size of the cost curve (sizes interleaved)")->capture_default_str();
   cmd->add_option("--cost-flush-mib", o->cost_flush_mib,

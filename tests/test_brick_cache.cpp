@@ -1172,13 +1172,25 @@ TEST(BenchStreamCli, RejectsAnUnknownCutMethodInOneLineBeforeTouchingTheStore) {
                            {"--s-plus-methods: unknown cut priority \"fast\"", "improved-upload"});
 }
 
+// The reads part's stores, modes and bytes per pass, and the parts, are checked before any store
+// is opened or generated: a bad one is named in one line.
+TEST(BenchStreamCli, RejectsBadReadStoresModesAndPartsInOneLineBeforeTouchingTheStore) {
+  for (const std::string bad : {"16x", "2", "257", "big"})
+    expectBenchStreamRejects("bench-stream-read-stores", "--parts reads --read-stores store," + bad,
+                             {"--read-stores: \"" + bad + "\" is neither store nor a brick edge 4..256"});
+  expectBenchStreamRejects("bench-stream-read-modes", "--parts reads --read-modes single,fast",
+                           {"--read-modes: unknown read mode \"fast\"", "grouped-direct"});
+  expectBenchStreamRejects("bench-stream-read-mib", "--parts reads --read-pass-mib 0", {"--read-pass-mib must be above 0"});
+  expectBenchStreamRejects("bench-stream-parts", "--parts reads,speed", {"--parts: unknown part \"speed\"", "loader-groups"});
+}
+
 // Runs `volroam bench stream ARGS` with its store, outputs and JSON in `dir` (no chart) and parses
 // the JSON into `j` (its printout into `output`); a failed run fails the test (check
 // HasFatalFailure()).
 void runBenchStream(const ScratchDir& dir, const std::string& args, nlohmann::json& j, std::string* output = nullptr) {
   const auto json_path = dir / "bench.json";
   const auto r = test::runVolroam("bench stream " + args + " --store " + (dir / "s.vrs").string() + " --out-dir " +
-                                  (dir / "out").string() + " --chart '' --json " + json_path.string());
+                                  (dir / "out").string() + " --chart '' --read-chart '' --json " + json_path.string());
   ASSERT_EQ(r.exit_code, 0) << r.output;
   if (output) *output = r.output;
   std::ifstream in(json_path);
@@ -1216,6 +1228,96 @@ TEST(BenchStreamCli, CostCurveRunsTheVariantsAskedForTheFramesAsked) {
   }
   EXPECT_EQ(policies, (std::set<std::string>{"extended", "extended+flushed"}));
   EXPECT_NE(output.find("largest / smallest over the sizes"), std::string::npos) << output;
+}
+
+// The reads part on the --store and on a tiny store of another brick size, generated once into
+// --read-store-dir (a second run opens it): both report single and grouped reads, each pass with
+// its reads and bytes, per-round ratios, and the model of the time per read over both stores.
+TEST(BenchStreamCli, ReadsPartMeasuresAStoreOfAnotherBrickSizeInBothModes) {
+  ScratchDir dir("bench-stream-read-stores");
+  const std::string args = "--parts reads --generator angio:48 --read-stores store,16 --read-generator angio:48 --read-store-dir " +
+                           (dir / "stores").string() +
+                           " --read-modes single,grouped,single-direct,grouped-direct --read-groups 3 --read-rounds 2 --no-drop-caches";
+  nlohmann::json j;
+  std::string output;
+  runBenchStream(dir, args, j, &output);
+  if (HasFatalFailure()) return;
+  EXPECT_NE(output.find("generating angio:48 (16^3 bricks)"), std::string::npos) << output;
+  EXPECT_TRUE(std::filesystem::exists(dir / "stores" / "stream-reads-angio-48-b16.vrs"));
+  const nlohmann::json& stores = j.at("read_throughput").at("stores");
+  ASSERT_EQ(stores.size(), 2u) << stores.dump(1);
+  EXPECT_EQ(stores[0].at("store"), "store");
+  EXPECT_EQ(stores[0].at("brick_size").get<std::uint32_t>(), 32u);
+  EXPECT_EQ(stores[1].at("store"), "b16");
+  EXPECT_EQ(stores[1].at("brick_size").get<std::uint32_t>(), 16u);
+  for (const nlohmann::json& st : stores) {
+    const std::uint64_t brick = st.at("brick_bytes").get<std::uint64_t>();
+    EXPECT_EQ(brick, std::uint64_t(st.at("brick_size").get<std::uint32_t>()) * st.at("brick_size").get<std::uint32_t>() *
+                         st.at("brick_size").get<std::uint32_t>() * 2u);
+    const nlohmann::json& r = st.at("reads");
+    std::set<std::string> keys;
+    for (const nlohmann::json& p : r.at("passes")) {
+      const std::string key = p.at("key").get<std::string>();
+      keys.insert(key);
+      const bool grouped = p.at("grouped").get<bool>();
+      const std::uint64_t groups = std::min<std::uint64_t>(3, r.at("groups_in_store").get<std::uint64_t>());
+      EXPECT_EQ(p.at("read_calls").get<std::uint64_t>(), grouped ? groups : 8 * groups) << p.dump();
+      EXPECT_EQ(p.at("bytes_per_read").get<std::uint64_t>(), grouped ? 8 * brick : brick) << p.dump();
+      EXPECT_NEAR(p.at("mb").get<double>(), double(groups * 8 * brick) / 1e6, 1e-9) << p.dump();
+      EXPECT_GT(p.at("ms_per_read").get<double>(), 0.0);
+    }
+    EXPECT_TRUE(keys.count("single") && keys.count("grouped")) << r.dump(1);
+    EXPECT_EQ(keys.count("single-readahead"), 0u);  // not asked for
+    EXPECT_EQ(r.at("passes").size(), 2 * keys.size());
+    const nlohmann::json& ratio = r.at("ratio_median").at("grouped_over_single_readahead_off");
+    EXPECT_EQ(ratio.at("per_round").size(), 2u);
+    EXPECT_GT(ratio.at("median").get<double>(), 0.0);
+    EXPECT_EQ(r.at("ratio_median").contains("grouped_over_single_readahead_on"), false);
+  }
+  // The smaller store has more groups than the larger; with 2 rounds of 3 groups per mode the
+  // 32^3 store (one group: the root's) reads groups again, and says so.
+  EXPECT_GT(stores[0].at("reads").at("reused_passes").get<std::uint32_t>(), 0u);
+  EXPECT_NE(output.find("read groups read before in this run"), std::string::npos) << output;
+  const nlohmann::json& model = j.at("read_throughput").at("model");
+  ASSERT_TRUE(model.contains("buffered")) << model.dump(1);
+  EXPECT_EQ(model.at("buffered").at("points").get<std::size_t>(), 4u);
+  EXPECT_EQ(model.at("buffered").at("predicted").size(), 2u);
+  // Generated once: the second run opens the store.
+  runBenchStream(dir, args, j, &output);
+  if (HasFatalFailure()) return;
+  EXPECT_EQ(output.find("generating"), std::string::npos) << output;
+  EXPECT_EQ(j.at("read_throughput").at("stores").size(), 2u);
+}
+
+// loader-groups: lockstep replays with the extended cache and LRU; every brick that entered RAM is
+// counted in one of the groups, the runs partition the groups, and the loader made at least one
+// read call per group.
+TEST(BenchStreamCli, LoaderGroupsCountsTheGroupsAndRunsOfBothPolicies) {
+  ScratchDir dir("bench-stream-loader-groups");
+  nlohmann::json j;
+  runBenchStream(dir,
+                 "--parts loader-groups --paths default --generator angio:160 --bricks 64 --uploads 8 --ram-bricks 160"
+                 " --startup-bricks 0 --frames 30 --no-drop-caches",
+                 j);
+  if (HasFatalFailure()) return;
+  const nlohmann::json& runs = j.at("loader_groups");
+  ASSERT_EQ(runs.size(), 2u) << runs.dump(1);
+  std::set<std::string> policies;
+  for (const nlohmann::json& r : runs) {
+    policies.insert(r.at("policy").get<std::string>());
+    EXPECT_EQ(r.at("steps").get<std::uint64_t>(), 30u);
+    const std::uint64_t groups = r.at("groups").get<std::uint64_t>(), run_count = r.at("runs").get<std::uint64_t>();
+    EXPECT_GT(r.at("bricks_read").get<std::uint64_t>(), 0u) << r.dump();
+    EXPECT_GE(r.at("bricks_read").get<std::uint64_t>(), groups);
+    EXPECT_LE(run_count, groups);
+    EXPECT_GT(run_count, 0u);
+    EXPECT_LE(groups, r.at("loader_read_calls").get<std::uint64_t>()) << r.dump();
+    double share = 0;
+    for (const auto& [len, x] : r.at("share_of_groups_in_runs_of").items()) share += x.get<double>();
+    EXPECT_NEAR(share, 1.0, 1e-9) << r.dump();
+    EXPECT_GE(r.at("bytes_per_read_if_runs_merged").get<double>(), r.at("bytes_per_read_now").get<double>());
+  }
+  EXPECT_EQ(policies, (std::set<std::string>{"extended", "lru"}));
 }
 
 // The control in-core+refuse: no cache, but the GPU cut is refused splits at random; plain in-core
