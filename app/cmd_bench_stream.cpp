@@ -26,6 +26,7 @@
 #include <random>
 #include <sstream>
 #include <thread>
+#include <unordered_map>
 #include <ctime>
 #include <unistd.h>
 
@@ -93,6 +94,7 @@ struct StreamOptions {
   // that end the frame there (naive, improved, improved-net, improved-upload; lagrangian and ours
   // already set such splits aside).
   bool gpu_skip_unaffordable = false;
+  bool gpu_no_chain_collapses = false;  // a control: the GPU cut's lagrangian plan as before chain collapses
   double refuse_share = 0.1;  // policy in-core+refuse: the share of may_split calls refused
   double pi_lead = BrickCacheOptions{}.pi_lead_frames;  // of the path runs (the cache's default)
   std::string io = "direct";  // BrickCacheOptions::io of the path runs
@@ -215,7 +217,47 @@ struct PathRun {
   CacheTotals totals;
   double seconds = 0, rss_mib = 0, load_average = -1;
   double page_cache_mb = -1;  // the store's bytes in the page cache at the end (dropped at the start)
+  // The GPU cut's decisions per frame (CutFrameStats): splits, collapses, why its loop stopped.
+  std::vector<double> splits, collapses, chain_collapses;
+  std::vector<std::string> stop;
+  // Churn over the path (ChurnTracker): uploads of bricks that left the cut again within
+  // kChurnFrames frames, and nodes that left the cut and entered it again within them (a split
+  // undone by a collapse, or the reverse).
+  std::size_t short_lived_uploads = 0, reentries = 0;
 };
+
+// Churn: for each node, the frames it last entered and last left the GPU cut.
+constexpr std::uint64_t kChurnFrames = 8;
+class ChurnTracker {
+ public:
+  void frame(const CutDelta& d, PathRun& run) {
+    ++frame_;
+    for (std::uint32_t u : d.uploads) uploaded_[u] = frame_;
+    for (std::uint32_t l : d.left) {
+      if (auto it = uploaded_.find(l); it != uploaded_.end()) {
+        run.short_lived_uploads += frame_ - it->second <= kChurnFrames;
+        uploaded_.erase(it);
+      }
+      left_[l] = frame_;
+    }
+    for (std::uint32_t e : d.entered)
+      if (auto it = left_.find(e); it != left_.end()) {
+        run.reentries += frame_ - it->second <= kChurnFrames;
+        left_.erase(it);
+      }
+  }
+
+ private:
+  std::uint64_t frame_ = 0;
+  std::unordered_map<std::uint32_t, std::uint64_t> uploaded_, left_;
+};
+
+void noteDecisions(PathRun& run, const CutFrameStats& s) {
+  run.splits.push_back(double(s.splits));
+  run.collapses.push_back(double(s.collapses));
+  run.chain_collapses.push_back(double(s.chain_collapses));
+  run.stop.emplace_back(stopRuleName(s.stop));
+}
 
 // `incore`: no cache, every brick available (the GPU cut bound by N and M alone): the E(cut) that
 // both policies approach, unpaced (nothing runs beside the render thread).
@@ -250,6 +292,7 @@ CutUpdateOptions gpuCutOptions(const StreamOptions& o) {
   CutUpdateOptions gpu = rendererCutOptions();
   gpu.priority = parsePriority(o.gpu_method).value();  // checked by runBench
   gpu.skip_unaffordable = o.gpu_skip_unaffordable;
+  gpu.chain_collapses = !o.gpu_no_chain_collapses;
   gpu.check_every_frame = false;
   return gpu;
 }
@@ -275,6 +318,7 @@ PathRun replayInCore(CutSession& session, const VolumeInfo& info, const xr::Head
   std::uint64_t frame = 0;
   std::uint32_t refused = 0;
   CutTree tree = session.tree();
+  ChurnTracker churn;
   CutUpdater refusing(tree, gpuCutOptions(o));
   refusing.setHooks({.may_split = [&](std::uint32_t b) {
                        std::uint64_t h = (std::uint64_t(b) << 32 | frame) * 0x9e3779b97f4a7c15ull;
@@ -323,6 +367,8 @@ PathRun replayInCore(CutSession& session, const VolumeInfo& info, const xr::Head
     noteLostUploads(run, cut.lastStats().blocked_splits, delta.uploads.size(), o.uploads);
     run.upload_count.push_back(double(delta.uploads.size()));
     run.cut_size.push_back(double(cut.cut().size()));
+    noteDecisions(run, cut.lastStats());
+    churn.frame(delta, run);
     ++run.frames;
   }
   run.seconds = std::chrono::duration<double>(Clock::now() - start).count();
@@ -367,6 +413,7 @@ Expected<PathRun> replayPath(const BrickStore& store, const TransferFunction& tf
   run.create_ms = create_ms;
   run.load_average = loadAverage();
   std::vector<Scalar> staging(store.brickSamples());
+  ChurnTracker churn;
   const auto start = Clock::now();
   double t_first = 0.0;
   for (std::size_t i = 0; i < total; ++i) {
@@ -404,6 +451,8 @@ Expected<PathRun> replayPath(const BrickStore& store, const TransferFunction& tf
     run.cut_size.push_back(double(session.cut().size()));
     run.loader_frame.push_back(double(cs.loader_frame));
     run.bricks_read.push_back(double(cs.bricks_read));
+    noteDecisions(run, session.updater().lastStats());
+    churn.frame(delta, run);
     ++run.frames;
     // Pace at the recorded frame times: the loader gets the time a real frame would leave it.
     std::this_thread::sleep_until(start + std::chrono::duration_cast<Clock::duration>(
@@ -439,7 +488,17 @@ json frameDetail(const PathRun& r, std::size_t n) {
                        {"budget", s.budget}, {"bricks", s.bricks}, {"rounds", s.rounds}});
   return {{"e_cut", first(r.error)}, {"misses", misses}, {"refused", refused}, {"demand", first(r.demand)}, {"uploads", first(r.upload_count)},
           {"cut_size", first(r.cut_size)}, {"read_budget", first(r.read_budget)}, {"loader_lag", lag},
-          {"bricks_read", first(r.bricks_read)}, {"render_step_ms", first(r.step_ms)}, {"loader_steps", steps}};
+          {"bricks_read", first(r.bricks_read)}, {"render_step_ms", first(r.step_ms)}, {"splits", first(r.splits)},
+          {"collapses", first(r.collapses)},
+          {"stop", std::vector<std::string>(r.stop.begin(), r.stop.begin() + static_cast<std::ptrdiff_t>(std::min(n, r.stop.size())))},
+          {"loader_steps", steps}};
+}
+
+// How often each stop rule ended the GPU cut's frame.
+json stopRuleCounts(const std::vector<std::string>& stops) {
+  json j = json::object();
+  for (const std::string& s : stops) j[s] = j.value(s, 0) + 1;
+  return j;
 }
 
 json runJson(const PathRun& r, std::size_t detail) {
@@ -479,6 +538,11 @@ json runJson(const PathRun& r, std::size_t detail) {
           {"bricks_read_per_frame", double(t.bricks_read) / frames}, {"read_calls", t.read_calls},
           {"read_mb_per_s", t.read_seconds > 0 ? double(t.bytes_read) / 1e6 / t.read_seconds : 0.0},
           {"uploads_per_frame", double(r.uploads) / frames}, {"e_cut_mean", mean(r.error)},
+          {"splits_per_frame", mean(r.splits)}, {"collapses_per_frame", mean(r.collapses)},
+          {"chain_collapses_per_frame", mean(r.chain_collapses)},
+          {"stop_rules", stopRuleCounts(r.stop)}, {"churn_frames", kChurnFrames},
+          {"short_lived_upload_share", r.uploads ? double(r.short_lived_uploads) / double(r.uploads) : 0.0},
+          {"reentries_per_frame", double(r.reentries) / frames},
           {"e_cut_p95", percentile(r.error, 0.95)}, {"stall_ms_max", percentile(r.stall, 1.0)},
           {"stall_ms_mean", mean(r.stall)}, {"deferred_handovers", r.deferred}, {"render_step_ms_p50", percentile(r.step_ms, 0.5)},
           {"render_step_ms_max", percentile(r.step_ms, 1.0)},
@@ -936,7 +1000,10 @@ int runBench(const StreamOptions& o) {
               "read budgets per frame: %s\nGPU cut: %s; S+: %s\nmachine: %s; load average (1 min) at the start: %.2f\n",
               o.store.c_str(), store_gib, st.layout().nodeCount(), st.layout().brickSize(), o.bricks, o.uploads,
               o.ram_bricks, cache_gib, budget_names.c_str(),
-              (o.gpu_method + (o.gpu_skip_unaffordable ? " (skip unaffordable)" : "")).c_str(), s_plus_names.c_str(),
+              (o.gpu_method + (o.gpu_skip_unaffordable ? " (skip unaffordable)" : "") +
+               (o.gpu_no_chain_collapses ? " (no chain collapses)" : ""))
+                  .c_str(),
+              s_plus_names.c_str(),
               machineDescription().c_str(), load_start);
 
   json runs = json::array();
@@ -1015,6 +1082,12 @@ int runBench(const StreamOptions& o) {
                   j["mb_read"].get<double>(), j["page_cache_mb_at_end"].get<double>(),
                   j["lost_upload_frame_share"].get<double>(), r->fill_frame, j["e_cut_mean_cold_start"].get<double>(),
                   j["e_cut_mean_after_cold_start"].get<double>(), j["refused_frame_share"].get<double>());
+      std::printf("%-10s %-14s GPU cut per frame: uploads %.2f, splits %.2f, collapses %.2f (chain %.2f); uploads "
+                  "gone again within %u frames %.3f, nodes back within them %.2f per frame\n",
+                  "", "", j["uploads_per_frame"].get<double>(), j["splits_per_frame"].get<double>(),
+                  j["collapses_per_frame"].get<double>(), j["chain_collapses_per_frame"].get<double>(),
+                  static_cast<unsigned>(kChurnFrames), j["short_lived_upload_share"].get<double>(),
+                  j["reentries_per_frame"].get<double>());
       std::fflush(stdout);
       runs.push_back(j);
       per_config[k].push_back(j);
@@ -1137,7 +1210,9 @@ int runBench(const StreamOptions& o) {
                     {"cost_read_budget", o.cost_reads}, {"load_average_start", load_start},
                     {"load_average_end", loadAverage()},
                     {"runs", runs}, {"run_medians", medians}, {"readahead", o.readahead}, {"io", o.io}, {"gpu_method", o.gpu_method},
-                    {"s_plus_methods", o.s_plus_methods}, {"gpu_skip_unaffordable", o.gpu_skip_unaffordable}, {"pi_lead_frames", o.pi_lead}, {"read_throughput", reads}, {"loader_groups", loader_groups}, {"cache_update_cost", cost}};
+                    {"s_plus_methods", o.s_plus_methods}, {"gpu_skip_unaffordable", o.gpu_skip_unaffordable},
+                    {"gpu_no_chain_collapses", o.gpu_no_chain_collapses}, {"pi_lead_frames", o.pi_lead}, {"read_throughput", reads},
+                    {"loader_groups", loader_groups}, {"cache_update_cost", cost}};
     if (auto s = writeJsonAtomically(o.json_path, j); !s) return fail(s.error().message);
     std::printf("wrote %s\n", o.json_path.c_str());
   }
@@ -1248,6 +1323,9 @@ const BenchRegistrar reg("stream", [](CLI::App& bench, int& exit_code) {
                 "A control: the GPU cut sets a split that does not fit the frame's uploads aside and tries the next one "
                 "(as it does with a split the cache refuses) instead of ending the frame; changes only --gpu-method "
                 "naive, improved, improved-net and improved-upload (ours and lagrangian already do); S+ unchanged");
+  cmd->add_flag("--gpu-no-chain-collapses", o->gpu_no_chain_collapses,
+                "A control: the GPU cut's lagrangian plan without chain collapses (CutUpdateOptions::chain_collapses "
+                "off: split single-child chains are never collapsed again, the plan before 2026-12-21 19:00)");
   cmd->add_option("--refuse-share", o->refuse_share,
                   "Policy in-core+refuse: the probability that the GPU cut's may_split refuses a split (per node and "
                   "frame)")

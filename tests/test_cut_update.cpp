@@ -4,7 +4,10 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <random>
+
+#include <glm/geometric.hpp>
 
 #include "tests/cut_test_trees.h"
 #include "volume/cut_update.h"
@@ -376,6 +379,125 @@ TEST(CutUpdate, JitteringPiHasBoundedChurn) {
     // Hysteresis: on average well under one exchange (<= 16 nodes moved) every other frame.
     EXPECT_LT(static_cast<double>(total) / frames, 8.0) << priorityName(p);
   }
+}
+
+// Lagrangian's chain collapses. Q = 1 holds a split chain X = 3 -> Y = 6 (X has one visible
+// child) beside 4 and 5; splitting R = 2 (gain 5, 8 uploads, 7 more bricks) needs one brick more
+// than is free. Only collapsing Q with its chain frees bricks (X frees none, and Q is not in C
+// while X is split): cost 1 < 5. Without chain collapses the plan finds nothing.
+TEST(CutUpdate, LagrangianCollapsesSplitChains) {
+  std::vector<std::uint32_t> parent{kNoNode, 0, 0, 1, 1, 1, 3};
+  for (int i = 0; i < 8; ++i) parent.push_back(2);
+  std::vector<double> err(parent.size(), 0.0);
+  err[0] = 100.0, err[1] = 1.0, err[2] = 5.0;
+  std::vector<std::uint8_t> resident(parent.size(), 1);
+  resident[0] = resident[3] = 0;
+  for (std::size_t i = 7; i < parent.size(); ++i) resident[i] = 0;
+  const CutTree base = CutTree::fromParents(parent, err, std::vector<std::uint64_t>(parent.size(), 1), resident);
+  const std::vector<std::uint32_t> start{6, 4, 5, 2};
+  const CutBudgets budgets{10, 8};
+  const auto opt = optimalCut(base, {}, budgets);
+  ASSERT_TRUE(opt.ok());
+  for (bool chains : {true, false}) {
+    CutTree tree = base;
+    CutUpdateOptions o = checked(CutPriority::Lagrangian);
+    o.chain_collapses = chains;
+    CutUpdater up(tree, o);
+    ASSERT_TRUE(up.setCut(start).ok());
+    ASSERT_TRUE(up.collapsible(3));
+    ASSERT_FALSE(up.collapsible(1));
+    const CutDelta d = up.update({}, budgets);
+    if (chains) {
+      EXPECT_EQ(up.lastStats().chain_collapses, 2u);  // X, then Q
+      EXPECT_NEAR(up.lastStats().output_error, opt->error, 1e-15);
+      EXPECT_EQ(sorted(up.cut()), sorted(opt->cut));
+      EXPECT_EQ(d.uploads.size(), 8u);
+    } else {
+      EXPECT_EQ(churn(d), 0u);
+      EXPECT_GT(up.lastStats().output_error, opt->error + 0.1);
+    }
+  }
+}
+
+// Cut nodes whose parent is in C with one visible child: the bottoms of split chains.
+std::size_t chainBottoms(const CutUpdater& up) {
+  std::size_t n = 0;
+  for (std::uint32_t b : up.cut()) {
+    const std::uint32_t p = up.tree().parent(b);
+    n += p != kNoNode && up.collapsible(p) && up.tree().visibleChildren(p) == 1;
+  }
+  return n;
+}
+
+// Along a path the PI leaves regions behind. Lagrangian's free chain descents leave split chains
+// there; without chain collapses their bricks stay (C ranks a chain node last: it frees no brick)
+// and the path's mean E(S) is higher (here 4-5%, with N binding: at N = 192 the two are equal).
+// Invariant checked every frame.
+// A sparse scene like the angiography phantom's: every node transparent but those whose box
+// comes within `radius` voxels of a few thin straight vessels, so many nodes have a single
+// visible child; D(b) = the sum over its children plus the visible leaves below b times b's
+// levels above the finest (0 at the finest level, block-monotone).
+Scene vesselScene(std::uint32_t size, std::uint32_t brick, double radius) {
+  auto layout = OctreeLayout::create(glm::u32vec3(size), brick);
+  VR_CHECK(layout.ok(), "layout");
+  const double e = size;
+  const glm::dvec3 ends[][2] = {{{0.1 * e, 0.2 * e, 0.3 * e}, {0.9 * e, 0.7 * e, 0.6 * e}},
+                                {{0.5 * e, 0.05 * e, 0.5 * e}, {0.45 * e, 0.95 * e, 0.55 * e}},
+                                {{0.2 * e, 0.8 * e, 0.1 * e}, {0.7 * e, 0.3 * e, 0.9 * e}}};
+  const std::size_t n = layout->nodeCount();
+  std::vector<std::uint8_t> transparent(n, 1);
+  std::vector<double> distortion(n, 0.0), leaves(n, 0.0);
+  for (std::uint32_t id = static_cast<std::uint32_t>(n); id-- > 0;) {  // children before parents
+    const OctreeNode& node = layout->node(id);
+    if (!node.isLeaf()) {
+      for (std::uint32_t c = node.first_child; c < node.first_child + node.child_count; ++c) {
+        transparent[id] &= transparent[c];
+        leaves[id] += leaves[c];
+        distortion[id] += distortion[c];
+      }
+      distortion[id] += leaves[id] * (layout->finest() - node.level);
+      continue;
+    }
+    const glm::dvec3 lo(node.voxel_lo), hi(node.voxel_hi);
+    for (const auto& seg : ends)
+      for (int k = 0; k <= 256 && transparent[id]; ++k) {
+        const glm::dvec3 x = seg[0] + (seg[1] - seg[0]) * (k / 256.0);
+        if (glm::length(glm::max(glm::max(lo - x, glm::dvec3(0.0)), x - hi)) <= radius) transparent[id] = 0;
+      }
+    leaves[id] = transparent[id] ? 0.0 : 1.0;
+  }
+  CutTree tree = CutTree::fromLayout(*layout, std::move(distortion), std::move(transparent));
+  return {std::move(layout).value(), std::move(tree)};
+}
+
+TEST(CutUpdate, LagrangianChainCollapsesLowerThePathError) {
+  Scene s = vesselScene(256, 8, 2.0);
+  const CutBudgets budgets{96, 16};
+  double mean[2] = {0.0, 0.0};
+  std::size_t bottoms[2] = {0, 0}, chain_collapses[2] = {0, 0};
+  const int frames = 240;
+  for (int v = 0; v < 2; ++v) {
+    CutTree tree = s.tree;
+    CutUpdateOptions o = checked(CutPriority::Lagrangian);
+    o.chain_collapses = v == 0;
+    CutUpdater up(tree, o);
+    for (int f = 0; f < frames; ++f) {
+      const double t = 2.0 * 3.14159265358979 * f / 120.0;
+      const glm::dvec3 pi{128.0 + 110.0 * std::sin(t), 128.0 + 90.0 * std::sin(2.0 * t), 128.0 + 60.0 * std::cos(t)};
+      const CutDelta d = up.update({pi, 1.0}, budgets);
+      ASSERT_LE(d.uploads.size(), budgets.max_uploads);
+      ASSERT_LE(up.cut().size(), budgets.max_bricks);
+      mean[v] += up.lastStats().output_error / frames;
+      bottoms[v] = std::max(bottoms[v], chainBottoms(up));
+      chain_collapses[v] += up.lastStats().chain_collapses;
+    }
+  }
+  std::printf("path mean E(S): chain collapses %.6g, without %.6g; chain bottoms at most %zu and %zu\n", mean[0], mean[1],
+              bottoms[0], bottoms[1]);
+  EXPECT_LT(mean[0], mean[1]);
+  EXPECT_LT(bottoms[0], bottoms[1]);
+  EXPECT_GT(chain_collapses[0], 0u);
+  EXPECT_EQ(chain_collapses[1], 0u);
 }
 
 TEST(CutUpdate, GreedyNeverBeatsOptimalFrameByFrame) {

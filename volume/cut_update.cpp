@@ -1414,6 +1414,70 @@ std::uint32_t CutUpdater::splitChain(std::uint32_t b) {
   return splits;
 }
 
+// The node of S that covers x when x is in S or heads a split chain (every node from x down has
+// one visible child, and the chain ends in S); kNoNode otherwise.
+std::uint32_t CutUpdater::chainBottom(std::uint32_t x) const {
+  while (!inCut(x)) {
+    if (!tree_.splittable(x) || tree_.visibleChildren(x) != 1) return kNoNode;
+    x = tree_.firstChild(x);
+    while (tree_.transparent(x)) ++x;
+  }
+  return x;
+}
+
+// Collapsing q with its split chains (collapseChains): possible when q has two or more visible
+// children, each in S or heading a split chain (chainBottom), none of those nodes of S in
+// `excluded` (sorted; the plan's split candidates) and may_collapse allowing q and every chain
+// node. Then `cost` = E(q) - sum of E over those nodes of S, `freed` = their count - 1 and
+// `uploads` = the DL growth (q's upload, less those nodes' own).
+bool CutUpdater::chainCollapseTerms(std::uint32_t q, std::span<const std::uint32_t> excluded, double& cost,
+                                    std::uint32_t& uploads, std::uint32_t& freed) const {
+  if (inCut(q) || collapsible(q) || !mayCollapse(q)) return false;
+  double below = 0.0;
+  std::uint32_t covered = 0, in_dl = 0;
+  const std::uint32_t first = tree_.firstChild(q);
+  for (std::uint32_t i = 0; i < tree_.childCount(q); ++i) {
+    const std::uint32_t x = first + i;
+    if (tree_.transparent(x)) continue;
+    const std::uint32_t c = chainBottom(x);
+    if (c == kNoNode || std::binary_search(excluded.begin(), excluded.end(), c)) return false;
+    for (std::uint32_t y = tree_.parent(c); y != q; y = tree_.parent(y))
+      if (!mayCollapse(y)) return false;
+    below += cut_rec_[st_[c].cut_pos].err;
+    in_dl += st_[c].dl_pos != kNoNode ? 1 : 0;
+    ++covered;
+  }
+  if (covered < 2) return false;
+  cost = nodeError(q) - below;
+  const int du = (tree_.resident(q) ? 0 : 1) - static_cast<int>(in_dl);
+  uploads = static_cast<std::uint32_t>(std::max(du, 0));
+  freed = covered - 1;
+  return true;
+}
+
+// Collapse q's split chains bottom-up (each chain node is in C once the one below it is in S),
+// then q. Only for a q whose visible children all have a chainBottom (planPriced checked).
+// Returns the collapses done.
+std::uint32_t CutUpdater::collapseChains(std::uint32_t q) {
+  std::uint32_t done = 0;
+  std::vector<std::uint32_t> chain;
+  const std::uint32_t first = tree_.firstChild(q);
+  for (std::uint32_t i = 0; i < tree_.childCount(q); ++i) {
+    chain.clear();
+    for (std::uint32_t x = first + i; !tree_.transparent(x) && !inCut(x);) {
+      chain.push_back(x);
+      x = tree_.firstChild(x);
+      while (tree_.transparent(x)) ++x;
+    }
+    for (auto it = chain.rbegin(); it != chain.rend(); ++it) {
+      collapse(*it);
+      ++done;
+    }
+  }
+  collapse(q);
+  return done + 1;
+}
+
 namespace {
 
 // One expansion of the Lagrangian plan: split a cut node (and its single-child chains).
@@ -1428,6 +1492,7 @@ struct PlanCollapse {
   double cost;          // E(p) - sum of E(c) over its children
   std::uint32_t uploads;
   std::uint32_t freed;
+  bool chains = false;  // p is not in C: its split chains are collapsed first (collapseChains)
 };
 struct Plan {
   double gain = 0.0, cost = 0.0;
@@ -1558,6 +1623,29 @@ bool CutUpdater::planPriced(const CutBudgets& budgets) {
     freed += r.visible_children - 1;
   }
   for (const auto& e : popped_c) collapse_.push(e.id, e.key);
+  if (opt_.chain_collapses) {
+    // C's single-child parents are the bottoms of split chains: the parent q of each chain's
+    // top is a collapse candidate when its chains and its children in S cover all of it. One
+    // pass over C (O(N)); the candidates then join C's cheapest in order of cost per freed brick.
+    std::vector<std::uint32_t> excluded, tops;
+    for (const PlanSplit& sp : splits) excluded.push_back(sp.b);
+    std::sort(excluded.begin(), excluded.end());
+    for (std::uint32_t slot = 0; slot < coll_.size(); ++slot) {
+      if (coll_rec_[slot].visible_children != 1) continue;
+      std::uint32_t x = coll_[slot];
+      for (std::uint32_t up = tree_.parent(x); up != kNoNode && tree_.visibleChildren(up) == 1; up = tree_.parent(x)) x = up;
+      if (tree_.parent(x) != kNoNode) tops.push_back(tree_.parent(x));
+    }
+    std::sort(tops.begin(), tops.end());
+    tops.erase(std::unique(tops.begin(), tops.end()), tops.end());
+    for (std::uint32_t q : tops) {
+      PlanCollapse c{q, 0.0, 0, 0, true};
+      if (chainCollapseTerms(q, excluded, c.cost, c.uploads, c.freed)) colls.push_back(c);
+    }
+    std::stable_sort(colls.begin(), colls.end(), [](const PlanCollapse& x, const PlanCollapse& y) {
+      return x.cost / static_cast<double>(x.freed) < y.cost / static_cast<double>(y.freed);
+    });
+  }
 
   // The collapses: the k cheapest per freed brick (k <= kMaxCollapses, a constant), leaving
   // room - uploads(k) uploads and free + freed(k) bricks. The splits for those resources: a
@@ -1603,6 +1691,17 @@ bool CutUpdater::planPriced(const CutBudgets& budgets) {
   // Execute: collapses first (they make the room), then the splits, each checked again.
   for (std::uint32_t j : best.collapses) {
     const std::uint32_t p = colls[j].p;
+    if (colls[j].chains) {
+      double cost = 0.0;
+      std::uint32_t uploads = 0, frees = 0;
+      if (chainCollapseTerms(p, {}, cost, uploads, frees) &&
+          static_cast<long>(dl_.size() + uploads) <= static_cast<long>(allowance_)) {
+        const std::uint32_t n = collapseChains(p);
+        stats_.collapses += n;
+        stats_.chain_collapses += n;
+      }
+      continue;
+    }
     if (collapsible(p) && mayCollapse(p) &&
         static_cast<long>(dl_.size()) + uploadChange(p) <= static_cast<long>(allowance_)) {
       collapse(p);

@@ -75,6 +75,13 @@ struct CutUpdateOptions {
   // false: every splittable cut node is keyed into the queue every frame (as before; for tests
   // that compare the two).
   bool split_threshold = true;
+  // Lagrangian: the plan also weighs collapsing the parent q of single-child chains (nodes with
+  // one visible child, split, whose chain ends in S) together with those chains, which frees the
+  // bricks below q. Without it (false, the old plan: a control) a split chain can never be
+  // collapsed again (its nodes free no brick, so C ranks them last and the plan skips them), and
+  // along a head path the bricks left behind pile up there (docs/BENCHMARKS.md, "The GPU cut's
+  // path quality").
+  bool chain_collapses = true;
   // Run checkInvariant() after every frame: on in debug builds and with VOLROAM_DEBUG_CHECKS.
 #if !defined(NDEBUG) || (defined(VOLROAM_DEBUG_CHECKS) && VOLROAM_DEBUG_CHECKS)
   bool check_every_frame = true;
@@ -126,6 +133,7 @@ struct CutFrameStats {
   std::uint32_t pulled = 0;          // nodes pulled into the queue later (the frame went below it)
   std::uint32_t retested = 0;        // upload-priced keys: splittable nodes whose floor test waited for lambda
   std::uint32_t blocked_splits = 0;  // splits CutHooks::may_split refused this frame
+  std::uint32_t chain_collapses = 0; // of the collapses, those of split chains and their parents
   StopRule stop = StopRule::ZeroError;
 };
 
@@ -234,6 +242,10 @@ class CutUpdater {
   bool planPriced(const CutBudgets& budgets);  // true when it changed the cut
   std::uint32_t splitChain(std::uint32_t b);
   std::uint32_t chainChild(std::uint32_t c) const;
+  std::uint32_t chainBottom(std::uint32_t x) const;
+  bool chainCollapseTerms(std::uint32_t q, std::span<const std::uint32_t> excluded, double& cost,
+                          std::uint32_t& uploads, std::uint32_t& freed) const;
+  std::uint32_t collapseChains(std::uint32_t q);
   std::uint32_t splitTop();
   void pullBelowThreshold();
   bool setAside(std::uint32_t b, std::uint32_t& skips, std::uint32_t limit);
