@@ -1346,6 +1346,48 @@ TEST(BenchStreamCli, InCoreRefuseControlRefusesSplitsAndInCoreNone) {
   EXPECT_EQ(seen, (std::set<std::string>{"in-core", "in-core+refuse"}));
 }
 
+// The GPU cut's decisions per run (splits, collapses, chain collapses, the stop rule of every
+// frame, churn) and per frame with --frame-detail; the control --gpu-no-chain-collapses is
+// recorded and does no chain collapse.
+TEST(BenchStreamCli, PathRunsReportTheGpuCutsDecisions) {
+  ScratchDir dir("bench-stream-decisions");
+  for (const bool control : {false, true}) {
+    nlohmann::json j;
+    std::string output;
+    runBenchStream(dir,
+                   std::string("--parts paths --paths fast-roam --policies in-core --generator angio:160 --bricks 64"
+                               " --uploads 8 --repeats 1 --frames 30 --frame-detail 30 --no-drop-caches") +
+                       (control ? " --gpu-no-chain-collapses" : ""),
+                   j, &output);
+    if (HasFatalFailure()) return;
+    EXPECT_EQ(j.at("gpu_no_chain_collapses").get<bool>(), control);
+    EXPECT_NE(output.find("GPU cut per frame: uploads"), std::string::npos) << output;
+    const nlohmann::json& run = j.at("runs").at(0);
+    const nlohmann::json& frames = run.at("first_frames");
+    ASSERT_EQ(frames.at("splits").size(), 30u);
+    ASSERT_EQ(frames.at("stop").size(), 30u);
+    double splits = 0, collapses = 0;
+    for (std::size_t i = 0; i < 30; ++i) {
+      splits += frames.at("splits")[i].get<double>();
+      collapses += frames.at("collapses")[i].get<double>();
+    }
+    EXPECT_NEAR(run.at("splits_per_frame").get<double>(), splits / 30.0, 1e-12);
+    EXPECT_NEAR(run.at("collapses_per_frame").get<double>(), collapses / 30.0, 1e-12);
+    EXPECT_GT(splits, 0.0);
+    EXPECT_LE(run.at("chain_collapses_per_frame").get<double>(), run.at("collapses_per_frame").get<double>());
+    if (control) {
+      EXPECT_EQ(run.at("chain_collapses_per_frame").get<double>(), 0.0);
+    }
+    int stops = 0;
+    for (const auto& [rule, n] : run.at("stop_rules").items()) stops += n.get<int>();
+    EXPECT_EQ(stops, 30);
+    const double short_lived = run.at("short_lived_upload_share").get<double>();
+    EXPECT_GE(short_lived, 0.0);
+    EXPECT_LE(short_lived, 1.0);
+    EXPECT_GE(run.at("reentries_per_frame").get<double>(), 0.0);
+  }
+}
+
 // With several --s-plus-methods the extended variants run once per method, named by it; LRU (no
 // S+) once. The GPU cut is the renderer's by default (lagrangian, renderer/cut_session.h), S+'s
 // the cache's (BrickCacheOptions::cut), as the JSON records.
