@@ -714,6 +714,12 @@ void CutUpdater::refreshErrors() {
   // Simple priced frames with a floor: the pass stores each splittable node's err and dist in its
   // slot of split_terms_, and floorTestSlots() then tests every slot at the guess.
   const bool test_arrays = test_early && simple;
+  // Improved and improved-net keys are gain / m(b) and gain / (m(b) - 1) (perBrick): a node whose
+  // key is clearly below the floor is found by pricedBelowFloor at brick price 0 with that
+  // divisor as the cost, without the key's two divisions; the rest get their key as before, so
+  // the same nodes are left out (checkSplitKeys checks every left-out node's bound every frame).
+  const bool net = opt_.priority == CutPriority::ImprovedNet;
+  const bool per_brick_early = (opt_.priority == CutPriority::Improved || net) && split_floor_ > -kInf;
   const std::uint32_t* const slots = split_slot_.data();
   double* const slot_err = split_terms_.err.data();
   double* const slot_dist = split_terms_.dist.data();
@@ -751,6 +757,19 @@ void CutUpdater::refreshErrors() {
       continue;
     }
     const SplitKeyTerms t = splitKeyTerms(r, simple);
+    if (per_brick_early) {  // improved (-net): the key's two divisions only where it may reach the floor
+      const std::uint32_t m = r.visible_children;
+      const std::uint32_t divisor = net ? m - 1 : std::max<std::uint32_t>(m, 1);
+      if (!net || m > 1) {
+        SplitKeyTerms q = t;
+        q.price = 0.0;
+        q.cost = static_cast<double>(divisor);
+        if (pricedBelowFloor(q, 0.0, floor_key)) {
+          cold[pos] = 1;
+          continue;
+        }
+      }
+    }
     const double key = splitKey(t.err - (1.0 - 1e-6) * (t.child_diag / t.denom) * t.child_distortion,
                                 r.visible_children, r.child_uploads);
     if (key >= split_floor_) split_items_.push_back({key, pos});
