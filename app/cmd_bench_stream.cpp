@@ -202,6 +202,9 @@ struct PathRun {
   std::size_t frames = 0, miss_frames = 0, misses = 0, uploads = 0, deferred = 0;
   std::vector<double> error, stall, step_ms, read_budget, read_ms_per_brick;
   std::vector<std::uint32_t> miss_per_frame;
+  // Misses the frame's uploads could have taken (CutFrameStats::blocked_affordable): a refused
+  // split that did not fit what was left of M would have been set aside or ended the frame anyway.
+  std::size_t affordable_miss_frames = 0, affordable_misses = 0;
   // CacheFrameStats::refused per frame: the misses and the candidates a planning GPU cut dropped.
   std::vector<std::uint32_t> refused_per_frame;
   // Frames where a split was refused and fewer than M bricks were uploaded: the refusal cost that
@@ -360,6 +363,8 @@ PathRun replayInCore(CutSession& session, const VolumeInfo& info, const xr::Head
     run.miss_per_frame.push_back(cut.lastStats().blocked_splits);
     run.miss_frames += cut.lastStats().blocked_splits > 0;
     run.misses += cut.lastStats().blocked_splits;
+    run.affordable_miss_frames += cut.lastStats().blocked_affordable > 0;
+    run.affordable_misses += cut.lastStats().blocked_affordable;
     run.refused_per_frame.push_back(refused);
     for (auto* series : {&run.stall, &run.read_budget, &run.read_ms_per_brick, &run.demand}) series->push_back(0.0);
     run.error.push_back(cut.lastStats().output_error);
@@ -441,6 +446,8 @@ Expected<PathRun> replayPath(const BrickStore& store, const TransferFunction& tf
     run.demand.push_back(double(cs.demand));
     run.deferred += cs.deferred;
     run.misses += cs.misses;
+    run.affordable_miss_frames += cs.affordable_misses > 0;
+    run.affordable_misses += cs.affordable_misses;
     run.uploads += delta.uploads.size();
     run.stall.push_back(cs.stall_ms);
     run.read_budget.push_back(double(cs.read_budget));
@@ -530,6 +537,8 @@ json runJson(const PathRun& r, std::size_t detail) {
           {"miss_frame_share_first_half", share(0, half)},
           {"miss_frame_share_second_half", share(half, r.miss_per_frame.size())},
           {"miss_frame_share", double(r.miss_frames) / frames}, {"misses_per_frame", double(r.misses) / frames},
+          {"affordable_miss_frame_share", double(r.affordable_miss_frames) / frames},
+          {"affordable_misses_per_frame", double(r.affordable_misses) / frames},
           {"refused_frame_share", refusedShare()}, {"refused_per_frame", refusedPerFrame()},
           {"lost_upload_frame_share", double(r.lost_upload_frames) / frames},
           {"uploads_short_per_frame", double(r.uploads_short) / frames},
@@ -1082,6 +1091,8 @@ int runBench(const StreamOptions& o) {
                   j["mb_read"].get<double>(), j["page_cache_mb_at_end"].get<double>(),
                   j["lost_upload_frame_share"].get<double>(), r->fill_frame, j["e_cut_mean_cold_start"].get<double>(),
                   j["e_cut_mean_after_cold_start"].get<double>(), j["refused_frame_share"].get<double>());
+      std::printf("%-10s %-14s misses the frame's uploads could have taken: share %.3f, %.2f per frame\n", "", "",
+                  j["affordable_miss_frame_share"].get<double>(), j["affordable_misses_per_frame"].get<double>());
       std::printf("%-10s %-14s GPU cut per frame: uploads %.2f, splits %.2f, collapses %.2f (chain %.2f); uploads "
                   "gone again within %u frames %.3f, nodes back within them %.2f per frame\n",
                   "", "", j["uploads_per_frame"].get<double>(), j["splits_per_frame"].get<double>(),
@@ -1101,7 +1112,7 @@ int runBench(const StreamOptions& o) {
               {"reads", per_config[k][0]["reads"]}, {"read_budget", per_config[k][0]["read_budget"]},
               {"startup_bricks_option", per_config[k][0]["startup_bricks_option"]},
               {"repeats", o.repeats}};
-    for (const char* key : {"miss_frame_share", "miss_frame_share_first_half", "miss_frame_share_second_half",
+    for (const char* key : {"miss_frame_share", "affordable_miss_frame_share", "miss_frame_share_first_half", "miss_frame_share_second_half",
                             "misses_per_frame", "refused_frame_share", "refused_per_frame", "bricks_read_per_frame",
                             "read_budget_mean", "read_budget_p05", "read_budget_p50", "read_budget_p95", "read_ms_per_brick_p50", "e_cut_mean", "e_cut_p95",
                             "stall_ms_max", "render_step_ms_max", "cache_update_ms_mean", "cache_update_cpu_ms_mean",
@@ -1112,19 +1123,20 @@ int runBench(const StreamOptions& o) {
       for (const json& j : per_config[k]) v.push_back(j[key].get<double>());
       m[key] = percentile(v, 0.5);
       const std::string name = key;
-      if (name == "miss_frame_share" || name == "refused_frame_share" || name == "lost_upload_frame_share" || name.rfind("e_cut_mean", 0) == 0 ||
+      if (name == "miss_frame_share" || name == "affordable_miss_frame_share" || name == "refused_frame_share" || name == "lost_upload_frame_share" || name.rfind("e_cut_mean", 0) == 0 ||
           name == "e_cut_p95" || name == "startup_read_ms")
         m[name + "_per_repeat"] = v;
     }
-    std::printf("%-10s %-14s %-8s budget %-5s start %u (%.0f bricks, %.0f ms) miss share %.3f (first half %.3f, second %.3f), misses/fr %.2f, reads/fr "
+    std::printf("%-10s %-14s %-8s budget %-5s start %u (%.0f bricks, %.0f ms) miss share %.3f (first half %.3f, second %.3f; affordable %.3f), misses/fr %.2f, reads/fr "
                 "%.2f, budget mean %.1f (p5 %.0f, p50 %.0f, p95 %.0f; %.3f ms per brick), E mean %.6g p95 %.6g, stall max "
                 "%.3f ms, read %.0f MB, page cache %.0f MB; lost-upload frames %.3f, E cold start %.6g after %.6g\n",
                 m["path"].get<std::string>().c_str(), m["policy"].get<std::string>().c_str(),
                 m["reads"].get<std::string>().c_str(), m["read_budget"].get<std::string>().c_str(),
                 m["startup_bricks_option"].get<std::uint32_t>(), m["startup_bricks_read"].get<double>(),
                 m["startup_read_ms"].get<double>(), m["miss_frame_share"].get<double>(), m["miss_frame_share_first_half"].get<double>(),
-                m["miss_frame_share_second_half"].get<double>(), m["misses_per_frame"].get<double>(),
-                m["bricks_read_per_frame"].get<double>(), m["read_budget_mean"].get<double>(),
+                m["miss_frame_share_second_half"].get<double>(), m["affordable_miss_frame_share"].get<double>(),
+                m["misses_per_frame"].get<double>(), m["bricks_read_per_frame"].get<double>(),
+                m["read_budget_mean"].get<double>(),
                 m["read_budget_p05"].get<double>(), m["read_budget_p50"].get<double>(), m["read_budget_p95"].get<double>(),
                 m["read_ms_per_brick_p50"].get<double>(), m["e_cut_mean"].get<double>(), m["e_cut_p95"].get<double>(),
                 m["stall_ms_max"].get<double>(), m["mb_read"].get<double>(), m["page_cache_mb_at_end"].get<double>(),

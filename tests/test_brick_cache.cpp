@@ -1321,7 +1321,7 @@ TEST(BenchStreamCli, LoaderGroupsCountsTheGroupsAndRunsOfBothPolicies) {
 }
 
 // The control in-core+refuse: no cache, but the GPU cut is refused splits at random; plain in-core
-// is refused none. Both replay the frames asked.
+// is refused none. Both replay the frames asked; the affordable misses are a part of the misses.
 TEST(BenchStreamCli, InCoreRefuseControlRefusesSplitsAndInCoreNone) {
   ScratchDir dir("bench-stream-refuse");
   nlohmann::json j;
@@ -1338,10 +1338,14 @@ TEST(BenchStreamCli, InCoreRefuseControlRefusesSplitsAndInCoreNone) {
     if (policy == "in-core") {
       EXPECT_EQ(run.at("refused_per_frame").get<double>(), 0.0);
       EXPECT_EQ(run.at("miss_frame_share").get<double>(), 0.0);
+      EXPECT_EQ(run.at("affordable_miss_frame_share").get<double>(), 0.0);
     } else {
       EXPECT_GT(run.at("refused_per_frame").get<double>(), 0.0) << run.dump();
       EXPECT_GT(run.at("miss_frame_share").get<double>(), 0.0) << run.dump();
     }
+    // The misses the frame's uploads could have taken are some of the misses.
+    EXPECT_LE(run.at("affordable_miss_frame_share").get<double>(), run.at("miss_frame_share").get<double>());
+    EXPECT_LE(run.at("affordable_misses_per_frame").get<double>(), run.at("misses_per_frame").get<double>());
   }
   EXPECT_EQ(seen, (std::set<std::string>{"in-core", "in-core+refuse"}));
 }

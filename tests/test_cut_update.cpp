@@ -117,6 +117,24 @@ TEST(CutUpdate, StopRuleZeroError) {
   }
 }
 
+// A split may_split refuses counts as a miss (blocked_splits); it counts as affordable only when
+// its uploads fit what the frame had left of M. B (8 bricks to upload) is the only split refused:
+// with M = 8 the frame could have taken it, with M = 4 it could not.
+TEST(CutUpdate, RefusedSplitsCountAsAffordableOnlyWhenTheirUploadsFit) {
+  for (CutPriority p : kAll) {
+    for (std::uint32_t m : {8u, 4u}) {
+      CutTree tree = twoGroups(4.0, 3.0);
+      CutUpdater up(tree, checked(p));
+      up.setHooks({.may_split = [](std::uint32_t b) { return b != 2; }, .may_collapse = {}});
+      up.update({}, {20, m});
+      const CutFrameStats& st = up.lastStats();
+      EXPECT_GE(st.blocked_splits, 1u) << priorityName(p) << " M = " << m;
+      EXPECT_EQ(st.blocked_affordable, m == 8 ? st.blocked_splits : 0u) << priorityName(p) << " M = " << m;
+      EXPECT_TRUE(up.inCut(2)) << priorityName(p);
+    }
+  }
+}
+
 TEST(CutUpdate, StopRuleUploadBudget) {
   CutTree tree = twoGroups(4.0, 3.0);
   tree.setResident(1, false);

@@ -273,6 +273,7 @@ CacheFrameStats BrickCache::endFrame(const CutUpdater& gpu, const CutDelta& delt
   CacheFrameStats s;
   m.demand = demandOf(misses_, s.refused);
   s.misses = gpu.lastStats().blocked_splits;
+  s.affordable_misses = gpu.lastStats().blocked_affordable;
   s.demand = m.demand;
   s.read_budget = last_budget_.load(std::memory_order_relaxed);
   s.read_ms_per_brick = double(per_brick_ns_.load(std::memory_order_relaxed)) * 1e-6;

@@ -125,6 +125,8 @@ struct CacheFrameStats {
   // Splits of the GPU cut refused this frame (a child not in RAM) where its loop took them
   // (CutFrameStats::blocked_splits).
   std::uint32_t misses = 0;
+  // Of the misses, those the frame's uploads could have taken (CutFrameStats::blocked_affordable).
+  std::uint32_t affordable_misses = 0;
   // The nodes may_split refused this frame, each once: `misses` and the candidates a planning
   // method (lagrangian, ours) asked about and dropped before its loop (it may not have taken them).
   std::uint32_t refused = 0;

@@ -353,6 +353,11 @@ std::uint32_t CutUpdater::splitUploads(std::uint32_t b) const {
   return n;
 }
 
+void CutUpdater::countBlocked(std::uint32_t b) {
+  ++stats_.blocked_splits;
+  if (splitUploads(b) <= allowance_) ++stats_.blocked_affordable;
+}
+
 // p joins C: its record copies E(p)'s terms, and its children's records point at it so the
 // per-frame refresh can sum their errors without looking them up in the tree.
 void CutUpdater::addToC(std::uint32_t p) {
@@ -1388,7 +1393,7 @@ void CutUpdater::planFrame(const CutBudgets& budgets) {
   auto try_split = [&](std::uint32_t b) {
     if (!inCut(b) || !tree_.splittable(b)) return false;
     if (hooks_.may_split && !hooks_.may_split(b)) {
-      ++stats_.blocked_splits;
+      countBlocked(b);
       return false;
     }
     if (static_cast<long>(cut_.size() + tree_.visibleChildren(b) - 1) > max_bricks) return false;
@@ -1733,7 +1738,7 @@ bool CutUpdater::planPriced(const CutBudgets& budgets) {
     if (static_cast<long>(cut_.size() + s.extra) > max_bricks) continue;
     if (dl_.size() + s.uploads > allowance_) continue;
     if (hooks_.may_split && !hooks_.may_split(s.b)) {
-      ++stats_.blocked_splits;
+      countBlocked(s.b);
       continue;
     }
     stats_.splits += splitChain(s.b);
@@ -1791,7 +1796,7 @@ void CutUpdater::splitAndCollapse(const CutBudgets& budgets) {
       break;
     }
     if (hooks_.may_split && !hooks_.may_split(b)) {
-      ++stats_.blocked_splits;
+      countBlocked(b);
       aside_.push_back({split_.key(st_[b].cut_pos), b});
       split_.remove(st_[b].cut_pos);
       continue;

@@ -133,6 +133,9 @@ struct CutFrameStats {
   std::uint32_t pulled = 0;          // nodes pulled into the queue later (the frame went below it)
   std::uint32_t retested = 0;        // upload-priced keys: splittable nodes whose floor test waited for lambda
   std::uint32_t blocked_splits = 0;  // splits CutHooks::may_split refused this frame
+  // Of those, the splits whose uploads fitted what the frame had left of M when refused: splits
+  // the frame could have taken. The rest it would have set aside or stopped at anyway.
+  std::uint32_t blocked_affordable = 0;
   std::uint32_t chain_collapses = 0; // of the collapses, those of split chains and their parents
   StopRule stop = StopRule::ZeroError;
 };
@@ -290,6 +293,7 @@ class CutUpdater {
   double perBrick(double value, std::uint32_t m, bool for_split) const;
   int uploadChange(std::uint32_t p) const;  // DL change if p were collapsed
   std::uint32_t splitUploads(std::uint32_t b) const;  // DL size after splitting b
+  void countBlocked(std::uint32_t b);  // may_split refused b: blocked_splits, blocked_affordable
   bool uploadKeys() const {
     return opt_.priority == CutPriority::ImprovedUpload || opt_.priority == CutPriority::Ours ||
            opt_.priority == CutPriority::Lagrangian;
