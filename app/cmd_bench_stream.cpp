@@ -23,6 +23,7 @@
 #include <cstdio>
 #include <fstream>
 #include <map>
+#include <numeric>
 #include <random>
 #include <sstream>
 #include <thread>
@@ -98,6 +99,8 @@ struct StreamOptions {
   double refuse_share = 0.1;  // policy in-core+refuse: the share of may_split calls refused
   double pi_lead = BrickCacheOptions{}.pi_lead_frames;  // of the path runs (the cache's default)
   std::string io = "direct";  // BrickCacheOptions::io of the path runs
+  // Policy extended+ahead: BrickCacheOptions::lookahead_splits, one run per value.
+  std::vector<std::uint32_t> lookahead = {72};
 };
 
 double msSince(Clock::time_point t0) { return std::chrono::duration<double, std::milli>(Clock::now() - t0).count(); }
@@ -198,6 +201,9 @@ struct PathRun {
   std::string path, policy, reads, budget;
   std::string s_plus_method = "-";  // S+'s priority (extended policies)
   std::uint32_t startup = 0;  // BrickCacheOptions::startup_bricks
+  bool refused_first = false;       // extended: BrickCacheOptions::refused_first
+  std::uint32_t lookahead = 0;      // extended: BrickCacheOptions::lookahead_splits
+  bool ahead_candidates = false;    // extended: BrickCacheOptions::lookahead_candidates
   double create_ms = 0;       // BrickCache::create (the root and the start-up read)
   std::size_t frames = 0, miss_frames = 0, misses = 0, uploads = 0, deferred = 0;
   std::vector<double> error, stall, step_ms, read_budget, read_ms_per_brick;
@@ -207,6 +213,17 @@ struct PathRun {
   std::size_t affordable_miss_frames = 0, affordable_misses = 0;
   // CacheFrameStats::refused per frame: the misses and the candidates a planning GPU cut dropped.
   std::vector<std::uint32_t> refused_per_frame;
+  std::vector<std::uint32_t> withdrawn_per_frame;  // CacheFrameStats::refused_withdrawn
+  // --frame-detail: per frame, the nodes refused (each once, at most 16): id, octree level, its rank
+  // among the previous frame's GPU-cut split candidates (CutUpdater::nextSplits, -1: not among the
+  // first 1024 or not in the cut then), and its children missing from RAM.
+  struct RefusedNode {
+    std::uint32_t id = 0;
+    int level = 0, prev_rank = -1;
+    std::uint32_t missing = 0;
+    bool in_prev_cut = false, queued = false;  // in the previous frame's cut; among its queued candidates
+  };
+  std::vector<std::vector<RefusedNode>> refused_nodes;
   // Frames where a split was refused and fewer than M bricks were uploaded: the refusal cost that
   // frame's uploads (gone for good in an upload-bound cold start). A refusal in a frame that still
   // uploaded M bricks only replaced the refused split by the next one of S.
@@ -385,7 +402,8 @@ Expected<PathRun> replayPath(const BrickStore& store, const TransferFunction& tf
                              CachePolicy policy, bool grouped, bool view_restricted, std::uint32_t reads,
                              std::uint32_t startup, CutPriority s_plus, const std::string& label,
                              const StreamOptions& o, bool incore = false, double refuse_share = 0.0,
-                             bool refused_first = true) {
+                             bool refused_first = true, std::uint32_t lookahead = BrickCacheOptions{}.lookahead_splits,
+                             bool ahead_candidates = BrickCacheOptions{}.lookahead_candidates) {
   CutSession session(store, tf, {.max_bricks = o.bricks, .max_uploads = o.uploads}, gpuCutOptions(o));
   if (incore) return replayInCore(session, store.info(), path, o, refuse_share);
   BrickCacheOptions co;
@@ -399,6 +417,8 @@ Expected<PathRun> replayPath(const BrickStore& store, const TransferFunction& tf
   co.io = parseIoPath(o.io).value();  // checked by the flag's validator
   co.view_restricted = view_restricted;
   co.refused_first = refused_first;
+  co.lookahead_splits = lookahead;
+  co.lookahead_candidates = ahead_candidates;
   co.pi_lead_frames = o.pi_lead;
   co.record_steps = o.frame_detail;
   co.startup_bricks = startup;
@@ -415,10 +435,14 @@ Expected<PathRun> replayPath(const BrickStore& store, const TransferFunction& tf
   run.reads = grouped ? "grouped" : "single";
   run.budget = readBudgetName(reads);
   run.startup = startup;
+  run.refused_first = policy == CachePolicy::ExtendedCut && refused_first;
+  run.lookahead = policy == CachePolicy::ExtendedCut ? lookahead : 0;
+  run.ahead_candidates = policy == CachePolicy::ExtendedCut && lookahead > 0 && ahead_candidates;
   run.create_ms = create_ms;
   run.load_average = loadAverage();
   std::vector<Scalar> staging(store.brickSamples());
   ChurnTracker churn;
+  std::vector<std::uint32_t> prev_candidates, prev_all, prev_cut;
   const auto start = Clock::now();
   double t_first = 0.0;
   for (std::size_t i = 0; i < total; ++i) {
@@ -441,6 +465,30 @@ Expected<PathRun> replayPath(const BrickStore& store, const TransferFunction& tf
     const CacheFrameStats& cs = session.lastCacheStats();
     run.miss_per_frame.push_back(cs.misses);
     run.refused_per_frame.push_back(cs.refused);
+    run.withdrawn_per_frame.push_back(cs.refused_withdrawn);
+    if (i < o.frame_detail) {
+      std::vector<PathRun::RefusedNode> nodes;
+      for (std::uint32_t b : cache->refusedNodes()) {
+        if (nodes.size() >= 16) break;
+        if (std::any_of(nodes.begin(), nodes.end(), [&](const auto& n) { return n.id == b; })) continue;
+        const auto it = std::find(prev_candidates.begin(), prev_candidates.end(), b);
+        std::uint32_t missing = 0;
+        const CutTree& t = session.tree();
+        for (std::uint32_t k = 0; k < t.childCount(b); ++k)
+          missing += !t.transparent(t.firstChild(b) + k) && !cache->inRam(t.firstChild(b) + k);
+        nodes.push_back({b, store.layout().node(b).level,
+                         it == prev_candidates.end() ? -1 : int(it - prev_candidates.begin()), missing,
+                         std::binary_search(prev_cut.begin(), prev_cut.end(), b), false});
+        nodes.back().queued = std::find(prev_all.begin(), prev_all.end(), b) != prev_all.end();
+      }
+      run.refused_nodes.push_back(std::move(nodes));
+      prev_candidates.clear();
+      session.updater().nextSplits(1024, prev_candidates);
+      prev_all.clear();
+      session.updater().nextSplits(1u << 20, prev_all);
+      prev_cut = session.cut();
+      std::sort(prev_cut.begin(), prev_cut.end());
+    }
     run.miss_frames += cs.misses > 0;
     noteLostUploads(run, cs.misses, delta.uploads.size(), o.uploads);
     run.demand.push_back(double(cs.demand));
@@ -475,6 +523,18 @@ Expected<PathRun> replayPath(const BrickStore& store, const TransferFunction& tf
   return run;
 }
 
+json refusedNodesJson(const PathRun& r, std::size_t n) {
+  json frames = json::array();
+  for (std::size_t i = 0; i < std::min(n, r.refused_nodes.size()); ++i) {
+    json f = json::array();
+    for (const auto& x : r.refused_nodes[i])
+      f.push_back({{"id", x.id}, {"level", x.level}, {"prev_rank", x.prev_rank}, {"missing", x.missing},
+                   {"in_prev_cut", x.in_prev_cut}, {"queued", x.queued}});
+    frames.push_back(std::move(f));
+  }
+  return frames;
+}
+
 // The first `n` frames one by one, and the loader's steps over them (--frame-detail): what the
 // cold start did frame by frame (loader_lag: frames since the step the loader had finished last).
 json frameDetail(const PathRun& r, std::size_t n) {
@@ -484,7 +544,8 @@ json frameDetail(const PathRun& r, std::size_t n) {
   };
   std::vector<double> lag, misses;
   for (std::size_t i = 0; i < std::min(n, r.loader_frame.size()); ++i) lag.push_back(double(i + 1) - r.loader_frame[i]);
-  std::vector<double> refused;
+  std::vector<double> refused, withdrawn;
+  for (std::size_t i = 0; i < std::min(n, r.withdrawn_per_frame.size()); ++i) withdrawn.push_back(double(r.withdrawn_per_frame[i]));
   for (std::size_t i = 0; i < n; ++i) misses.push_back(double(r.miss_per_frame[i]));
   for (std::size_t i = 0; i < std::min(n, r.refused_per_frame.size()); ++i) refused.push_back(double(r.refused_per_frame[i]));
   json steps = json::array();
@@ -492,8 +553,11 @@ json frameDetail(const PathRun& r, std::size_t n) {
     if (s.frame <= n)
       steps.push_back({{"frame", s.frame}, {"handover_ms", 1e3 * s.handover_s}, {"wake_ms", 1e3 * (s.start_s - s.handover_s)},
                        {"start_ms", 1e3 * s.start_s}, {"ms", 1e3 * (s.end_s - s.start_s)}, {"read_ms", 1e3 * s.read_s},
-                       {"budget", s.budget}, {"bricks", s.bricks}, {"rounds", s.rounds}});
-  return {{"e_cut", first(r.error)}, {"misses", misses}, {"refused", refused}, {"demand", first(r.demand)}, {"uploads", first(r.upload_count)},
+                       {"budget", s.budget}, {"bricks", s.bricks}, {"rounds", s.rounds},
+                       {"refused", s.refused}, {"refused_leaves", s.refused_leaves}, {"refused_split", s.refused_split},
+                       {"refused_limit", s.refused_limit}, {"ahead", s.ahead}, {"ahead_leaves", s.ahead_leaves},
+                       {"ahead_split", s.ahead_split}, {"ahead_limit", s.ahead_limit}});
+  return {{"e_cut", first(r.error)}, {"misses", misses}, {"refused", refused}, {"refused_withdrawn", withdrawn}, {"refused_nodes", refusedNodesJson(r, n)}, {"demand", first(r.demand)}, {"uploads", first(r.upload_count)},
           {"cut_size", first(r.cut_size)}, {"read_budget", first(r.read_budget)}, {"loader_lag", lag},
           {"bricks_read", first(r.bricks_read)}, {"render_step_ms", first(r.step_ms)}, {"splits", first(r.splits)},
           {"collapses", first(r.collapses)},
@@ -527,7 +591,9 @@ json runJson(const PathRun& r, std::size_t detail) {
     for (std::uint32_t x : r.refused_per_frame) n += x;
     return n / frames;
   };
-  return {{"path", r.path}, {"policy", r.policy}, {"s_plus_method", r.s_plus_method}, {"reads", r.reads}, {"read_budget", r.budget}, {"frames", r.frames},
+  return {{"path", r.path}, {"policy", r.policy}, {"s_plus_method", r.s_plus_method},
+          {"refused_first", r.refused_first}, {"lookahead_splits", r.lookahead},
+          {"lookahead_candidates", r.ahead_candidates}, {"reads", r.reads}, {"read_budget", r.budget}, {"frames", r.frames},
           {"load_average_at_start", r.load_average},
           {"read_budget_mean", mean(r.read_budget)}, {"read_budget_p05", percentile(r.read_budget, 0.05)},
           {"read_budget_p50", percentile(r.read_budget, 0.5)}, {"read_budget_p95", percentile(r.read_budget, 0.95)},
@@ -540,6 +606,8 @@ json runJson(const PathRun& r, std::size_t detail) {
           {"affordable_miss_frame_share", double(r.affordable_miss_frames) / frames},
           {"affordable_misses_per_frame", double(r.affordable_misses) / frames},
           {"refused_frame_share", refusedShare()}, {"refused_per_frame", refusedPerFrame()},
+          {"refused_withdrawn_per_frame",
+           double(std::accumulate(r.withdrawn_per_frame.begin(), r.withdrawn_per_frame.end(), std::uint64_t(0))) / frames},
           {"lost_upload_frame_share", double(r.lost_upload_frames) / frames},
           {"uploads_short_per_frame", double(r.uploads_short) / frames},
           {"fill_frame", r.fill_frame}, {"e_cut_mean_cold_start", mean(std::vector<double>(r.error.begin(), r.error.begin() + fill))},
@@ -971,6 +1039,14 @@ int runBench(const StreamOptions& o) {
     s_plus_methods.push_back(*m);
   }
   if (s_plus_methods.empty()) return fail("bench stream: --s-plus-methods: no method given");
+  for (const std::string& v : o.policies)
+    if (v != "in-core" && v != "in-core+refuse" && v != "extended" && v != "extended+view" && v != "lru" &&
+        v != "extended-single" && v != "extended-no-refused" && v != "extended-refused" && v != "extended+ahead" &&
+        v != "extended+chains")
+      return fail("bench stream: --policies: unknown policy \"" + v +
+                  "\" (expected in-core, in-core+refuse, extended, extended+view, lru, extended-single, "
+                  "extended-no-refused, extended-refused, extended+ahead, extended+chains)");
+  if (o.lookahead.empty()) return fail("bench stream: --lookahead: no count given");
   if (o.cost_reads < 8) return fail("bench stream: --cost-reads " + std::to_string(o.cost_reads) + " is below one sibling group (8)");
   for (const std::string& p : o.parts)
     if (p != "paths" && p != "reads" && p != "cost" && p != "loader-groups")
@@ -1031,6 +1107,8 @@ int runBench(const StreamOptions& o) {
     CutPriority s_plus = CutPriority::Improved;  // extended: S+'s priority
     std::string label;        // the policy as printed (with S+'s method when several are run)
     bool refused_first = true;  // extended: BrickCacheOptions::refused_first
+    std::uint32_t lookahead = BrickCacheOptions{}.lookahead_splits;  // extended: lookahead_splits
+    bool ahead_candidates = BrickCacheOptions{}.lookahead_candidates;  // extended: lookahead_candidates
   };
   auto part = [&](const char* name) { return std::find(o.parts.begin(), o.parts.end(), name) != o.parts.end(); };
   std::vector<Config> configs;
@@ -1049,7 +1127,13 @@ int runBench(const StreamOptions& o) {
                        Config{p, CachePolicy::Lru, true, false, "lru"},
                        Config{p, CachePolicy::ExtendedCut, false, false, "extended-single"},
                        Config{p, CachePolicy::ExtendedCut, true, false, "extended-no-refused", 0, 0, false,
-                              CutPriority::Improved, "", false}})
+                              CutPriority::Improved, "", false, 0},
+                       Config{p, CachePolicy::ExtendedCut, true, false, "extended-refused", 0, 0, false,
+                              CutPriority::Improved, "", true, 0},
+                       Config{p, CachePolicy::ExtendedCut, true, false, "extended+ahead", 0, 0, false,
+                              CutPriority::Improved, "", true, 0, true},
+                       Config{p, CachePolicy::ExtendedCut, true, false, "extended+chains", 0, 0, false,
+                              CutPriority::Improved, "", true, 0, false}})
         if (std::find(o.policies.begin(), o.policies.end(), c.name) != o.policies.end() &&
             (c.grouped || p == &*def || o.policies.size() == 1)) {
           c.reads = reads;
@@ -1059,11 +1143,16 @@ int runBench(const StreamOptions& o) {
             configs.push_back(c);
             continue;
           }
-          for (CutPriority m : s_plus_methods) {
-            c.s_plus = m;
-            if (s_plus_methods.size() > 1) c.label = std::string(c.name) + ":" + std::string(priorityName(m));
-            configs.push_back(c);
-          }
+          const bool ahead = c.label == "extended+ahead" || c.label == "extended+chains";
+          for (CutPriority m : s_plus_methods)
+            for (std::uint32_t k : ahead ? o.lookahead : std::vector<std::uint32_t>{c.lookahead}) {
+              c.s_plus = m;
+              c.lookahead = k;
+              c.label = c.name;
+              if (s_plus_methods.size() > 1) c.label += ":" + std::string(priorityName(m));
+              if (ahead && o.lookahead.size() > 1) c.label += ":" + std::to_string(k);
+              configs.push_back(c);
+            }
         }
   }
   // Repeats interleaved (every configuration once, then again), so load changes on the shared
@@ -1074,7 +1163,8 @@ int runBench(const StreamOptions& o) {
       const Config& c = configs[k];
       const bool dropped = o.drop_caches && dropPageCache();
       auto r = replayPath(st, *tf, *c.path, c.policy, c.grouped, c.view, c.reads, c.startup, c.s_plus, c.label, o,
-                          c.incore, c.label == "in-core+refuse" ? o.refuse_share : 0.0, c.refused_first);
+                          c.incore, c.label == "in-core+refuse" ? o.refuse_share : 0.0, c.refused_first, c.lookahead,
+                          c.ahead_candidates);
       if (!r) return fail(r.error().message);
       json j = runJson(*r, o.frame_detail);
       j["page_cache_dropped"] = dropped;
@@ -1257,9 +1347,18 @@ const BenchRegistrar reg("stream", [](CLI::App& bench, int& exit_code) {
   cmd->add_option("--policies", o->policies,
                   "Runs per path: in-core (no cache: every brick available), extended, extended+view, lru, "
                   "extended-single (single-brick reads; default path only unless it is the only one), extended-no-refused "
-                  "(a control: S+'s update alone, without first splitting the GPU cut's refused splits), in-core+refuse "
-                  "(a control: no cache, --refuse-share of the GPU cut's splits refused at random)")
+                  "(a control: S+'s update alone, without first splitting the GPU cut's refused splits, no lookahead), "
+                  "extended-refused (the refused splits first, no lookahead), extended+ahead (the refused splits first, "
+                  "then the lookahead of --lookahead candidates and their chain children), extended+chains (the "
+                  "refused splits first, then only the chain children of the lookahead's candidates), in-core+refuse (a control: no cache, --refuse-share of "
+                  "the GPU cut's splits refused at random); extended is the cache's defaults, as run --stream")
       ->delimiter(',')
+      ->capture_default_str();
+  cmd->add_option("--lookahead", o->lookahead,
+                  "Policies extended+ahead, extended+chains: the GPU cut's best split candidates after each frame whose children the "
+                  "loader reads ahead (BrickCacheOptions::lookahead_splits); a list runs each")
+      ->delimiter(',')
+      ->check(CLI::Range(1u, 4096u))
       ->capture_default_str();
   cmd->add_option("--frames", o->frames, "Replay at most this many frames per path, and in the cost curve (0: all)")->capture_default_str();
   cmd->add_option("--startup-bricks", o->startup,

@@ -388,12 +388,14 @@ TEST(CutHooks, RefusedSplitsAreSetAsideAndVetoedCollapsesKept) {
 // `gpu`: the GPU cut's priority (the renderer's is lagrangian, renderer/cut_session.h: it asks the
 // cache about the candidates of its plan as well as the splits of its loop).
 void runInvariants(CachePolicy policy, bool lockstep, IoPath io = IoPath::Buffered,
-                   CutPriority gpu = CutPriority::Improved, bool refused_first = true) {
+                   CutPriority gpu = CutPriority::Improved, bool refused_first = true,
+                   std::uint32_t lookahead = 0) {
   Fixture f;
   BrickCacheOptions o;
   o.policy = policy;
   o.io = io;
   o.refused_first = refused_first;
+  o.lookahead_splits = lookahead;
   // LRU holds only what the cut asked for (no prefetch): a smaller N+ makes it evict too.
   o.capacity = policy == CachePolicy::ExtendedCut ? 80 : 50;
   o.reads_per_frame = 16;
@@ -461,6 +463,12 @@ TEST(BrickCache, ExtendedInvariantsWithoutRefusedSplitsFirst) {
 TEST(BrickCache, ExtendedInvariantsWithRefusedSplitsFirstLockstep) {
   runInvariants(CachePolicy::ExtendedCut, true, IoPath::Buffered, CutPriority::Lagrangian);
 }
+// The lookahead (BrickCacheOptions::lookahead_splits), with and without the refused splits first.
+TEST(BrickCache, ExtendedInvariantsWithLookahead) {
+  runInvariants(CachePolicy::ExtendedCut, true, IoPath::Buffered, CutPriority::Lagrangian, true, 24);
+  runInvariants(CachePolicy::ExtendedCut, false, IoPath::Buffered, CutPriority::Lagrangian, true, 24);
+  runInvariants(CachePolicy::ExtendedCut, true, IoPath::Buffered, CutPriority::Improved, false, 24);
+}
 
 // refused_first: the step first reads the sibling groups of the GPU cut's refused splits that are
 // leaves of S+, in the order the GPU cut asked, while they fit the read budget; they are still in
@@ -470,6 +478,7 @@ TEST(BrickCache, RefusedSplitsGroupsAreReadFirstWithinTheBudget) {
   for (bool first : {true, false}) {
     BrickCacheOptions o = virtualTreeOptions();
     o.refused_first = first;
+    o.lookahead_splits = 0;  // the refused splits alone (the lookahead has its own test)
     auto cache = makeCache(nullptr, v.tree, o);
     ASSERT_TRUE(cache);
     CutTree tree = v.tree;
@@ -535,6 +544,119 @@ TEST(BrickCache, RefusedSplitsGroupsAreReadFirstWithinTheBudget) {
       EXPECT_EQ(unread, 0u);
     } else {
       EXPECT_GT(unread, 0u) << "without refused_first S+'s update should leave some refused groups unread";
+    }
+  }
+}
+
+// The lookahead: after the refused splits, the step splits the S+ leaves among the GPU cut's
+// next split candidates (CutUpdater::nextSplits after its update) whose children, or the child of
+// a chain child (one visible child), are not all in RAM, best first, then the S+ leaves among
+// those candidates' chain children, while
+// their reads fit the budget left and the slots free; their children are in RAM when the step
+// ends. Without it, S+'s own update leaves some of them unread.
+TEST(BrickCache, LookaheadReadsTheGpuCutsNextSplitsAfterTheRefusedOnes) {
+  const VirtualTree v = virtualTree();
+  constexpr std::uint32_t kAhead = 24;
+  auto need = [&](BrickCache& cache, std::uint32_t b) {
+    std::uint32_t n = 0;
+    for (std::uint32_t i = 0; i < v.tree.childCount(b); ++i)
+      n += !v.tree.transparent(v.tree.firstChild(b) + i) && !cache.inRam(v.tree.firstChild(b) + i);
+    return n;
+  };
+  for (std::uint32_t ahead : {kAhead, 0u}) {
+    BrickCacheOptions o = virtualTreeOptions();
+    o.lookahead_splits = ahead;
+    auto cache = makeCache(nullptr, v.tree, o);
+    ASSERT_TRUE(cache);
+    CutTree tree = v.tree;
+    CutUpdateOptions uo;
+    uo.priority = CutPriority::Lagrangian;
+    CutUpdater gpu(tree, uo);
+    const CutHooks inner = cache->renderHooks();
+    std::vector<std::uint32_t> refused;
+    gpu.setHooks({.may_split =
+                      [&](std::uint32_t b) {
+                        const bool ok = inner.may_split(b);
+                        if (!ok && std::find(refused.begin(), refused.end(), b) == refused.end()) refused.push_back(b);
+                        return ok;
+                      },
+                  .may_collapse = inner.may_collapse});
+    std::size_t expected_total = 0, unread = 0;
+    for (int frame = 0; frame < 40; ++frame) {
+      const Importance imp = movingPi(v.layout, 3 * frame);
+      refused.clear();
+      cache->beginFrame(imp);
+      const CutDelta d = gpu.update(imp, {256, 32});
+      std::vector<std::uint32_t> s_plus = cache->extendedCut();
+      std::sort(s_plus.begin(), s_plus.end());
+      std::vector<std::uint32_t> candidates;
+      gpu.nextSplits(kAhead, candidates);
+      // What the step should read (the loader is idle: lockstep): the refused splits first, then
+      // the candidates with the budget and the slots left.
+      std::vector<std::uint32_t> split, expected;
+      std::uint32_t reads = 0, subtree = cache->totals().resident;
+      auto take = [&](const std::vector<std::uint32_t>& nodes, std::vector<std::uint32_t>* into) {
+        for (std::uint32_t b : nodes) {
+          if (std::find(split.begin(), split.end(), b) != split.end()) continue;
+          if (!std::binary_search(s_plus.begin(), s_plus.end(), b) || !v.tree.splittable(b) || !cache->inRam(b)) continue;
+          const std::uint32_t n = need(*cache, b);
+          if (n == 0) continue;
+          if (reads + n > o.reads_per_frame || subtree + n > o.capacity) break;
+          split.push_back(b);
+          if (into) into->push_back(b);
+          reads += n;
+          subtree += n;
+        }
+      };
+      take(refused, nullptr);
+      std::vector<std::uint32_t> wanted, below;  // the candidates with a child or grandchild not in RAM
+      for (std::uint32_t b : candidates) {
+        bool missing = need(*cache, b) > 0;
+        for (std::uint32_t i = 0; i < v.tree.childCount(b); ++i) {
+          const std::uint32_t c = v.tree.firstChild(b) + i;
+          if (v.tree.transparent(c)) continue;
+          if (!v.tree.splittable(c) || v.tree.visibleChildren(c) != 1) continue;  // chain children only
+          missing = missing || need(*cache, c) > 0;
+          below.push_back(c);
+        }
+        if (missing) wanted.push_back(b);
+      }
+      below.erase(std::remove_if(below.begin(), below.end(),
+                                 [&](std::uint32_t c) {
+                                   return std::find(wanted.begin(), wanted.end(), v.tree.parent(c)) == wanted.end();
+                                 }),
+                  below.end());
+      if (ahead > 0) {
+        take(wanted, &expected);
+        take(below, &expected);
+      }
+      cache->endFrame(gpu, d);
+      const auto x = cache->extendedStepStats();
+      ASSERT_TRUE(x);
+      EXPECT_EQ(x->ahead_splits, expected.size()) << "frame " << frame;
+      if (ahead == 0)  // the control: the candidates' children S+'s update alone would have to read
+        for (const auto* list : {&wanted, &below})
+          for (std::uint32_t b : *list)
+            if (std::binary_search(s_plus.begin(), s_plus.end(), b) && std::find(split.begin(), split.end(), b) == split.end())
+              expected.push_back(b);
+      for (std::uint32_t b : expected)
+        for (std::uint32_t i = 0; i < v.tree.childCount(b); ++i) {
+          const std::uint32_t c = v.tree.firstChild(b) + i;
+          if (v.tree.transparent(c)) continue;
+          if (ahead > 0) {
+            EXPECT_TRUE(cache->inRam(c)) << "frame " << frame << ": child " << c << " of candidate " << b;
+          }
+          unread += !cache->inRam(c);
+        }
+      expected_total += expected.size();
+      const Status inv = cache->checkInvariant(gpu);
+      ASSERT_TRUE(inv.ok()) << "frame " << frame << ": " << inv.error().message;
+    }
+    EXPECT_GT(expected_total, 0u) << "the GPU cut's next splits should include S+ leaves not split yet";
+    if (ahead > 0) {
+      EXPECT_EQ(unread, 0u);
+    } else {
+      EXPECT_GT(unread, 0u) << "without the lookahead S+'s update should leave some candidates' children unread";
     }
   }
 }
@@ -878,7 +1000,7 @@ TEST(BrickCache, ExtendedStepStatsDescribeTheLatestStep) {
       EXPECT_GE(x->rounds, 1u);
       EXPECT_LE(x->splittable, x->s_plus + 7 * x->collapses);  // counted before the step's operations
       EXPECT_LE(x->c_plus, x->s_plus);
-      ops += x->splits + x->collapses + x->refused_splits;
+      ops += x->splits + x->collapses + x->refused_splits + x->ahead_splits;
     }
     if (policy == CachePolicy::ExtendedCut) {
       EXPECT_EQ(ops, cache->totals().s_plus_operations);

@@ -6,6 +6,7 @@
 #include <cmath>
 #include <cstdio>
 #include <random>
+#include <set>
 
 #include <glm/geometric.hpp>
 
@@ -773,6 +774,51 @@ TEST(CutUpdate, EverythingTransparentThenEverythingOpaque) {
   EXPECT_EQ(up.lastStats().forced_uploads, 1u);
   for (int f = 0; f < 10; ++f) up.update(imp, budgets);
   EXPECT_GT(up.cut().size(), 50u);
+}
+
+// nextSplits (the brick cache's lookahead): after a frame, the best splits of S by their queue
+// keys, best first, positive keys only; with every splittable cut node queued (no threshold) and
+// the improved priority, every node of positive split priority is listed, with a key at least its
+// priority (an upper bound until refined); a smaller k cuts the same walk short; and reading the
+// queue changes nothing the later frames do.
+TEST(CutUpdate, NextSplitsListTheTopOfSsQueueAndChangeNothing) {
+  Scene s = makeScene(96, 16, 7);
+  for (CutPriority p : {CutPriority::Improved, CutPriority::Lagrangian}) {
+    CutTree ta = s.tree, tb = s.tree;
+    CutUpdateOptions o = checked(p);
+    o.split_threshold = false;
+    CutUpdater a(ta, o), b(tb, o);
+    std::size_t listed = 0;
+    for (int f = 0; f < 12; ++f) {
+      const Importance imp{{8.0 * f, 40.0, 50.0}, 1.0};
+      a.update(imp, {96, 8});
+      b.update(imp, {96, 8});
+      ASSERT_EQ(a.cut(), b.cut()) << "frame " << f;
+      std::vector<std::uint32_t> all, few;
+      std::vector<double> keys;
+      a.nextSplits(std::size_t(1) << 20, all, &keys);
+      ASSERT_EQ(all.size(), keys.size());
+      listed += all.size();
+      for (std::size_t i = 0; i < all.size(); ++i) {
+        EXPECT_GT(keys[i], 0.0);
+        if (i > 0) {
+          EXPECT_LE(keys[i], keys[i - 1]) << "frame " << f << ": not best first at " << i;
+        }
+        EXPECT_TRUE(a.inCut(all[i]) && ta.splittable(all[i]));
+      }
+      EXPECT_EQ(std::set<std::uint32_t>(all.begin(), all.end()).size(), all.size()) << "a node listed twice";
+      if (p == CutPriority::Improved)
+        for (std::uint32_t c : a.cut()) {
+          if (!ta.splittable(c) || !(a.splitPriority(c) > 0.0)) continue;
+          const auto it = std::find(all.begin(), all.end(), c);
+          ASSERT_NE(it, all.end()) << "frame " << f << ": splittable cut node " << c << " not listed";
+          EXPECT_GE(keys[std::size_t(it - all.begin())], a.splitPriority(c) * (1.0 - 1e-9));
+        }
+      a.nextSplits(5, few);
+      EXPECT_EQ(few, std::vector<std::uint32_t>(all.begin(), all.begin() + std::min<std::ptrdiff_t>(5, all.size())));
+    }
+    EXPECT_GT(listed, 0u) << priorityName(p);
+  }
 }
 
 TEST(CutUpdate, ZeroUploadBudgetChangesNothing) {

@@ -215,9 +215,10 @@ bool BrickCache::renderMaySplit(std::uint32_t b) {
   for (std::uint32_t i = 0; i < tree_.childCount(b); ++i) {
     const std::uint32_t c = first + i;
     if (tree_.transparent(c)) continue;
-    if (state_[c].load() != kReady) {
+    if (const std::uint8_t st = state_[c].load(); st != kReady) {
       split_mark_[b].store(0);
       misses_.push_back(b);
+      refused_withdrawn_ += st == kWithdrawn;
       return false;
     }
   }
@@ -228,6 +229,7 @@ void BrickCache::beginFrame(const Importance& imp) {
   frame_imp_ = imp;
   marked_.clear();
   misses_.clear();
+  refused_withdrawn_ = 0;
 }
 
 bool BrickCache::belowCut(const CutUpdater& gpu, std::uint32_t b) const {
@@ -235,6 +237,23 @@ bool BrickCache::belowCut(const CutUpdater& gpu, std::uint32_t b) const {
     if (gpu.inCut(a)) return true;
   return false;
 }
+
+// `own`: a visible child of b not in RAM; `chains`: the one visible child of a chain child of b (a
+// splittable child with one visible child) not in RAM. What splitting b, and then a chain child,
+// would be refused for.
+bool BrickCache::missingBelow(std::uint32_t b, bool own, bool chains) const {
+  const std::uint32_t first = tree_.firstChild(b);
+  for (std::uint32_t i = 0; i < tree_.childCount(b); ++i) {
+    const std::uint32_t c = first + i;
+    if (tree_.transparent(c)) continue;
+    const bool ready = state_[c].load(std::memory_order_relaxed) == kReady;
+    if (own && !ready) return true;
+    if (chains && ready && isChain(c) && missingBelow(c, true, false)) return true;
+  }
+  return false;
+}
+
+bool BrickCache::isChain(std::uint32_t c) const { return tree_.splittable(c) && tree_.visibleChildren(c) == 1; }
 
 // Children not in RAM of the refused splits (each node once: a node may be refused twice a frame);
 // `distinct`: the refused nodes, each once.
@@ -270,10 +289,17 @@ CacheFrameStats BrickCache::endFrame(const CutUpdater& gpu, const CutDelta& delt
   last_pi_ = frame_imp_.pi;
   if (!opt_.view_restricted) m.imp.frusta.clear();
   if (opt_.policy == CachePolicy::Lru || opt_.refused_first) m.misses = misses_;
+  if (opt_.policy == CachePolicy::ExtendedCut && opt_.lookahead_splits > 0) {
+    ahead_.clear();
+    gpu.nextSplits(opt_.lookahead_splits, ahead_);
+    for (std::uint32_t b : ahead_)
+      if (missingBelow(b, opt_.lookahead_candidates, true)) m.lookahead.push_back(b);
+  }
   CacheFrameStats s;
   m.demand = demandOf(misses_, s.refused);
   s.misses = gpu.lastStats().blocked_splits;
   s.affordable_misses = gpu.lastStats().blocked_affordable;
+  s.refused_withdrawn = refused_withdrawn_;
   s.demand = m.demand;
   s.read_budget = last_budget_.load(std::memory_order_relaxed);
   s.read_ms_per_brick = double(per_brick_ns_.load(std::memory_order_relaxed)) * 1e-6;
@@ -399,7 +425,11 @@ void BrickCache::step(const Mailbox& m) {
     const LoaderStepRecord rec{.frame = m.frame, .handover_s = since(m.time), .start_s = since(t0),
                                .end_s = since(Clock::now()), .read_s = double(reading) * 1e-9, .budget = reads,
                                .bricks = static_cast<std::uint32_t>(bricks_read_.load() - bricks_at_start),
-                               .rounds = opt_.policy == CachePolicy::ExtendedCut ? step_stats_.rounds : 1u};
+                               .rounds = opt_.policy == CachePolicy::ExtendedCut ? step_stats_.rounds : 1u,
+                               .refused = refused_step_.given, .refused_leaves = refused_step_.leaves,
+                               .refused_split = refused_step_.splits, .ahead = ahead_step_.given,
+                               .ahead_leaves = ahead_step_.leaves, .ahead_split = ahead_step_.splits,
+                               .refused_limit = refused_step_.limit, .ahead_limit = ahead_step_.limit};
     std::lock_guard<std::mutex> lock(mutex_);
     step_records_.push_back(rec);
   }
@@ -447,7 +477,14 @@ void BrickCache::stepExtended(const Mailbox& m, std::uint32_t budget) {
   constexpr int kRounds = 8;
   step_stats_ = {};
   std::uint32_t left = budget;
-  if (opt_.refused_first) splitRefused(m, budget);  // read by the first round (its uploads)
+  // Read by the first round (its uploads): the refused splits first, then the lookahead's.
+  refused_step_ = opt_.refused_first ? splitForGpu(m.misses, budget) : SplitFirst{};
+  ahead_step_ = splitLookahead(m, budget - refused_step_.reads);
+  step_stats_.refused_splits = refused_step_.splits;
+  step_stats_.refused_reads = refused_step_.reads;
+  step_stats_.ahead_splits = ahead_step_.splits;
+  step_stats_.ahead_reads = ahead_step_.reads;
+  plus_ops_.fetch_add(refused_step_.splits + ahead_step_.splits, std::memory_order_relaxed);
   for (int round = 0; round < kRounds && left >= 8; ++round) {
     const std::uint32_t asked = extendedRound(m, left);
     if (stop_.load() || has_fatal_.load()) break;
@@ -458,17 +495,19 @@ void BrickCache::stepExtended(const Mailbox& m, std::uint32_t budget) {
   pinned_list_.clear();
 }
 
-// refused_first: splits the S+ leaves among the GPU cut's refused splits (in the order it asked)
-// while their bricks not in RAM fit in `budget`, before the round's update. CutUpdater::split
-// between two updates: the children enter S+ and its DL, so the next update counts them against
-// its upload allowance (the round's budget) and lists them in its uploads, which the round reads;
-// S+'s own splits get what is left. The split nodes stay interior (in RAM) and are pinned against
-// collapses for the step; the update brings S+ back within its share of N+ by other collapses
-// (or, when every collapse is vetoed, stays over it and splits nothing). Returns the bricks to read.
-std::uint32_t BrickCache::splitRefused(const Mailbox& m, std::uint32_t budget) {
-  std::uint32_t reads = 0;
-  for (std::uint32_t b : m.misses) {
+// refused_first and the lookahead: splits the S+ leaves among `nodes` (GPU-cut splits, in the
+// order given) while their bricks not in RAM fit in `budget`, before the round's update.
+// CutUpdater::split between two updates: the children enter S+ and its DL, so the next update
+// counts them against its upload allowance (the round's budget) and lists them in its uploads,
+// which the round reads; S+'s own splits get what is left. The split nodes stay interior (in RAM)
+// and are pinned against collapses for the step; the update brings S+ back within its share of N+
+// by other collapses (or, when every collapse is vetoed, stays over it and splits nothing).
+BrickCache::SplitFirst BrickCache::splitForGpu(const std::vector<std::uint32_t>& nodes, std::uint32_t budget) {
+  SplitFirst r;
+  r.given = static_cast<std::uint32_t>(nodes.size());
+  for (std::uint32_t b : nodes) {
     if (!plus_->inCut(b) || !tree_.splittable(b) || !loaderMaySplit(b)) continue;
+    ++r.leaves;
     const std::uint32_t first = tree_.firstChild(b);
     std::uint32_t need = 0, members = 0;
     for (std::uint32_t i = 0; i < tree_.childCount(b); ++i) {
@@ -479,7 +518,14 @@ std::uint32_t BrickCache::splitRefused(const Mailbox& m, std::uint32_t budget) {
     // Within the budget, and within the slots free now: the update may not find collapses to
     // make room (the GPU cut's parents and the pinned nodes are vetoed), so these reads must fit
     // without them.
-    if (reads + need > budget || subtree_count_ + members > opt_.capacity) break;
+    if (r.reads + need > budget) {
+      r.limit = kLimitBudget;
+      break;
+    }
+    if (subtree_count_ + members > opt_.capacity) {
+      r.limit = kLimitCapacity;
+      break;
+    }
     plus_->split(b);
     pinned_[b] = 1;
     pinned_list_.push_back(b);
@@ -489,12 +535,31 @@ std::uint32_t BrickCache::splitRefused(const Mailbox& m, std::uint32_t budget) {
       member_[c] = 1;
       ++subtree_count_;
     }
-    reads += need;
-    ++step_stats_.refused_splits;
+    r.reads += need;
+    ++r.splits;
   }
-  step_stats_.refused_reads = reads;
-  plus_ops_.fetch_add(step_stats_.refused_splits, std::memory_order_relaxed);
-  return reads;
+  return r;
+}
+
+// The lookahead's candidates (lookahead_splits), then their chain children: a child with one
+// visible child costs the GPU cut one upload and no brick to split, so it takes that split in the
+// frame the child enters, before the cache hears of it (on the bench's default path most of the
+// misses left with the refused splits first were such splits, docs/BENCHMARKS.md); one brick each.
+BrickCache::SplitFirst BrickCache::splitLookahead(const Mailbox& m, std::uint32_t budget) {
+  SplitFirst r = opt_.lookahead_candidates ? splitForGpu(m.lookahead, budget) : SplitFirst{};
+  std::vector<std::uint32_t> below;
+  for (std::uint32_t b : m.lookahead) {
+    const std::uint32_t first = tree_.firstChild(b);
+    for (std::uint32_t i = 0; i < tree_.childCount(b); ++i)
+      if (!tree_.transparent(first + i) && isChain(first + i) && plus_->inCut(first + i)) below.push_back(first + i);
+  }
+  const SplitFirst deeper = splitForGpu(below, budget - r.reads);
+  r.given += deeper.given;
+  r.leaves += deeper.leaves;
+  r.splits += deeper.splits;
+  r.reads += deeper.reads;
+  if (r.limit == kLimitNone) r.limit = deeper.limit;
+  return r;
 }
 
 // One update of S+ with `budget` reads, then its reads; returns the bricks it asked for.

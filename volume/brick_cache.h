@@ -111,6 +111,18 @@ struct BrickCacheOptions {
   // lagrangian GPU cut asks for more splits a frame than S+ (improved, no frusta) holds; LRU reads
   // exactly those. false: S+'s update alone (the behaviour before, a control).
   bool refused_first = true;
+  // Extended: the lookahead. The render thread hands over, with each frame, the GPU cut's
+  // `lookahead_splits` best split candidates after its update (CutUpdater::nextSplits: where the
+  // next frame's plan and loop start) that have a child not in RAM, or a chain child (one visible
+  // child) whose child is not; after the refused splits (refused_first) the loader splits those S+
+  // leaves the same way, best first, then those candidates' chain children that are S+ leaves,
+  // while their reads fit the budget left and the slots free at the step's start (it never
+  // evicts for them), so the next frame finds the bricks in RAM instead of being refused once.
+  // 0: off.
+  std::uint32_t lookahead_splits = 0;
+  // The lookahead also splits the candidates themselves (false: only their chain children, the
+  // splits the GPU cut takes in the frame a node enters).
+  bool lookahead_candidates = true;
   // Tests: called inside each timed disk read with the number of bricks it reads, on the loader
   // thread (a stand-in for a slower disk: the test sleeps there). Empty in every real run.
   std::function<void(std::uint32_t bricks)> on_read;
@@ -130,6 +142,9 @@ struct CacheFrameStats {
   // The nodes may_split refused this frame, each once: `misses` and the candidates a planning
   // method (lagrangian, ours) asked about and dropped before its loop (it may not have taken them).
   std::uint32_t refused = 0;
+  // Of the refusals (counted per may_split call), those whose child was in RAM but withdrawn by the
+  // loader's collapse check at that moment (the store-load handshake backing off), not absent.
+  std::uint32_t refused_withdrawn = 0;
   // The render thread blocked inside the cache this frame: 0 unless lockstep (endFrame only
   // try-locks the mailbox; when the loader holds it, the frame hands over with the next one).
   double stall_ms = 0.0;
@@ -151,6 +166,11 @@ struct LoaderStepRecord {
   double start_s = 0.0, end_s = 0.0;
   double read_s = 0.0;           // inside reads
   std::uint32_t budget = 0, bricks = 0, rounds = 0;
+  // Extended: the GPU cut's refused splits handed over, those that were S+ leaves, those split
+  // (refused_first), why that stopped; the same for the lookahead's candidates.
+  std::uint32_t refused = 0, refused_leaves = 0, refused_split = 0;
+  std::uint32_t ahead = 0, ahead_leaves = 0, ahead_split = 0;
+  std::uint8_t refused_limit = 0, ahead_limit = 0;  // BrickCache::SplitLimit
 };
 
 struct CacheTotals {
@@ -191,6 +211,9 @@ class BrickCache : public BrickSource {
   void beginFrame(const Importance& imp);
   // After the GPU cut's update: releases marks, records use, hands the frame to the loader.
   CacheFrameStats endFrame(const CutUpdater& gpu, const CutDelta& delta);
+  // The nodes may_split refused in the latest frame, in the order asked (a node may appear twice),
+  // valid from endFrame to the next beginFrame (benchmarks: which splits were refused).
+  const std::vector<std::uint32_t>& refusedNodes() const { return misses_; }
   // A brick of the GPU cut, from RAM (never from disk); an error for a brick not in RAM.
   Status copyBrick(std::uint32_t id, Scalar* out) const override;
   // A store that was truncated, removed or replaced: the session must end. Empty while fine.
@@ -215,6 +238,7 @@ class BrickCache : public BrickSource {
     std::uint32_t splittable = 0;  // S+ nodes in the updater's split queue at the first refresh
     std::uint32_t refinements = 0, splits = 0, collapses = 0;  // sums over the rounds
     std::uint32_t refused_splits = 0, refused_reads = 0;  // refused_first: S+ leaves split first, their bricks
+    std::uint32_t ahead_splits = 0, ahead_reads = 0;      // lookahead_splits: the same for the candidates
     std::size_t s_plus = 0, c_plus = 0;  // |S+| and |C+| after the step
   };
   std::optional<ExtendedStepStats> extendedStepStats() const;
@@ -229,6 +253,7 @@ class BrickCache : public BrickSource {
     Importance imp;
     // lru, extended with refused_first: nodes whose split the GPU cut wanted, in the order it asked
     std::vector<std::uint32_t> misses;
+    std::vector<std::uint32_t> lookahead;  // lookahead_splits: candidates with children not in RAM
     std::uint32_t demand = 0;           // CacheFrameStats::demand (the auto budget's floor)
   };
 
@@ -240,7 +265,14 @@ class BrickCache : public BrickSource {
   std::uint32_t planReads(const Mailbox& m);
   void stepExtended(const Mailbox& m, std::uint32_t reads);
   std::uint32_t extendedRound(const Mailbox& m, std::uint32_t reads);
-  std::uint32_t splitRefused(const Mailbox& m, std::uint32_t reads);
+  // Why a list of GPU-cut splits stopped before its end (LoaderStepRecord).
+  enum SplitLimit : std::uint8_t { kLimitNone = 0, kLimitBudget = 1, kLimitCapacity = 2 };
+  struct SplitFirst {
+    std::uint32_t given = 0, leaves = 0, splits = 0, reads = 0;
+    SplitLimit limit = kLimitNone;
+  };
+  SplitFirst splitForGpu(const std::vector<std::uint32_t>& nodes, std::uint32_t budget);
+  SplitFirst splitLookahead(const Mailbox& m, std::uint32_t budget);
   void stepLru(const Mailbox& m, std::uint32_t reads);
   bool loaderMaySplit(std::uint32_t b) const;
   bool loaderMayCollapse(std::uint32_t p);
@@ -258,6 +290,8 @@ class BrickCache : public BrickSource {
   bool renderMaySplit(std::uint32_t b);
   std::uint32_t demandOf(const std::vector<std::uint32_t>& refused, std::uint32_t& distinct);
   bool belowCut(const CutUpdater& gpu, std::uint32_t b) const;
+  bool missingBelow(std::uint32_t b, bool own, bool chains) const;
+  bool isChain(std::uint32_t c) const;
   bool inSubtree(std::uint32_t b) const;
 
   const BrickStore* store_;
@@ -281,6 +315,8 @@ class BrickCache : public BrickSource {
   std::optional<glm::dvec3> last_pi_;  // the previous frame's PI (pi_lead_frames)
   std::vector<std::uint32_t> marked_;  // nodes may_split marked this frame
   std::vector<std::uint32_t> misses_;
+  std::uint32_t refused_withdrawn_ = 0;
+  std::vector<std::uint32_t> ahead_;   // lookahead scratch
   std::vector<std::uint8_t> counted_;  // demandOf's scratch marks (all zero between calls)
   std::uint64_t frame_ = 0;
   double frame_stall_ms_ = 0.0;
@@ -297,6 +333,7 @@ class BrickCache : public BrickSource {
   std::chrono::steady_clock::time_point last_handover_time_;
   std::uint64_t read_cpu_ns_ = 0;  // CPU time inside reads (loader thread's clock)
   ExtendedStepStats step_stats_;   // the latest extended step (extendedStepStats)
+  SplitFirst refused_step_, ahead_step_;  // the latest step's splitForGpu calls (step records)
   std::vector<LoaderStepRecord> step_records_;  // record_steps (guarded by mutex_ for readers)
   std::chrono::steady_clock::time_point created_;
 

@@ -1003,6 +1003,27 @@ std::uint32_t CutUpdater::splitTop() {
   }
 }
 
+void CutUpdater::nextSplits(std::size_t k, std::vector<std::uint32_t>& out, std::vector<double>* keys) const {
+  const auto& heap = split_.entries();
+  // Frontier of heap indices by key: a node's key is at least its heap children's, so the k best
+  // come out of the frontier in order.
+  std::vector<std::pair<double, std::size_t>> frontier;
+  auto less = [](const auto& x, const auto& y) { return x.first < y.first; };
+  if (!heap.empty()) frontier.push_back({heap[0].key, 0});
+  for (std::size_t n = 0; n < k && !frontier.empty(); ++n) {
+    std::pop_heap(frontier.begin(), frontier.end(), less);
+    const auto [key, i] = frontier.back();
+    frontier.pop_back();
+    if (!(key > 0.0)) break;
+    out.push_back(cut_[heap[i].id]);
+    if (keys) keys->push_back(key);
+    for (std::size_t c = 2 * i + 1; c <= 2 * i + 2 && c < heap.size(); ++c) {
+      frontier.push_back({heap[c].key, c});
+      std::push_heap(frontier.begin(), frontier.end(), less);
+    }
+  }
+}
+
 // Rule (3): make room for splitting b by collapsing the cheapest parents of C. The collapses are
 // planned first and done only if the whole exchange passes, so a refused exchange changes nothing.
 bool CutUpdater::exchange(std::uint32_t b, std::uint32_t uploads_after_split,

@@ -184,6 +184,12 @@ class CutUpdater {
   double splitPriority(std::uint32_t b) const;
   double collapsePriority(std::uint32_t p) const;
   std::uint32_t downloadListSize() const { return static_cast<std::uint32_t>(dl_.size()); }
+  // The (at most) k best splits of S by their queue keys after the last update (upper bounds where
+  // not refined yet), best first, positive keys only, appended to `out`; the queue is only read
+  // (a best-first walk of the heap array, O(k log k)). The next frame's plan and loop start there:
+  // BrickCache reads their children before the GPU cut asks for them (its lookahead). `keys`: their
+  // queue keys beside them (tests).
+  void nextSplits(std::size_t k, std::vector<std::uint32_t>& out, std::vector<double>* keys = nullptr) const;
 
  public:
   // Per node, touched only by operations (O(M log M) per frame), never by the O(N) refresh.
