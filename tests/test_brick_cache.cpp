@@ -389,13 +389,14 @@ TEST(CutHooks, RefusedSplitsAreSetAsideAndVetoedCollapsesKept) {
 // cache about the candidates of its plan as well as the splits of its loop).
 void runInvariants(CachePolicy policy, bool lockstep, IoPath io = IoPath::Buffered,
                    CutPriority gpu = CutPriority::Improved, bool refused_first = true,
-                   std::uint32_t lookahead = 0) {
+                   std::uint32_t lookahead = BrickCacheOptions{}.lookahead_splits, bool candidates = false) {
   Fixture f;
   BrickCacheOptions o;
   o.policy = policy;
   o.io = io;
   o.refused_first = refused_first;
   o.lookahead_splits = lookahead;
+  o.lookahead_candidates = candidates;
   // LRU holds only what the cut asked for (no prefetch): a smaller N+ makes it evict too.
   o.capacity = policy == CachePolicy::ExtendedCut ? 80 : 50;
   o.reads_per_frame = 16;
@@ -465,9 +466,12 @@ TEST(BrickCache, ExtendedInvariantsWithRefusedSplitsFirstLockstep) {
 }
 // The lookahead (BrickCacheOptions::lookahead_splits), with and without the refused splits first.
 TEST(BrickCache, ExtendedInvariantsWithLookahead) {
-  runInvariants(CachePolicy::ExtendedCut, true, IoPath::Buffered, CutPriority::Lagrangian, true, 24);
-  runInvariants(CachePolicy::ExtendedCut, false, IoPath::Buffered, CutPriority::Lagrangian, true, 24);
-  runInvariants(CachePolicy::ExtendedCut, true, IoPath::Buffered, CutPriority::Improved, false, 24);
+  for (bool candidates : {false, true}) {
+    runInvariants(CachePolicy::ExtendedCut, true, IoPath::Buffered, CutPriority::Lagrangian, true, 24, candidates);
+    runInvariants(CachePolicy::ExtendedCut, false, IoPath::Buffered, CutPriority::Lagrangian, true, 24, candidates);
+    runInvariants(CachePolicy::ExtendedCut, true, IoPath::Buffered, CutPriority::Improved, false, 24, candidates);
+  }
+  runInvariants(CachePolicy::ExtendedCut, true, IoPath::Buffered, CutPriority::Lagrangian, true, 0);  // off
 }
 
 // refused_first: the step first reads the sibling groups of the GPU cut's refused splits that are
@@ -555,20 +559,28 @@ TEST(BrickCache, RefusedSplitsGroupsAreReadFirstWithinTheBudget) {
 // their reads fit the budget left and the slots free; their children are in RAM when the step
 // ends. Without it, S+'s own update leaves some of them unread.
 TEST(BrickCache, LookaheadReadsTheGpuCutsNextSplitsAfterTheRefusedOnes) {
-  const VirtualTree v = virtualTree();
+  // The angio store: its transparency leaves thin vessels, chains of nodes with one visible child.
+  Fixture f;
+  const CutTree& base = f.tree;
+  const OctreeLayout& layout = f.store->layout();
   constexpr std::uint32_t kAhead = 24;
   auto need = [&](BrickCache& cache, std::uint32_t b) {
     std::uint32_t n = 0;
-    for (std::uint32_t i = 0; i < v.tree.childCount(b); ++i)
-      n += !v.tree.transparent(v.tree.firstChild(b) + i) && !cache.inRam(v.tree.firstChild(b) + i);
+    for (std::uint32_t i = 0; i < base.childCount(b); ++i)
+      n += !base.transparent(base.firstChild(b) + i) && !cache.inRam(base.firstChild(b) + i);
     return n;
   };
-  for (std::uint32_t ahead : {kAhead, 0u}) {
-    BrickCacheOptions o = virtualTreeOptions();
+  for (const auto& [ahead, own] : {std::pair{kAhead, true}, std::pair{kAhead, false}, std::pair{0u, true}}) {
+    BrickCacheOptions o;
+    o.capacity = 80;
+    o.reads_per_frame = 16;
+    o.lockstep = true;
+    o.io = IoPath::Buffered;
     o.lookahead_splits = ahead;
-    auto cache = makeCache(nullptr, v.tree, o);
+    o.lookahead_candidates = own;
+    auto cache = makeCache(f.store.get(), base, o);
     ASSERT_TRUE(cache);
-    CutTree tree = v.tree;
+    CutTree tree = base;
     CutUpdateOptions uo;
     uo.priority = CutPriority::Lagrangian;
     CutUpdater gpu(tree, uo);
@@ -583,10 +595,10 @@ TEST(BrickCache, LookaheadReadsTheGpuCutsNextSplitsAfterTheRefusedOnes) {
                   .may_collapse = inner.may_collapse});
     std::size_t expected_total = 0, unread = 0;
     for (int frame = 0; frame < 40; ++frame) {
-      const Importance imp = movingPi(v.layout, 3 * frame);
+      const Importance imp = movingPi(layout, 3 * frame);
       refused.clear();
       cache->beginFrame(imp);
-      const CutDelta d = gpu.update(imp, {256, 32});
+      const CutDelta d = gpu.update(imp, {32, 8});
       std::vector<std::uint32_t> s_plus = cache->extendedCut();
       std::sort(s_plus.begin(), s_plus.end());
       std::vector<std::uint32_t> candidates;
@@ -598,7 +610,7 @@ TEST(BrickCache, LookaheadReadsTheGpuCutsNextSplitsAfterTheRefusedOnes) {
       auto take = [&](const std::vector<std::uint32_t>& nodes, std::vector<std::uint32_t>* into) {
         for (std::uint32_t b : nodes) {
           if (std::find(split.begin(), split.end(), b) != split.end()) continue;
-          if (!std::binary_search(s_plus.begin(), s_plus.end(), b) || !v.tree.splittable(b) || !cache->inRam(b)) continue;
+          if (!std::binary_search(s_plus.begin(), s_plus.end(), b) || !base.splittable(b) || !cache->inRam(b)) continue;
           const std::uint32_t n = need(*cache, b);
           if (n == 0) continue;
           if (reads + n > o.reads_per_frame || subtree + n > o.capacity) break;
@@ -611,23 +623,23 @@ TEST(BrickCache, LookaheadReadsTheGpuCutsNextSplitsAfterTheRefusedOnes) {
       take(refused, nullptr);
       std::vector<std::uint32_t> wanted, below;  // the candidates with a child or grandchild not in RAM
       for (std::uint32_t b : candidates) {
-        bool missing = need(*cache, b) > 0;
-        for (std::uint32_t i = 0; i < v.tree.childCount(b); ++i) {
-          const std::uint32_t c = v.tree.firstChild(b) + i;
-          if (v.tree.transparent(c)) continue;
-          if (!v.tree.splittable(c) || v.tree.visibleChildren(c) != 1) continue;  // chain children only
-          missing = missing || need(*cache, c) > 0;
+        bool missing = own && need(*cache, b) > 0;
+        for (std::uint32_t i = 0; i < base.childCount(b); ++i) {
+          const std::uint32_t c = base.firstChild(b) + i;
+          if (base.transparent(c)) continue;
+          if (!base.splittable(c) || base.visibleChildren(c) != 1) continue;  // chain children only
+          missing = missing || (cache->inRam(c) && need(*cache, c) > 0);
           below.push_back(c);
         }
         if (missing) wanted.push_back(b);
       }
       below.erase(std::remove_if(below.begin(), below.end(),
                                  [&](std::uint32_t c) {
-                                   return std::find(wanted.begin(), wanted.end(), v.tree.parent(c)) == wanted.end();
+                                   return std::find(wanted.begin(), wanted.end(), base.parent(c)) == wanted.end();
                                  }),
                   below.end());
       if (ahead > 0) {
-        take(wanted, &expected);
+        if (own) take(wanted, &expected);
         take(below, &expected);
       }
       cache->endFrame(gpu, d);
@@ -640,9 +652,9 @@ TEST(BrickCache, LookaheadReadsTheGpuCutsNextSplitsAfterTheRefusedOnes) {
             if (std::binary_search(s_plus.begin(), s_plus.end(), b) && std::find(split.begin(), split.end(), b) == split.end())
               expected.push_back(b);
       for (std::uint32_t b : expected)
-        for (std::uint32_t i = 0; i < v.tree.childCount(b); ++i) {
-          const std::uint32_t c = v.tree.firstChild(b) + i;
-          if (v.tree.transparent(c)) continue;
+        for (std::uint32_t i = 0; i < base.childCount(b); ++i) {
+          const std::uint32_t c = base.firstChild(b) + i;
+          if (base.transparent(c)) continue;
           if (ahead > 0) {
             EXPECT_TRUE(cache->inRam(c)) << "frame " << frame << ": child " << c << " of candidate " << b;
           }
@@ -652,7 +664,8 @@ TEST(BrickCache, LookaheadReadsTheGpuCutsNextSplitsAfterTheRefusedOnes) {
       const Status inv = cache->checkInvariant(gpu);
       ASSERT_TRUE(inv.ok()) << "frame " << frame << ": " << inv.error().message;
     }
-    EXPECT_GT(expected_total, 0u) << "the GPU cut's next splits should include S+ leaves not split yet";
+    EXPECT_GT(expected_total, 0u) << "the GPU cut's next splits should include S+ leaves not split yet (candidates "
+                                  << own << ")";
     if (ahead > 0) {
       EXPECT_EQ(unread, 0u);
     } else {

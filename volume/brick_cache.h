@@ -5,7 +5,8 @@
 //             kept by split-and-collapse (CutUpdater, priority improved: extendedCutOptions()) on S+
 //             and C+ under N+ and the read budget, so bricks are fetched and evicted in the order
 //             the GPU cut will want them; the children of one split are one contiguous read.
-//             Each step first splits the S+ leaves the GPU cut was refused (refused_first).
+//             Each step first splits the S+ leaves the GPU cut was refused (refused_first),
+//             then reads ahead for the GPU cut's next split candidates (lookahead_splits).
 //   lru       the baseline, demand paging: the GPU cut's refused splits become requests, read in
 //             that order within the budget, and the least recently used bricks are evicted.
 // The GPU cut only splits into bricks in RAM (renderHooks()), and no policy evicts a GPU-cut node or
@@ -118,11 +119,17 @@ struct BrickCacheOptions {
   // leaves the same way, best first, then those candidates' chain children that are S+ leaves,
   // while their reads fit the budget left and the slots free at the step's start (it never
   // evicts for them), so the next frame finds the bricks in RAM instead of being refused once.
-  // 0: off.
-  std::uint32_t lookahead_splits = 0;
-  // The lookahead also splits the candidates themselves (false: only their chain children, the
-  // splits the GPU cut takes in the frame a node enters).
-  bool lookahead_candidates = true;
+  // 0: off. 72 by default (2M + 8 at the renderer's M = 32: as many as the lagrangian plan weighs),
+  // with lookahead_candidates off: on the bench's two paths (docs/BENCHMARKS.md, Streaming, "The
+  // lookahead") this left the GPU cut 2.1-2.6x fewer miss frames than LRU on the default path
+  // (the refused splits alone: 1.7-1.9x) and 2.5-3.1x on the fast roam, at a lower mean E(cut)
+  // than LRU in every pair; the refused splits alone had fewer misses and a lower E(cut) on the
+  // fast roam.
+  std::uint32_t lookahead_splits = 72;
+  // The lookahead also splits the candidates themselves (false, the default: only their chain
+  // children, the splits the GPU cut takes in the frame a node enters; with the candidates too the
+  // default path's misses were 1.9-2.8x fewer than LRU's and the fast roam's E(cut) a little higher).
+  bool lookahead_candidates = false;
   // Tests: called inside each timed disk read with the number of bricks it reads, on the loader
   // thread (a stand-in for a slower disk: the test sleeps there). Empty in every real run.
   std::function<void(std::uint32_t bricks)> on_read;
