@@ -121,14 +121,15 @@ struct BrickCacheOptions {
   // evicts for them), so the next frame finds the bricks in RAM instead of being refused once.
   // 0: off. 72 by default (2M + 8 at the renderer's M = 32: as many as the lagrangian plan weighs),
   // with lookahead_candidates off: on the bench's two paths (docs/BENCHMARKS.md, Streaming, "The
-  // lookahead") this left the GPU cut 2.1-2.6x fewer miss frames than LRU on the default path
-  // (the refused splits alone: 1.7-1.9x) and 2.5-3.1x on the fast roam, at a lower mean E(cut)
-  // than LRU in every pair; the refused splits alone had fewer misses and a lower E(cut) on the
-  // fast roam.
+  // lookahead") this left the GPU cut 2.5-3.1x fewer miss frames than LRU on the default path
+  // (the refused splits alone: 1.5-1.8x) and 2.7-3.2x on the fast roam, at a lower mean E(cut)
+  // than LRU in every pair; on the fast roam the refused splits alone gave the same miss share at
+  // a 0.16-0.33% lower E(cut).
   std::uint32_t lookahead_splits = 72;
   // The lookahead also splits the candidates themselves (false, the default: only their chain
-  // children, the splits the GPU cut takes in the frame a node enters; with the candidates too the
-  // default path's misses were 1.9-2.8x fewer than LRU's and the fast roam's E(cut) a little higher).
+  // children, the splits the GPU cut takes in the frame a node enters; with the candidates too,
+  // one repeat: the same miss share on the default path, 0.071 against 0.079 on the fast roam,
+  // mean E(cut) within 0.02%: no clear gain for more reads).
   bool lookahead_candidates = false;
   // Tests: called inside each timed disk read with the number of bricks it reads, on the loader
   // thread (a stand-in for a slower disk: the test sleeps there). Empty in every real run.
