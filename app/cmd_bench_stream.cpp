@@ -34,6 +34,7 @@
 #include <glm/gtc/quaternion.hpp>
 #include <nlohmann/json.hpp>
 
+#include "app/bench_stream_memory.h"
 #include "app/bench_stream_reads.h"
 #include "app/bench_util.h"
 #include "app/command.h"
@@ -78,6 +79,8 @@ struct StreamOptions {
   double read_target = 2.5;      // issue 7: grouped reads at least 2.5x single reads
   std::uint32_t read_groups = 0, read_rounds = 3, cost_repeats = 5, repeats = 3, cost_flush_mib = 64;
   std::vector<double> cost_gib = {1, 8, 64};
+  std::vector<double> memory_gib = {1, 8, 64, 512, 1024};  // the memory part's virtual volumes
+  std::uint32_t memory_frames = 300;
   std::vector<std::string> paths = {"default", "fast-roam"};
   std::vector<std::string> parts = {"paths", "reads", "cost"};
   std::vector<std::string> policies = {"in-core", "extended", "extended+view", "lru", "extended-single"};
@@ -1049,14 +1052,26 @@ int runBench(const StreamOptions& o) {
   if (o.lookahead.empty()) return fail("bench stream: --lookahead: no count given");
   if (o.cost_reads < 8) return fail("bench stream: --cost-reads " + std::to_string(o.cost_reads) + " is below one sibling group (8)");
   for (const std::string& p : o.parts)
-    if (p != "paths" && p != "reads" && p != "cost" && p != "loader-groups")
-      return fail("bench stream: --parts: unknown part \"" + p + "\" (expected paths, reads, cost, loader-groups)");
+    if (p != "paths" && p != "reads" && p != "cost" && p != "loader-groups" && p != "memory")
+      return fail("bench stream: --parts: unknown part \"" + p + "\" (expected paths, reads, cost, loader-groups, memory)");
   auto read_specs = readStoreSpecs(o);
   if (!read_specs) return fail("bench stream: --read-stores: " + read_specs.error().message);
   auto read_modes = parseReadModes(o.read_modes);
   if (!read_modes) return fail("bench stream: --read-modes: " + read_modes.error().message);
   if (!(o.read_pass_mib > 0.0)) return fail("bench stream: --read-pass-mib must be above 0");
   const double load_start = loadAverage();
+  // Memory first, before this process holds the store: each volume's child starts small.
+  json memory = json::array();
+  if (std::find(o.parts.begin(), o.parts.end(), "memory") != o.parts.end()) {
+    if (!std::filesystem::exists(o.store))
+      if (auto s = openOrGenerate(o.store, o.generator); !s) return fail(s.error().message);
+    auto m = measureMemory({.store = o.store, .tf = scenesDir() + "/tf/angio.json",
+                            .path = scenesDir() + "/paths/default.path", .gib = o.memory_gib, .bricks = o.bricks,
+                            .uploads = o.uploads, .ram_bricks = o.ram_bricks, .reads = o.cost_reads,
+                            .frames = o.memory_frames});
+    if (!m) return fail(m.error().message);
+    memory = std::move(m).value();
+  }
   auto store = openOrGenerate(o.store, o.generator);
   if (!store) return fail(store.error().message);
   const BrickStore& st = **store;
@@ -1254,7 +1269,8 @@ int runBench(const StreamOptions& o) {
     loader_groups = std::move(g).value();
   }
 
-  std::printf("\ncache update CPU cost per frame against volume size (virtual trees, SYNTHETIC D, default path):\n");
+  if (part("cost"))
+    std::printf("\ncache update CPU cost per frame against volume size (virtual trees, SYNTHETIC D, default path):\n");
   const json cost = part("cost") ? measureCostCurve(*def, o) : json::array();
   for (const json& c : cost)
     std::printf("  %6.2f GiB (%5u^3, %8zu nodes, %d levels) %-16s cache update CPU ms median %.4f (min of the replays' "
@@ -1314,7 +1330,8 @@ int runBench(const StreamOptions& o) {
                     {"runs", runs}, {"run_medians", medians}, {"readahead", o.readahead}, {"io", o.io}, {"gpu_method", o.gpu_method},
                     {"s_plus_methods", o.s_plus_methods}, {"gpu_skip_unaffordable", o.gpu_skip_unaffordable},
                     {"gpu_no_chain_collapses", o.gpu_no_chain_collapses}, {"pi_lead_frames", o.pi_lead}, {"read_throughput", reads},
-                    {"loader_groups", loader_groups}, {"cache_update_cost", cost}};
+                    {"loader_groups", loader_groups}, {"cache_update_cost", cost},
+                    {"memory", memory}, {"memory_frames", o.memory_frames}};
     if (auto s = writeJsonAtomically(o.json_path, j); !s) return fail(s.error().message);
     std::printf("wrote %s\n", o.json_path.c_str());
   }
@@ -1342,7 +1359,15 @@ const BenchRegistrar reg("stream", [](CLI::App& bench, int& exit_code) {
   cmd->add_option("--parts", o->parts,
                   "What to measure: paths, reads, cost, loader-groups (the loader's sibling groups per step and the runs "
                   "of them back to back on disk: lockstep replays of --paths on --store with the first of --reads and "
-                  "--startup-bricks; not in the default)")->delimiter(',')->capture_default_str();
+                  "--startup-bricks; not in the default), memory (a streaming session's RSS per stage and its "
+                  "structures' bytes per node, for --store and virtual volumes of --memory-gib, each in a child "
+                  "process; not in the default)")->delimiter(',')->capture_default_str();
+  cmd->add_option("--memory-gib", o->memory_gib,
+                  "The memory part's virtual volumes (GiB of 16-bit voxels, 32^3 bricks; the largest needs several GiB "
+                  "of RAM for its metadata)")->delimiter(',')->capture_default_str();
+  cmd->add_option("--memory-frames", o->memory_frames,
+                  "The memory part: frames of the default path replayed per volume (lockstep, --cost-reads per frame; 0: all)")
+      ->capture_default_str();
   cmd->add_option("--paths", o->paths, "Head paths to replay: default, fast-roam")->delimiter(',')->capture_default_str();
   cmd->add_option("--policies", o->policies,
                   "Runs per path: in-core (no cache: every brick available), extended, extended+view, lru, "

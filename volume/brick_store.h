@@ -84,6 +84,10 @@ class BrickStore {
   HistogramBinning binning() const { return binning_; }
   std::span<const HistogramEntry> histogram(std::uint32_t id) const;
   std::uint64_t fileBytes() const { return file_bytes_; }
+  // Bytes the store holds in RAM (capacities), for the memory benchmark: the node table and the
+  // histograms (HistogramEntry[] of every node).
+  std::size_t nodeTableBytes() const { return records_.capacity() * sizeof(StoreNodeRecord); }
+  std::size_t histogramBytes() const { return histograms_.capacity() * sizeof(HistogramEntry); }
   std::size_t brickSamples() const;
   std::size_t brickBytes() const { return brickSamples() * sizeof(Scalar); }
 

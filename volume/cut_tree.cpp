@@ -104,6 +104,12 @@ void CutTree::finishTopology(const std::vector<std::uint8_t>& transparent) {
   normaliseTransparency();
 }
 
+CutTree::MemoryUse CutTree::memoryUse() const {
+  return {hot_.capacity() * sizeof(Hot),         data_.capacity() * sizeof(NodeData),
+          parent_.capacity() * sizeof(std::uint32_t), voxels_.capacity() * sizeof(std::uint64_t),
+          visible_leaves_.capacity() * sizeof(std::uint64_t), child_half_.capacity() * sizeof(float)};
+}
+
 std::vector<double> CutTree::distortions() const {
   std::vector<double> d(size());
   for (std::uint32_t b = 0; b < size(); ++b) d[b] = data_[b].distortion;

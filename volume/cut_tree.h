@@ -163,6 +163,12 @@ class CutTree {
     for (; p < end; p += 64) __builtin_prefetch(p);
     __builtin_prefetch(end - 1);
   }
+  // Bytes of the per-node arrays (their capacities), by array: the memory benchmark's accounting.
+  struct MemoryUse {
+    std::size_t hot = 0, data = 0, parent = 0, voxels = 0, visible_leaves = 0, other = 0;
+    std::size_t total() const { return hot + data + parent + voxels + visible_leaves + other; }
+  };
+  MemoryUse memoryUse() const;
   glm::dvec3 boxLo(std::uint32_t b) const { return glm::dvec3(hot_[b].lo); }
   glm::dvec3 boxHi(std::uint32_t b) const { return glm::dvec3(hot_[b].hi); }
 

@@ -37,10 +37,13 @@ Expected<OctreeLayout> OctreeLayout::create(glm::u32vec3 dims, std::uint32_t bri
   }
   // Breadth first; children of one node contiguous, in z-y-x order of their offset.
   t.id_by_coord_.resize(finest + 1);
+  std::size_t bricks = 0;
   for (int level = 0; level <= finest; ++level) {
     const glm::u32vec3 nb = t.level_bricks_[level];
     t.id_by_coord_[level].assign(std::size_t(nb.x) * nb.y * nb.z, kNoNode);
+    bricks += t.id_by_coord_[level].size();
   }
+  t.nodes_.reserve(bricks);  // every brick of every level is a node: no push_back growth (up to 2x)
   auto addNode = [&](int level, glm::u32vec3 coord, std::uint32_t parent) {
     OctreeNode n;
     n.parent = parent;
