@@ -39,12 +39,14 @@ std::size_t layoutBytes(const OctreeLayout& layout) {
   return layout.nodes().capacity() * sizeof(OctreeNode) + grid;
 }
 
-void addTree(json& s, const std::string& who, const CutTree& t) {
+// A tree's arrays; `shared`: a copy whose topology (boxes, parent, voxels) is the original's.
+void addTree(json& s, const std::string& who, const CutTree& t, bool shared = false) {
   const CutTree::MemoryUse m = t.memoryUse();
-  s.push_back({{"name", who + ": boxes and topology (Hot)"}, {"bytes", m.hot}, {"source", "capacity"}});
+  const char* topo = shared ? "shared with the GPU cut tree" : "capacity";
+  s.push_back({{"name", who + ": boxes and topology (Hot)"}, {"bytes", shared ? 0 : m.hot}, {"source", topo}});
   s.push_back({{"name", who + ": D, diag, flags (NodeData)"}, {"bytes", m.data}, {"source", "capacity"}});
-  s.push_back({{"name", who + ": parent"}, {"bytes", m.parent}, {"source", "capacity"}});
-  s.push_back({{"name", who + ": voxels"}, {"bytes", m.voxels}, {"source", "capacity"}});
+  s.push_back({{"name", who + ": parent"}, {"bytes", shared ? 0 : m.parent}, {"source", topo}});
+  s.push_back({{"name", who + ": voxels"}, {"bytes", shared ? 0 : m.voxels}, {"source", topo}});
   s.push_back({{"name", who + ": visible leaves"}, {"bytes", m.visible_leaves}, {"source", "capacity"}});
 }
 
@@ -108,7 +110,16 @@ json childRun(const MemoryBenchOptions& o, double gib) {
   const std::size_t brick_bytes = store ? store->brickBytes() : sizeof(Scalar);
   const std::size_t pool = std::size_t(std::min<std::uint64_t>(o.ram_bricks, k)) * brick_bytes;
   const std::size_t node_state = k * sizeof(CutUpdater::NodeState);
-  const std::size_t tree_bytes = tree.memoryUse().total();
+  // CutUpdater's two queues index their handles (cut positions, C slots) by a tree-sized array
+  // (IndexedHeap::resize(tree size) in CutUpdater::setCut).
+  const std::size_t heap_handles = 2 * k * sizeof(std::uint32_t);
+  // BrickCache keeps a copy of the tree (CutTree's copy constructor, as here).
+  bool shared = false;
+  {
+    const CutTree copy = tree;
+    shared = copy.sharesTopology(tree);
+  }
+  const std::size_t tree_bytes = tree.memoryUse().total() - (shared ? tree.memoryUse().topology() : 0);
   json s = json::array();
   s.push_back({{"name", "octree layout (OctreeNode, id grid)"}, {"bytes", layoutBytes(layout)}, {"source", "capacity"}});
   if (store) {
@@ -117,11 +128,13 @@ json childRun(const MemoryBenchOptions& o, double gib) {
   }
   addTree(s, "GPU cut tree", tree);
   s.push_back({{"name", "GPU cut updater: NodeState"}, {"bytes", node_state}, {"source", "capacity"}});
-  addTree(s, "cache's tree (copy)", tree);
+  s.push_back({{"name", "GPU cut updater: queue handles"}, {"bytes", heap_handles}, {"source", "capacity"}});
+  addTree(s, "cache's tree (copy)", tree, shared);
   s.push_back({{"name", "S+ updater: NodeState"}, {"bytes", node_state}, {"source", "capacity"}});
+  s.push_back({{"name", "S+ updater: queue handles"}, {"bytes", heap_handles}, {"source", "capacity"}});
   // BrickCache's own per-node arrays (atomics and flags) are private: measured from the RSS its
-  // creation added beyond its tree copy, S+'s NodeState and the brick pool (measureMemory).
-  j["cache_residual_bytes"] = std::max(0.0, (r3 - r2) * 1024.0 - double(tree_bytes + node_state + pool));
+  // creation added beyond its tree copy, S+'s updater and the brick pool (measureMemory).
+  j["cache_residual_bytes"] = std::max(0.0, (r3 - r2) * 1024.0 - double(tree_bytes + node_state + heap_handles + pool));
   j["structures"] = s;
   j["brick_pool_bytes"] = pool;
   j["brick_bytes"] = brick_bytes;

@@ -17,25 +17,27 @@ CutTree CutTree::fromLayout(const OctreeLayout& layout, std::vector<double> dist
   const std::size_t k = layout.nodeCount();
   VR_CHECK(distortion.size() == k && transparent.size() == k, "CutTree: per-node arrays of wrong size");
   CutTree t;
-  t.hot_.resize(k);
+  auto topo = std::make_shared<Topology>();
+  topo->hot.resize(k);
   t.data_.resize(k);
-  t.parent_.resize(k);
-  t.voxels_.resize(k);
+  topo->parent.resize(k);
+  topo->voxels.resize(k);
   t.has_boxes_ = true;
   for (std::size_t b = 0; b < k; ++b) {
     const OctreeNode& n = layout.node(static_cast<std::uint32_t>(b));
-    Hot& h = t.hot_[b];
-    t.parent_[b] = n.parent;
+    Hot& h = topo->hot[b];
+    topo->parent[b] = n.parent;
     h.first_child = n.first_child;
     h.child_count = n.child_count;
     h.level = n.level;
-    t.voxels_[b] = n.voxels();
+    topo->voxels[b] = n.voxels();
     h.lo = glm::vec3(n.voxel_lo);
     h.hi = glm::vec3(n.voxel_hi);
     const glm::vec3 e = h.hi - h.lo;
     t.data_[b].diag = std::sqrt(e.x * e.x + e.y * e.y + e.z * e.z);
     t.data_[b].distortion = distortion[b];
   }
+  t.setTopology(std::move(topo));
   for (int level = 0; level < layout.finest(); ++level)
     t.child_half_.push_back(static_cast<float>(std::uint64_t(layout.interior()) << (layout.finest() - level - 1)));
   t.child_half_.push_back(0.0f);
@@ -75,19 +77,21 @@ CutTree CutTree::fromParents(const std::vector<std::uint32_t>& parent, std::vect
   VR_CHECK(error.size() == k && voxels.size() == k && resident.size() == k,
            "CutTree: per-node arrays of wrong size");
   CutTree t;
-  t.parent_ = parent;
-  t.hot_.resize(k);
+  auto topo = std::make_shared<Topology>();
+  topo->parent = parent;
+  topo->hot.resize(k);
   t.data_.resize(k);
   for (std::uint32_t b = 1; b < k; ++b) {
     const std::uint32_t p = parent[b];
     VR_CHECK(p < b, "CutTree: parents must precede their children");
-    Hot& h = t.hot_[p];
+    Hot& h = topo->hot[p];
     if (h.child_count == 0) h.first_child = b;
     VR_CHECK(h.first_child + h.child_count == b, "CutTree: children must be contiguous");
     VR_CHECK(h.child_count < 0xffff, "CutTree: more than 65535 children");
     ++h.child_count;
   }
-  t.voxels_ = std::move(voxels);
+  topo->voxels = std::move(voxels);
+  t.setTopology(std::move(topo));
   t.total_voxels_ = 0;
   for (std::uint32_t b = 0; b < k; ++b) {
     if (t.hot_[b].child_count == 0) t.total_voxels_ += t.voxels_[b];
@@ -104,10 +108,27 @@ void CutTree::finishTopology(const std::vector<std::uint8_t>& transparent) {
   normaliseTransparency();
 }
 
+void CutTree::setTopology(std::shared_ptr<const Topology> topology) {
+  VR_CHECK(topology->parent.size() == topology->hot.size() && topology->voxels.size() == topology->hot.size(),
+           "CutTree: topology arrays of different sizes");
+  topology_ = std::move(topology);
+  hot_ = topology_->hot.data();
+  parent_ = topology_->parent.data();
+  voxels_ = topology_->voxels.data();
+  size_ = static_cast<std::uint32_t>(topology_->hot.size());
+}
+
 CutTree::MemoryUse CutTree::memoryUse() const {
-  return {hot_.capacity() * sizeof(Hot),         data_.capacity() * sizeof(NodeData),
-          parent_.capacity() * sizeof(std::uint32_t), voxels_.capacity() * sizeof(std::uint64_t),
-          visible_leaves_.capacity() * sizeof(std::uint64_t), child_half_.capacity() * sizeof(float)};
+  MemoryUse m;
+  if (topology_) {
+    m.hot = topology_->hot.capacity() * sizeof(Hot);
+    m.parent = topology_->parent.capacity() * sizeof(std::uint32_t);
+    m.voxels = topology_->voxels.capacity() * sizeof(std::uint64_t);
+  }
+  m.data = data_.capacity() * sizeof(NodeData);
+  m.visible_leaves = visible_leaves_.capacity() * sizeof(std::uint64_t);
+  m.other = child_half_.capacity() * sizeof(float);
+  return m;
 }
 
 std::vector<double> CutTree::distortions() const {

@@ -7,6 +7,7 @@
 #include <array>
 #include <cmath>
 #include <cstdint>
+#include <memory>
 #include <span>
 #include <string>
 #include <vector>
@@ -48,7 +49,7 @@ class CutTree {
   static CutTree fromParents(const std::vector<std::uint32_t>& parent, std::vector<double> error,
                              std::vector<std::uint64_t> voxels, std::vector<std::uint8_t> resident);
 
-  std::uint32_t size() const { return static_cast<std::uint32_t>(hot_.size()); }
+  std::uint32_t size() const { return size_; }
   std::uint32_t root() const { return 0; }
   std::uint32_t parent(std::uint32_t b) const { return parent_[b]; }
   std::uint32_t firstChild(std::uint32_t b) const { return hot_[b].first_child; }
@@ -164,11 +165,14 @@ class CutTree {
     __builtin_prefetch(end - 1);
   }
   // Bytes of the per-node arrays (their capacities), by array: the memory benchmark's accounting.
+  // hot, parent and voxels are the topology, shared by this tree's copies (sharesTopology).
   struct MemoryUse {
     std::size_t hot = 0, data = 0, parent = 0, voxels = 0, visible_leaves = 0, other = 0;
+    std::size_t topology() const { return hot + parent + voxels; }
     std::size_t total() const { return hot + data + parent + voxels + visible_leaves + other; }
   };
   MemoryUse memoryUse() const;
+  bool sharesTopology(const CutTree& other) const { return topology_ && topology_ == other.topology_; }
   glm::dvec3 boxLo(std::uint32_t b) const { return glm::dvec3(hot_[b].lo); }
   glm::dvec3 boxHi(std::uint32_t b) const { return glm::dvec3(hot_[b].hi); }
 
@@ -188,12 +192,24 @@ class CutTree {
   };
   static_assert(sizeof(Hot) == 32);
 
-  std::vector<Hot> hot_;
+  // What never changes once the tree is built (boxes, topology, voxels), shared by the copies of a
+  // tree: BrickCache copies the GPU cut's tree for S+ (docs/BENCHMARKS.md, Streaming, memory); the
+  // per-copy state is data_ (D, flags, residency) and visible_leaves_ (transparency).
+  struct Topology {
+    std::vector<Hot> hot;
+    std::vector<std::uint32_t> parent;
+    std::vector<std::uint64_t> voxels;
+  };
+  void setTopology(std::shared_ptr<const Topology> topology);
+  std::shared_ptr<const Topology> topology_;
+  const Hot* hot_ = nullptr;  // topology_'s arrays
+  const std::uint32_t* parent_ = nullptr;
+  const std::uint64_t* voxels_ = nullptr;
+  std::uint32_t size_ = 0;
   std::vector<NodeData> data_;
   std::vector<float> child_half_;  // per level: the voxel extent of a child (octreeBoxes())
   bool octree_boxes_ = false;
-  std::vector<std::uint32_t> parent_;
-  std::vector<std::uint64_t> voxels_, visible_leaves_;
+  std::vector<std::uint64_t> visible_leaves_;
   bool has_boxes_ = false;
   std::uint64_t total_voxels_ = 0;
 };
