@@ -4,6 +4,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <fstream>
@@ -177,7 +178,11 @@ json runChild(const MemoryBenchOptions& o, double gib) {
   json j = json::parse(text, nullptr, false);
   if (j.is_discarded() || !WIFEXITED(status) || WEXITSTATUS(status) != 0)
     return {{"error", "memory benchmark child failed (status " + std::to_string(status) + ")"}};
-  j["peak_rss_kib"] = double(usage.ru_maxrss);
+  // The kernel's RSS counters are per-CPU: ru_maxrss (its high-water mark at exit) was 12-108 KiB
+  // below the VmRSS the child read after the replay (kernel 6.18), while VmHWM, read next, is at
+  // least the exact RSS then; the peak is the larger of the two.
+  j["ru_maxrss_kib"] = double(usage.ru_maxrss);
+  j["peak_rss_kib"] = std::max(double(usage.ru_maxrss), j.value("vm_hwm_kib", 0.0));
   return j;
 }
 

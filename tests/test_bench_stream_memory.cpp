@@ -74,7 +74,9 @@ TEST(BenchStreamMemory, StructuresAddUpToTheTotalsAndTheMeasuredRss) {
     // What the child holds by capacity is resident (the arrays are written when made), so its RSS
     // grew at least by that much, up to page rounding and allocator reuse.
     EXPECT_LE(held, (end - start) * 1024.0 + 1.5 * (1 << 20)) << m.dump(1);
-    EXPECT_GE(m.at("peak_rss_kib").get<double>(), end - 64.0);
+    // The peak: at least the RSS after the replay (VmHWM read then) and ru_maxrss from wait4.
+    EXPECT_GE(m.at("peak_rss_kib").get<double>(), end);
+    EXPECT_GE(m.at("peak_rss_kib").get<double>(), m.at("ru_maxrss_kib").get<double>());
     const double not_held = m.at("not_held_bytes").get<double>();
     EXPECT_NEAR(m.at("session_rss_bytes_projected").get<double>(), end * 1024.0 + not_held, 1e-3);
     if (v == 0) {
