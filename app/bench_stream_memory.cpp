@@ -124,8 +124,8 @@ json childRun(const MemoryBenchOptions& o, double gib) {
   json s = json::array();
   s.push_back({{"name", "octree layout (OctreeNode, id grid)"}, {"bytes", layoutBytes(layout)}, {"source", "capacity"}});
   if (store) {
-    s.push_back({{"name", "store node table (StoreNodeRecord)"}, {"bytes", store->nodeTableBytes()}, {"source", "capacity"}});
-    s.push_back({{"name", "store histograms (HistogramEntry)"}, {"bytes", store->histogramBytes()}, {"source", "capacity"}});
+    s.push_back({{"name", "store node table (in RAM)"}, {"bytes", store->nodeTableBytes()}, {"source", "capacity"}});
+    s.push_back({{"name", "store histograms (packed)"}, {"bytes", store->histogramBytes()}, {"source", "capacity"}});
   }
   addTree(s, "GPU cut tree", tree);
   s.push_back({{"name", "GPU cut updater: NodeState"}, {"bytes", node_state}, {"source", "capacity"}});
@@ -229,10 +229,10 @@ Expected<json> measureMemory(const MemoryBenchOptions& o) {
     // (at the real store's bytes per node: extrapolated) and the brick pool at the store's brick size.
     if (gib >= 0) {
       const double table = table_per_node >= 0 ? table_per_node : double(sizeof(StoreNodeRecord));
-      j["structures"].push_back({{"name", "store node table (StoreNodeRecord)"}, {"bytes", std::uint64_t(table * nodes)},
+      j["structures"].push_back({{"name", "store node table (in RAM)"}, {"bytes", std::uint64_t(table * nodes)},
                                  {"source", "accounted (not held)"}});
       if (hist_per_node >= 0)
-        j["structures"].push_back({{"name", "store histograms (HistogramEntry)"},
+        j["structures"].push_back({{"name", "store histograms (packed)"},
                                    {"bytes", std::uint64_t(hist_per_node * nodes)},
                                    {"source", "extrapolated (not held: the store's bytes per node)"}});
     }

@@ -9,7 +9,7 @@ void printInspection(std::FILE* out, const BrickStore& store, const TransferFunc
                      const std::string& tf_name) {
   const VolumeInfo& info = store.info();
   const OctreeLayout& layout = store.layout();
-  const StoreNodeRecord& root = store.record(0);
+  const StoreNodeRanges& root = store.record(0);
   const std::string unit = info.mapping.unit.empty() ? "" : " " + info.mapping.unit;
   std::fprintf(out, "store       %s (%.1f MB)\n", store.path().c_str(), double(store.fileBytes()) / 1e6);
   std::fprintf(out, "source      %s\n", info.description.c_str());

@@ -52,8 +52,8 @@ TEST(BenchStreamMemory, StructuresAddUpToTheTotalsAndTheMeasuredRss) {
       EXPECT_NEAR(s.at("bytes_per_node").get<double>(), bytes / nodes, 1e-9 * bytes) << name;
       sum += bytes;
       if (source.rfind("capacity", 0) == 0 || source.rfind("measured", 0) == 0) held += bytes;
-      if (name == "store node table (StoreNodeRecord)") {
-        EXPECT_NEAR(s.at("bytes_per_node").get<double>(), double(sizeof(StoreNodeRecord)), 1e-6) << name;
+      if (name == "store node table (in RAM)") {
+        EXPECT_NEAR(s.at("bytes_per_node").get<double>(), double(sizeof(StoreNodeRanges)), 1e-6) << name;
       }
       if (name.rfind("store histograms", 0) == 0) {
         if (v == 0) store_hist_per_node = bytes / nodes;
@@ -62,7 +62,7 @@ TEST(BenchStreamMemory, StructuresAddUpToTheTotalsAndTheMeasuredRss) {
     }
     for (const char* n : {"octree layout (OctreeNode, id grid)", "GPU cut tree: boxes and topology (Hot)",
                           "GPU cut updater: NodeState", "cache's tree (copy): voxels", "S+ updater: NodeState",
-                          "brick cache per-node arrays", "store node table (StoreNodeRecord)"})
+                          "brick cache per-node arrays", "store node table (in RAM)"})
       EXPECT_TRUE(names.count(n)) << n << " missing in " << m.dump(1);
     EXPECT_NEAR(m.at("per_node_total_bytes").get<double>(), sum, 1e-6 * sum);
     EXPECT_NEAR(m.at("bytes_per_node").get<double>(), sum / nodes, 1e-9 * sum);

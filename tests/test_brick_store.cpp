@@ -4,6 +4,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <cstring>
 #include <fstream>
 
 #include "tests/test_support.h"
@@ -360,6 +361,138 @@ TEST(BrickStore, TruncatedCorruptedAndForeignFilesAreRejected) {
   ASSERT_FALSE(bad.ok());
   EXPECT_NE(bad.error().message.find("brick 3 fails its checksum"), std::string::npos) << bad.error().message;
   EXPECT_FALSE(s.value()->readBricks(1, 4, out.data()).ok());
+}
+
+// The store's sections as the file holds them (the reference the packed histograms must match).
+struct RawStore {
+  StoreHeader header{};
+  std::vector<StoreNodeRecord> records;
+  std::vector<HistogramEntry> entries;
+};
+RawStore readRaw(const std::string& bytes) {
+  RawStore r;
+  std::memcpy(&r.header, bytes.data(), sizeof r.header);
+  r.records.resize(r.header.node_count);
+  std::memcpy(r.records.data(), bytes.data() + r.header.node_table_offset, r.records.size() * sizeof(StoreNodeRecord));
+  r.entries.resize(r.header.histogram_entries);
+  std::memcpy(r.entries.data(), bytes.data() + r.header.histogram_offset, r.entries.size() * sizeof(HistogramEntry));
+  return r;
+}
+// Writes `raw` back into `bytes` with every checksum recomputed: a store whose only fault is the
+// one `raw` was given (the checks behind the checksums must find it).
+std::string withSections(std::string bytes, RawStore raw) {
+  raw.header.node_table_crc = crc32Bytes(raw.records.data(), raw.records.size() * sizeof(StoreNodeRecord));
+  raw.header.histogram_crc = crc32Bytes(raw.entries.data(), raw.entries.size() * sizeof(HistogramEntry));
+  raw.header.header_crc = 0;
+  raw.header.header_crc = crc32Bytes(&raw.header, sizeof raw.header);
+  std::memcpy(bytes.data(), &raw.header, sizeof raw.header);
+  std::memcpy(bytes.data() + raw.header.node_table_offset, raw.records.data(), raw.records.size() * sizeof(StoreNodeRecord));
+  std::memcpy(bytes.data() + raw.header.histogram_offset, raw.entries.data(), raw.entries.size() * sizeof(HistogramEntry));
+  return bytes;
+}
+
+// open() keeps the histograms packed (varint cell deltas and counts, read in chunks): every node's
+// decoded entries are the file's, in its order, and D is bit-identical to D from the file's entries.
+TEST(BrickStore, PackedHistogramsDecodeToTheStoredEntries) {
+  auto b = build({112, 112, 112}, 8, 64);
+  ASSERT_TRUE(b->store);
+  const RawStore raw = readRaw(readAllBytes(b->dir / "v.vrs"));
+  const OctreeLayout& layout = b->store->layout();
+  ASSERT_EQ(raw.records.size(), layout.nodeCount());
+  // The section spans several chunks and some node's entries cross a chunk's end (read again).
+  constexpr std::uint64_t chunk = BrickStore::kHistogramChunkEntries;
+  ASSERT_GT(raw.entries.size(), 2 * chunk);
+  std::size_t crossing = 0;
+  for (const StoreNodeRecord& r : raw.records)
+    if (r.histogram_count > 0 && r.histogram_first / chunk != (r.histogram_first + r.histogram_count - 1) / chunk) ++crossing;
+  ASSERT_GT(crossing, 0u);
+
+  std::uint64_t decoded = 0;
+  for (std::uint32_t id = 0; id < layout.nodeCount(); ++id) {
+    const StoreNodeRecord& r = raw.records[id];
+    const std::vector<HistogramEntry> h = b->store->histogram(id);
+    ASSERT_EQ(h.size(), r.histogram_count) << "node " << id;
+    for (std::size_t i = 0; i < h.size(); ++i) {
+      const HistogramEntry& e = raw.entries[r.histogram_first + i];
+      ASSERT_EQ(h[i].cell, e.cell) << "node " << id << " entry " << i;
+      ASSERT_EQ(h[i].reserved, e.reserved) << "node " << id << " entry " << i;
+      ASSERT_EQ(h[i].count, e.count) << "node " << id << " entry " << i;
+    }
+    decoded += h.size();
+    // The ranges kept in RAM are the record's.
+    const StoreNodeRanges& kept = b->store->record(id);
+    EXPECT_EQ(kept.own_min, r.own_min);
+    EXPECT_EQ(kept.own_max, r.own_max);
+    EXPECT_EQ(kept.subtree_min, r.subtree_min);
+    EXPECT_EQ(kept.subtree_max, r.subtree_max);
+    EXPECT_EQ(kept.brick_crc, r.brick_crc);
+  }
+  EXPECT_EQ(decoded, raw.entries.size());
+  EXPECT_LT(b->store->histogramBytes(), raw.entries.size() * sizeof(HistogramEntry));
+
+  auto tf = TransferFunction::create({{0, {0, 0, 0, 0}}, {800, {0.9, 0.3, 0.1, 0.2}},
+                                      {1800, {1, 1, 0.8, 0.7}}, {4000, {1, 1, 1, 0.9}}},
+                                     ColourSpace::LinearRec709);
+  ASSERT_TRUE(tf.ok());
+  const auto delta = deltaMatrix(b->store->binning(), *tf, b->store->info().mapping);
+  const std::vector<double> from_file = nodeDistortions(layout, delta, [&](std::uint32_t id) {
+    const StoreNodeRecord& r = raw.records[id];
+    return std::span<const HistogramEntry>(raw.entries.data() + r.histogram_first, r.histogram_count);
+  });
+  const std::vector<double> d = b->store->distortions(*tf);
+  ASSERT_EQ(d.size(), from_file.size());
+  std::size_t positive = 0;
+  for (std::size_t id = 0; id < d.size(); ++id) {
+    EXPECT_EQ(std::memcmp(&d[id], &from_file[id], sizeof(double)), 0) << "node " << id << ": " << d[id] << " vs " << from_file[id];
+    positive += d[id] > 0.0;
+  }
+  EXPECT_GT(positive, layout.levelBegin(layout.finest()) / 2) << "D must not be trivially 0";
+}
+
+// The node table's and the histograms' checks: flipped bytes fail the checksums; faults behind
+// valid checksums (a histogram range past the section, also one whose end wraps around, a cell
+// out of range, a reserved field that is not 0, a section size that wraps around) are named too.
+TEST(BrickStore, CorruptedNodeTableAndHistogramsAreRejected) {
+  auto b = build({40, 40, 40}, 8);
+  ASSERT_TRUE(b->store);
+  const std::string bytes = readAllBytes(b->dir / "v.vrs");
+  const RawStore raw = readRaw(bytes);
+  ASSERT_GT(raw.entries.size(), 10u);
+  std::uint32_t with = 0;  // a node with a histogram
+  while (raw.records[with].histogram_count == 0) ++with;
+  auto expectRejected = [&](const std::string& name, const std::string& file, const std::string& message) {
+    test::writeFile(b->dir / name, file);
+    auto s = BrickStore::open(b->dir / name);
+    ASSERT_FALSE(s.ok()) << name;
+    EXPECT_NE(s.error().message.find(message), std::string::npos) << name << ": " << s.error().message;
+    EXPECT_NE(s.error().message.find(name), std::string::npos) << s.error().message;
+  };
+  std::string flipped = bytes;
+  flipped[raw.header.histogram_offset + (raw.entries.size() / 2) * sizeof(HistogramEntry) + 8] ^= 0x10;
+  expectRejected("hist-flip.vrs", flipped, "histogram checksum mismatch (corrupted store)");
+  flipped = bytes;
+  flipped[raw.header.node_table_offset + 5 * sizeof(StoreNodeRecord) + 2] ^= 0x01;
+  expectRejected("table-flip.vrs", flipped, "node table checksum mismatch (corrupted store)");
+
+  RawStore r = raw;
+  r.records[with].histogram_count = static_cast<std::uint32_t>(raw.entries.size() - r.records[with].histogram_first + 1);
+  expectRejected("beyond.vrs", withSections(bytes, r), "node " + std::to_string(with) + ": histogram beyond its section");
+  r = raw;
+  r.records[with].histogram_first = ~std::uint64_t(0) - 1;  // first + count wraps around to a small number
+  expectRejected("wraps.vrs", withSections(bytes, r), "node " + std::to_string(with) + ": histogram beyond its section");
+  r = raw;
+  r.entries[raw.records[with].histogram_first].cell = raw.header.histogram_bins * raw.header.histogram_bins;
+  expectRejected("cell.vrs", withSections(bytes, r), "node " + std::to_string(with) + ": histogram cell out of range");
+  r = raw;
+  r.entries[raw.records[with].histogram_first + 1].reserved = 1;
+  expectRejected("reserved.vrs", withSections(bytes, r), "node " + std::to_string(with) + ": histogram entry's reserved field is not 0");
+  r = raw;
+  r.header.histogram_entries = ~std::uint64_t(0) / sizeof(HistogramEntry) + 2;  // its bytes wrap around to 16
+  expectRejected("entries.vrs", withSections(bytes, r), "section offsets beyond the end of the file (corrupted store)");
+  // The helper itself leaves a valid store valid.
+  test::writeFile(b->dir / "same.vrs", withSections(bytes, raw));
+  auto same = BrickStore::open(b->dir / "same.vrs");
+  EXPECT_TRUE(same.ok()) << same.error().message;
 }
 
 class FailingSource final : public VolumeSource {

@@ -42,7 +42,40 @@ Status openDirect(const std::filesystem::path& path, int fd, int& direct_fd, std
   return Ok{};
 }
 
+// LEB128 varints: a histogram entry packs as the zigzag delta of its cell from the previous
+// entry's (cells ascend, so mostly one byte) and its count.
+void putVarint(std::vector<std::uint8_t>& out, std::uint64_t v) {
+  while (v >= 0x80) {
+    out.push_back(static_cast<std::uint8_t>(v | 0x80));
+    v >>= 7;
+  }
+  out.push_back(static_cast<std::uint8_t>(v));
+}
+std::uint64_t getVarint(const std::uint8_t*& p) {
+  std::uint64_t v = 0;
+  for (int shift = 0;; shift += 7) {
+    const std::uint8_t b = *p++;
+    v |= std::uint64_t(b & 0x7f) << shift;
+    if (!(b & 0x80)) return v;
+  }
+}
+std::uint64_t zigzag(std::int64_t d) { return (std::uint64_t(d) << 1) ^ std::uint64_t(d >> 63); }
+std::int64_t unzigzag(std::uint64_t z) { return std::int64_t(z >> 1) ^ -std::int64_t(z & 1); }
+
 }  // namespace
+
+template <class Visit>
+void BrickStore::decodeHistogram(std::uint32_t id, Visit&& visit) const {
+  if (std::size_t(id) + 1 >= packed_offset_.size()) return;
+  const std::uint8_t* p = packed_.data() + packed_offset_[id];
+  const std::uint8_t* end = packed_.data() + packed_offset_[id + 1];
+  std::int64_t cell = 0;
+  while (p < end) {
+    cell += unzigzag(getVarint(p));
+    const std::uint64_t count = getVarint(p);
+    visit(HistogramEntry{static_cast<std::uint32_t>(cell), 0, count});
+  }
+}
 
 std::string_view ioPathName(IoPath io) { return io == IoPath::Direct ? "direct" : "buffered"; }
 
@@ -103,30 +136,76 @@ Expected<std::unique_ptr<BrickStore>> BrickStore::open(const std::filesystem::pa
   if (h.histogram_bins == 0 || h.histogram_bins > 256 || h.histogram_lo > h.histogram_hi)
     return fail("bad histogram binning (corrupted store)");
 
-  s->records_.resize(h.node_count);
-  const std::size_t table_bytes = s->records_.size() * sizeof(StoreNodeRecord);
+  std::vector<StoreNodeRecord> records(h.node_count);
+  const std::size_t table_bytes = records.size() * sizeof(StoreNodeRecord);
   const std::uint64_t bricks_bytes = std::uint64_t(h.node_count) * s->brickBytes();
   if (h.node_table_offset + table_bytes > actual_bytes ||
+      h.histogram_entries > actual_bytes / sizeof(HistogramEntry) ||
       h.histogram_offset + h.histogram_entries * sizeof(HistogramEntry) > actual_bytes ||
       h.brick_offset + bricks_bytes > actual_bytes)
     return fail("section offsets beyond the end of the file (corrupted store)");
-  if (auto r = readExactly(s->fd_, s->records_.data(), table_bytes, h.node_table_offset); !r)
+  if (auto r = readExactly(s->fd_, records.data(), table_bytes, h.node_table_offset); !r)
     return fail("reading node table: " + r.error().message);
-  if (crc32Bytes(s->records_.data(), table_bytes) != h.node_table_crc)
+  if (crc32Bytes(records.data(), table_bytes) != h.node_table_crc)
     return fail("node table checksum mismatch (corrupted store)");
-  s->histograms_.resize(h.histogram_entries);
-  const std::size_t hist_bytes = s->histograms_.size() * sizeof(HistogramEntry);
-  if (auto r = readExactly(s->fd_, s->histograms_.data(), hist_bytes, h.histogram_offset); !r)
-    return fail("reading histograms: " + r.error().message);
-  if (crc32Bytes(s->histograms_.data(), hist_bytes) != h.histogram_crc)
-    return fail("histogram checksum mismatch (corrupted store)");
+  // The histogram section in chunks: its checksum, then each node's entries packed (a node's
+  // range read again where it is not in the chunk at hand), never the whole section in RAM.
+  constexpr std::size_t kChunk = kHistogramChunkEntries;
+  std::vector<HistogramEntry> chunk;
+  {
+    uLong crc = crc32(0L, Z_NULL, 0);
+    for (std::uint64_t at = 0; at < h.histogram_entries; at += kChunk) {
+      chunk.resize(std::size_t(std::min<std::uint64_t>(kChunk, h.histogram_entries - at)));
+      const std::size_t bytes = chunk.size() * sizeof(HistogramEntry);
+      if (auto r = readExactly(s->fd_, chunk.data(), bytes, h.histogram_offset + at * sizeof(HistogramEntry)); !r)
+        return fail("reading histograms: " + r.error().message);
+      crc = crc32(crc, reinterpret_cast<const Bytef*>(chunk.data()), static_cast<uInt>(bytes));
+    }
+    if (static_cast<std::uint32_t>(crc) != h.histogram_crc) return fail("histogram checksum mismatch (corrupted store)");
+  }
   const std::uint64_t cells = std::uint64_t(h.histogram_bins) * h.histogram_bins;
+  std::uint32_t with_entries = 0;  // 1 + the last node with a histogram
   for (std::uint32_t id = 0; id < h.node_count; ++id) {
-    const StoreNodeRecord& r = s->records_[id];
-    if (r.histogram_first + r.histogram_count > h.histogram_entries)
+    const StoreNodeRecord& r = records[id];
+    if (r.histogram_first > h.histogram_entries || r.histogram_count > h.histogram_entries - r.histogram_first)
       return fail("node " + std::to_string(id) + ": histogram beyond its section (corrupted store)");
-    for (const HistogramEntry& e : s->histogram(id))
+    if (r.histogram_count > 0) with_entries = id + 1;
+  }
+  s->packed_offset_.reserve(std::size_t(with_entries) + 1);
+  std::uint64_t chunk_first = 0;
+  chunk.clear();
+  for (std::uint32_t id = 0; id < with_entries; ++id) {
+    s->packed_offset_.push_back(s->packed_.size());
+    const StoreNodeRecord& r = records[id];
+    if (r.histogram_count == 0) continue;
+    if (r.histogram_first < chunk_first || r.histogram_first + r.histogram_count > chunk_first + chunk.size()) {
+      chunk_first = r.histogram_first;
+      chunk.resize(std::size_t(std::min<std::uint64_t>(std::max<std::uint64_t>(kChunk, r.histogram_count),
+                                                       h.histogram_entries - chunk_first)));
+      if (auto e = readExactly(s->fd_, chunk.data(), chunk.size() * sizeof(HistogramEntry),
+                               h.histogram_offset + chunk_first * sizeof(HistogramEntry));
+          !e)
+        return fail("reading histograms: " + e.error().message);
+    }
+    std::int64_t prev = 0;
+    for (std::uint64_t i = 0; i < r.histogram_count; ++i) {
+      const HistogramEntry& e = chunk[std::size_t(r.histogram_first - chunk_first + i)];
       if (e.cell >= cells) return fail("node " + std::to_string(id) + ": histogram cell out of range");
+      // The packed form drops the reserved field: the builder writes 0, anything else is not a
+      // store this version wrote.
+      if (e.reserved != 0)
+        return fail("node " + std::to_string(id) + ": histogram entry's reserved field is not 0 (corrupted store)");
+      putVarint(s->packed_, zigzag(std::int64_t(e.cell) - prev));
+      putVarint(s->packed_, e.count);
+      prev = e.cell;
+    }
+  }
+  s->packed_offset_.push_back(s->packed_.size());
+  s->packed_.shrink_to_fit();
+  s->records_.resize(records.size());
+  for (std::size_t i = 0; i < records.size(); ++i) {
+    const StoreNodeRecord& r = records[i];
+    s->records_[i] = {r.own_min, r.own_max, r.subtree_min, r.subtree_max, r.brick_crc};
   }
 
   s->binning_ = {h.histogram_lo, h.histogram_hi, h.histogram_bins};
@@ -149,14 +228,20 @@ std::size_t BrickStore::brickSamples() const {
   return b * b * b;
 }
 
-std::span<const HistogramEntry> BrickStore::histogram(std::uint32_t id) const {
-  const StoreNodeRecord& r = records_[id];
-  return {histograms_.data() + r.histogram_first, r.histogram_count};
+std::vector<HistogramEntry> BrickStore::histogram(std::uint32_t id) const {
+  std::vector<HistogramEntry> out;
+  decodeHistogram(id, [&](const HistogramEntry& e) { out.push_back(e); });
+  return out;
 }
 
 std::vector<double> BrickStore::distortions(const TransferFunction& tf) const {
   const std::vector<double> delta = deltaMatrix(binning_, tf, info_.mapping);
-  return nodeDistortions(layout_, delta, [&](std::uint32_t id) { return histogram(id); });
+  std::vector<HistogramEntry> buffer;  // one node's entries, reused
+  return nodeDistortions(layout_, delta, [&](std::uint32_t id) {
+    buffer.clear();
+    decodeHistogram(id, [&](const HistogramEntry& e) { buffer.push_back(e); });
+    return std::span<const HistogramEntry>(buffer);
+  });
 }
 
 std::vector<std::uint8_t> BrickStore::transparency(const TransferFunction& tf) const {

@@ -60,6 +60,14 @@ struct StoreNodeRecord {
 };
 #pragma pack(pop)
 static_assert(sizeof(StoreNodeRecord) == 24);
+// What a session keeps in RAM of a node's record (12 bytes): the histogram range is needed only
+// while open() packs the histograms.
+struct StoreNodeRanges {
+  std::uint16_t own_min, own_max;
+  std::uint16_t subtree_min, subtree_max;
+  std::uint32_t brick_crc;
+};
+static_assert(sizeof(StoreNodeRanges) == 12);
 static_assert(sizeof(StoreHeader) <= kStoreHeaderBytes);
 
 // How the store's bricks are read: through the page cache (buffered), or with O_DIRECT, from the
@@ -80,14 +88,22 @@ class BrickStore {
   const std::filesystem::path& path() const { return path_; }
   const VolumeInfo& info() const { return info_; }
   const OctreeLayout& layout() const { return layout_; }
-  const StoreNodeRecord& record(std::uint32_t id) const { return records_[id]; }
+  const StoreNodeRanges& record(std::uint32_t id) const { return records_[id]; }
   HistogramBinning binning() const { return binning_; }
-  std::span<const HistogramEntry> histogram(std::uint32_t id) const;
+  // Node id's sparse histogram, as stored (the same entries in the same order), decoded from the
+  // packed form open() keeps in RAM (issue 7's memory bound: varint cell deltas and counts,
+  // about a fifth of the section's 16 bytes per entry).
+  std::vector<HistogramEntry> histogram(std::uint32_t id) const;
+  // open() reads the histogram section in chunks of this many entries (1 MiB): a node's entries
+  // that cross a chunk's end are read again from their first.
+  static constexpr std::size_t kHistogramChunkEntries = std::size_t(1) << 16;
   std::uint64_t fileBytes() const { return file_bytes_; }
   // Bytes the store holds in RAM (capacities), for the memory benchmark: the node table and the
-  // histograms (HistogramEntry[] of every node).
-  std::size_t nodeTableBytes() const { return records_.capacity() * sizeof(StoreNodeRecord); }
-  std::size_t histogramBytes() const { return histograms_.capacity() * sizeof(HistogramEntry); }
+  // packed histograms with their per-node offsets.
+  std::size_t nodeTableBytes() const { return records_.capacity() * sizeof(StoreNodeRanges); }
+  std::size_t histogramBytes() const {
+    return packed_.capacity() + packed_offset_.capacity() * sizeof(std::uint64_t);
+  }
   std::size_t brickSamples() const;
   std::size_t brickBytes() const { return brickSamples() * sizeof(Scalar); }
 
@@ -124,8 +140,13 @@ class BrickStore {
   VolumeInfo info_;
   OctreeLayout layout_;
   HistogramBinning binning_;
-  std::vector<StoreNodeRecord> records_;
-  std::vector<HistogramEntry> histograms_;
+  std::vector<StoreNodeRanges> records_;
+  // The histograms, packed: node id's entries are packed_[packed_offset_[id], packed_offset_[id + 1])
+  // for id < packed_offset_.size() - 1 (later ids have none: the finest level).
+  std::vector<std::uint8_t> packed_;
+  std::vector<std::uint64_t> packed_offset_;
+  template <class Visit>
+  void decodeHistogram(std::uint32_t id, Visit&& visit) const;
   std::uint64_t brick_offset_ = 0, file_bytes_ = 0;
 };
 
