@@ -171,9 +171,9 @@ Expected<std::unique_ptr<SceneSetup>> openScene(const SceneSetupOptions& o) {
   }
   s->settings = toSettings(s->scene.render);
   if (o.stream.mode != "off") {  // the cache's tree: the same D and transparency the session's cut uses
-    const CutTree tree = CutTree::fromLayout(s->store->layout(), s->store->distortions(s->scene.tf),
-                                             s->store->transparency(s->scene.tf));
-    auto cache = makeStreamCache(o.stream, *s->store, tree, budgets.bricks, budgets.uploads);
+    s->cut_tree = CutTree::fromLayout(s->store->layout(), s->store->distortions(s->scene.tf),
+                                      s->store->transparency(s->scene.tf));
+    auto cache = makeStreamCache(o.stream, *s->store, *s->cut_tree, budgets.bricks, budgets.uploads);
     if (!cache) return cache.error();
     s->cache = std::move(cache).value();
   }
@@ -198,7 +198,10 @@ Expected<FrameLoopResult> runFrameLoop(SceneSetup& setup, xr::PoseSource& source
   gs.max_uploads = budgets.uploads;
   gs.fixed = o.fixed_uploads;
   UploadGovernor governor(gs);
-  CutSession session(*setup.store, setup.scene.tf, {.max_bricks = budgets.bricks, .max_uploads = budgets.uploads});
+  const CutBudgets cut_budgets{.max_bricks = budgets.bricks, .max_uploads = budgets.uploads};
+  CutSession session = setup.cut_tree ? CutSession(*setup.store, std::move(*setup.cut_tree), cut_budgets)
+                                      : CutSession(*setup.store, setup.scene.tf, cut_budgets);
+  setup.cut_tree.reset();  // its per-copy state would be a third copy for the whole session
   BrickCache* cache = setup.cache.get();
   if (cache) session.attachCache(cache);
   std::uint64_t bricks_read = cache ? cache->totals().bricks_read : 0;

@@ -65,6 +65,10 @@ struct SceneSetup {
   std::unique_ptr<BrickStore> store;
   std::unique_ptr<Context> ctx;
   std::unique_ptr<BrickCache> cache;    // streaming (--stream): the atlas uploads from it; null: off
+  // With a cache: the tree it copied, moved into the first runFrameLoop's CutSession (then empty),
+  // so the GPU cut's tree and the cache's share one topology (CutTree) and D is computed once; a
+  // later runFrameLoop builds its session's tree from the TF again (the same D).
+  std::optional<CutTree> cut_tree;
   std::unique_ptr<Renderer> renderer;
   std::vector<ContextModel> context_models;  // kept alive for the renderer's instances
   RayCastSettings settings;

@@ -10,6 +10,13 @@ CutSession::CutSession(const BrickStore& store, const TransferFunction& tf, CutB
   updater_ = std::make_unique<CutUpdater>(*tree_, options);
 }
 
+CutSession::CutSession(const BrickStore& store, CutTree tree, CutBudgets budgets, CutUpdateOptions options)
+    : store_(store), budgets_(budgets), max_uploads_(budgets.max_uploads) {
+  VR_CHECK(tree.size() == store.layout().nodeCount(), "CutSession: the tree is not the store's");
+  tree_ = std::make_unique<CutTree>(std::move(tree));
+  updater_ = std::make_unique<CutUpdater>(*tree_, options);
+}
+
 void CutSession::attachCache(BrickCache* cache) {
   cache_ = cache;
   updater_->setHooks(cache ? cache->renderHooks() : CutHooks{});

@@ -27,6 +27,11 @@ class CutSession {
  public:
   CutSession(const BrickStore& store, const TransferFunction& tf, CutBudgets budgets,
              CutUpdateOptions options = rendererCutOptions());
+  // From a tree already built for `store` (its D and transparency under the session's TF), taken
+  // over: a copy or a moved tree keeps sharing its topology with the other copies, e.g. the one a
+  // BrickCache made from it (the frame loop's streaming session: one topology, D computed once).
+  CutSession(const BrickStore& store, CutTree tree, CutBudgets budgets,
+             CutUpdateOptions options = rendererCutOptions());
 
   // One frame of split-and-collapse with the PI in front of `head`.
   CutDelta step(const Pose& head);
