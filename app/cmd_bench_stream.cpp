@@ -821,9 +821,14 @@ json measureCostCurve(const xr::HeadPath& path, const StreamOptions& o) {
   return out;
 }
 
-void writeChart(const std::filesystem::path& dat, const std::string& png, const std::vector<std::string>& titles) {
+// The chart: three per-frame panels of the first repeat's grouped runs (`dat`), then every cached
+// run as one point, its mean E(cut) above the path's reference against its share of miss frames
+// (`tradeoff`: one data block per path, `paths` in order), so what a policy buys is seen beside what
+// it costs.
+void writeChart(const std::filesystem::path& dat, const std::string& png, const std::vector<std::string>& titles,
+                const std::filesystem::path& tradeoff, const std::vector<std::string>& paths, const std::string& reference) {
   std::ostringstream s;
-  s << "set terminal png size 1000,900\nset output '" << png << "'\nset multiplot layout 3,1\n"
+  s << "set terminal png size 1000,1200\nset output '" << png << "'\nset multiplot layout 4,1\n"
     << "set key outside right\nset xlabel 'frame'\nset ylabel 'E(cut)'\n"
     << "set title 'bench stream: E(cut) of the GPU cut per frame, extended cut vs LRU at the same N+'\nplot ";
   for (std::size_t i = 0; i < titles.size(); ++i)
@@ -834,6 +839,12 @@ void writeChart(const std::filesystem::path& dat, const std::string& png, const 
   s << "\nset title 'read budget of the loader per frame (bricks; its latest step as of each frame)'\nset ylabel 'bricks'\nplot ";
   for (std::size_t i = 0; i < titles.size(); ++i)
     s << (i ? ", " : "") << "'" << dat.string() << "' using 1:" << (4 + 5 * i) << " with lines title '" << titles[i] << "'";
+  s << "\nset title 'every cached run: mean E(cut) against the share of frames with a miss (lower left is better)'\n"
+    << "set xlabel 'share of frames with a refused split (miss)'\nset ylabel 'mean E(cut) above " << reference
+    << " (%)'\nset xrange [0:*]\nplot ";
+  for (std::size_t i = 0; i < paths.size(); ++i)
+    s << (i ? ", " : "") << "'" << tradeoff.string() << "' index " << i << " using 1:2 with points pt 7 ps 1.2 title '"
+      << paths[i] << "', '' index " << i << " using 1:2:3 with labels left offset char 0.8,0 font ',8' notitle";
   s << "\nunset multiplot\n";
   if (runGnuplot(s.str())) std::printf("chart: %s\n", png.c_str());
 }
@@ -1318,7 +1329,31 @@ int runBench(const StreamOptions& o) {
   }
   std::vector<std::string> titles;
   for (const PathRun& r : chart_runs) titles.push_back(r.path + " " + r.policy + " reads " + r.budget);
-  if (!o.chart.empty()) writeChart(dat, o.chart, titles);
+  // The trade-off panel's data: per path, each cached run's miss share and its mean E(cut) in % above
+  // the path's in-core run (no in-core run: above the path's lowest mean), labelled by its policy.
+  const std::filesystem::path tradeoff = std::filesystem::path(o.out_dir) / "stream-tradeoff.dat";
+  bool have_incore = true;
+  {
+    std::ofstream f(tradeoff);
+    for (const std::string& p : o.paths) {
+      double incore = -1.0, lowest = 1e300;
+      for (const json& r : runs)
+        if (r["path"] == p) {
+          if (r["policy"] == "in-core") incore = r["e_cut_mean"].get<double>();
+          lowest = std::min(lowest, r["e_cut_mean"].get<double>());
+        }
+      have_incore = have_incore && incore > 0.0;
+      const double ref = incore > 0.0 ? incore : lowest;
+      f << "# " << p << ": miss share, mean E(cut) above " << (incore > 0.0 ? "in-core" : "the lowest") << " (%), policy\n";
+      for (const json& r : runs)
+        if (r["path"] == p && r["policy"] != "in-core")
+          f << r["miss_frame_share"].get<double>() << ' ' << 100.0 * (r["e_cut_mean"].get<double>() / ref - 1.0) << " \""
+            << r["policy"].get<std::string>() << "\"\n";
+      f << "\n\n";
+    }
+  }
+  if (!o.chart.empty())
+    writeChart(dat, o.chart, titles, tradeoff, o.paths, have_incore ? "in-core" : "the path's lowest run");
 
   if (!o.json_path.empty()) {
     const json j = {{"machine", machineDescription()}, {"command", commandLine()}, {"store", o.store},

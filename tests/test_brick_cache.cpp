@@ -15,6 +15,7 @@
 #include <fstream>
 #include <iterator>
 #include <set>
+#include <sstream>
 #include <thread>
 #include <fcntl.h>
 #include <sys/mman.h>
@@ -1483,6 +1484,34 @@ TEST(BenchStreamCli, InCoreRefuseControlRefusesSplitsAndInCoreNone) {
     EXPECT_LE(run.at("affordable_misses_per_frame").get<double>(), run.at("misses_per_frame").get<double>());
   }
   EXPECT_EQ(seen, (std::set<std::string>{"in-core", "in-core+refuse"}));
+  // The chart's trade-off data: the path's block holds every run but in-core, at its miss share and
+  // its mean E(cut) in % above the in-core run's.
+  std::ifstream in(dir / "out" / "stream-tradeoff.dat");
+  ASSERT_TRUE(in) << "no stream-tradeoff.dat";
+  double incore = 0.0;
+  std::vector<std::pair<double, double>> expected;
+  for (const nlohmann::json& run : j.at("runs"))
+    if (run.at("policy") == "in-core") incore = run.at("e_cut_mean").get<double>();
+  ASSERT_GT(incore, 0.0);
+  for (const nlohmann::json& run : j.at("runs"))
+    if (run.at("policy") != "in-core")
+      expected.push_back({run.at("miss_frame_share").get<double>(),
+                          100.0 * (run.at("e_cut_mean").get<double>() / incore - 1.0)});
+  std::vector<std::pair<double, double>> got;
+  for (std::string line; std::getline(in, line);) {
+    if (line.empty() || line[0] == '#') continue;
+    std::istringstream row(line);
+    double share = 0.0, above = 0.0;
+    std::string policy;
+    row >> share >> above >> policy;
+    EXPECT_EQ(policy, "\"in-core+refuse\"") << line;
+    got.push_back({share, above});
+  }
+  ASSERT_EQ(got.size(), expected.size());
+  for (std::size_t i = 0; i < got.size(); ++i) {
+    EXPECT_NEAR(got[i].first, expected[i].first, 1e-5);
+    EXPECT_NEAR(got[i].second, expected[i].second, 1e-4 * std::max(1.0, std::abs(expected[i].second)));
+  }
 }
 
 // The GPU cut's decisions per run (splits, collapses, chain collapses, the stop rule of every
