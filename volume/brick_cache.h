@@ -122,7 +122,7 @@ struct BrickCacheOptions {
   // 0: off. 72 by default (2M + 8 at the renderer's M = 32: as many as the lagrangian plan weighs),
   // with lookahead_candidates off: on the bench's two paths (docs/BENCHMARKS.md, Streaming, "The
   // lookahead") this left the GPU cut 2.5-3.1x fewer miss frames than LRU on the default path
-  // (the refused splits alone: 1.5-1.8x) and 2.7-3.2x on the fast roam, at a lower mean E(cut)
+  // (the refused splits alone: 1.5-1.8x) and 2.1-3.2x on the fast roam, at a lower mean E(cut)
   // than LRU in every pair; on the fast roam the refused splits alone gave the same miss share at
   // a 0.16-0.33% lower E(cut).
   std::uint32_t lookahead_splits = 72;
