@@ -1,15 +1,12 @@
 #include "app/bench_stream_memory.h"
 
-#include <sys/resource.h>
-#include <sys/wait.h>
-#include <unistd.h>
-
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <fstream>
 #include <memory>
 
+#include "app/bench_util.h"
 #include "renderer/cut_session.h"
 #include "volume/brick_cache.h"
 #include "volume/brick_store.h"
@@ -149,40 +146,15 @@ json childRun(const MemoryBenchOptions& o, double gib) {
   return j;
 }
 
-// Runs childRun in a child process; its peak RSS from wait4 (ru_maxrss).
-json runChild(const MemoryBenchOptions& o, double gib) {
-  int fds[2];
-  if (::pipe(fds) != 0) return {{"error", "pipe failed"}};
-  std::fflush(stdout);
-  const pid_t pid = ::fork();
-  if (pid == 0) {
-    ::close(fds[0]);
-    json j;
-    try {
-      j = childRun(o, gib);
-    } catch (const std::exception& e) {
-      j = {{"error", e.what()}};
-    }
-    const std::string text = j.dump();
-    if (::write(fds[1], text.data(), text.size()) < 0) _exit(2);
-    _exit(0);
-  }
-  ::close(fds[1]);
-  std::string text;
-  char buf[4096];
-  for (ssize_t n; (n = ::read(fds[0], buf, sizeof buf)) > 0;) text.append(buf, std::size_t(n));
-  ::close(fds[0]);
-  int status = 0;
-  struct rusage usage {};
-  ::wait4(pid, &status, 0, &usage);
-  json j = json::parse(text, nullptr, false);
-  if (j.is_discarded() || !WIFEXITED(status) || WEXITSTATUS(status) != 0)
-    return {{"error", "memory benchmark child failed (status " + std::to_string(status) + ")"}};
+// Runs childRun in a child process (runInChild), so that its peak RSS is its own.
+Expected<json> runChild(const MemoryBenchOptions& o, double gib) {
+  VR_TRY(ChildResult child, runInChild([&] { return childRun(o, gib); }));
+  json j = std::move(child.json);
   // The kernel's RSS counters are per-CPU: ru_maxrss (its high-water mark at exit) was 12-108 KiB
   // below the VmRSS the child read after the replay (kernel 6.18), while VmHWM, read next, is at
   // least the exact RSS then; the peak is the larger of the two.
-  j["ru_maxrss_kib"] = double(usage.ru_maxrss);
-  j["peak_rss_kib"] = std::max(double(usage.ru_maxrss), j.value("vm_hwm_kib", 0.0));
+  j["ru_maxrss_kib"] = double(child.usage.ru_maxrss);
+  j["peak_rss_kib"] = std::max(double(child.usage.ru_maxrss), j.value("vm_hwm_kib", 0.0));
   return j;
 }
 
@@ -200,11 +172,11 @@ Expected<json> measureMemory(const MemoryBenchOptions& o) {
               o.bricks, o.uploads, o.ram_bricks, o.frames, o.reads);
   std::vector<json> runs;
   for (double gib : volumes) {
-    json j = runChild(o, gib);
-    if (j.contains("error"))
+    auto j = runChild(o, gib);
+    if (!j)
       return makeError("bench stream: memory: " + std::string(gib < 0 ? o.store : std::to_string(gib) + " GiB virtual") +
-                       ": " + j["error"].get<std::string>());
-    runs.push_back(std::move(j));
+                       ": " + j.error().message);
+    runs.push_back(std::move(j).value());
   }
   // The cache's residual (its RSS growth beyond its tree copy, S+'s NodeState and the pool) holds
   // per-node arrays and a constant (S+'s per-position arrays, the loader's stack, the allocator):

@@ -3,8 +3,6 @@
 #include <cstdio>
 #include <filesystem>
 #include <sstream>
-#include <sys/resource.h>
-#include <sys/wait.h>
 #include <unistd.h>
 
 #include "app/bench_util.h"
@@ -24,8 +22,6 @@ struct BenchPreprocessOptions {
 };
 
 struct CaseResult {
-  bool ok = false;
-  std::string error;
   BuildStats stats;
   double peak_rss_mb = 0;
 };
@@ -50,42 +46,20 @@ Status writeRaw(const std::string& spec, const std::filesystem::path& path) {
   return Ok{};
 }
 
-// Runs one build in a child; the child reports its stats as JSON through a pipe.
-CaseResult runCase(const std::string& spec, const RawOptions& raw, const std::filesystem::path& out) {
-  int fds[2];
-  if (::pipe(fds) != 0) return {false, "pipe failed", {}, 0};
-  const pid_t pid = ::fork();
-  if (pid == 0) {
-    ::close(fds[0]);
-    nlohmann::json j;
-    auto source = openVolume(spec, raw);
-    if (!source) {
-      j["error"] = source.error().message;
-    } else {
-      auto stats = buildBrickStore(**source, out);
-      if (!stats) j["error"] = stats.error().message;
-      else j = {{"input_bytes", stats->input_bytes}, {"store_bytes", stats->store_bytes},
-                {"nodes", stats->nodes}, {"levels", stats->levels},
-                {"pass1_s", stats->pass1_seconds}, {"pass2_s", stats->pass2_seconds}};
-    }
-    const std::string s = j.dump();
-    if (::write(fds[1], s.data(), s.size()) < 0) _exit(2);
-    _exit(0);
-  }
-  ::close(fds[1]);
-  std::string text;
-  char buf[4096];
-  for (ssize_t n; (n = ::read(fds[0], buf, sizeof buf)) > 0;) text.append(buf, std::size_t(n));
-  ::close(fds[0]);
-  int status = 0;
-  struct rusage usage {};
-  ::wait4(pid, &status, 0, &usage);
+// Runs one build in a child (runInChild), so that its peak RSS is its own.
+Expected<CaseResult> runCase(const std::string& spec, const RawOptions& raw, const std::filesystem::path& out) {
+  VR_TRY(ChildResult child, runInChild([&]() -> nlohmann::json {
+           auto source = openVolume(spec, raw);
+           if (!source) return {{"error", source.error().message}};
+           auto stats = buildBrickStore(**source, out);
+           if (!stats) return {{"error", stats.error().message}};
+           return {{"input_bytes", stats->input_bytes}, {"store_bytes", stats->store_bytes},
+                   {"nodes", stats->nodes}, {"levels", stats->levels},
+                   {"pass1_s", stats->pass1_seconds}, {"pass2_s", stats->pass2_seconds}};
+         }));
+  const nlohmann::json& j = child.json;
   CaseResult r;
-  r.peak_rss_mb = double(usage.ru_maxrss) / 1024.0;  // KiB -> MiB
-  auto j = nlohmann::json::parse(text, nullptr, false);
-  if (j.is_discarded() || !WIFEXITED(status)) return {false, "benchmark child failed", {}, r.peak_rss_mb};
-  if (j.contains("error")) return {false, j["error"], {}, r.peak_rss_mb};
-  r.ok = true;
+  r.peak_rss_mb = double(child.usage.ru_maxrss) / 1024.0;  // KiB -> MiB
   r.stats.input_bytes = j["input_bytes"];
   r.stats.store_bytes = j["store_bytes"];
   r.stats.nodes = j["nodes"];
@@ -116,11 +90,12 @@ int runBench(const BenchPreprocessOptions& o) {
       raw.type = RawType::UInt16;
       spec = raw_path;
     }
-    const CaseResult r = runCase(spec, raw, out);
+    const auto result = runCase(spec, raw, out);
     std::filesystem::remove(out);
     if (o.raw) std::filesystem::remove(spec);
     if (o.raw) spec = "raw uint16 " + std::to_string(size) + "^3";
-    if (!r.ok) return fail(spec + ": " + r.error);
+    if (!result) return fail(spec + ": " + result.error().message);
+    const CaseResult& r = result.value();
     const double total = r.stats.pass1_seconds + r.stats.pass2_seconds;
     const double mbps = double(r.stats.input_bytes) / 1e6 / total;
     std::printf("%-18s %9.1f %9.1f %8.2f %8.2f %8.2f %10.1f %10.1f\n", spec.c_str(),

@@ -11,6 +11,8 @@
 #include <thread>
 #include <unistd.h>
 
+#include <nlohmann/json.hpp>
+
 #include "tests/test_support.h"
 #include "volume/brick_store.h"
 
@@ -125,6 +127,37 @@ TEST(CliPreprocess, KilledRunLeavesNothingThatLooksCompleteAndARestartFinishes) 
   ASSERT_TRUE(done.ok()) << done.error().message;
   for (const auto& e : std::filesystem::directory_iterator(dir.path()))
     EXPECT_EQ(e.path().filename().string().find(".tmp-"), std::string::npos) << e.path();
+}
+
+// `bench preprocess` builds each store in a child process (runInChild) and reports the child's
+// stats and its own peak RSS; the child's failure reaches the user as its one line.
+TEST(CliBenchPreprocess, ReportsTheChildsBuildAndPeakRss) {
+  ScratchDir dir("bench-preprocess");
+  const auto json_path = dir / "bench.json";
+  const auto r = runVolroam("bench preprocess --sizes 32 --generator angio --dir " + dir.path().string() +
+                            " --json " + json_path.string());
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  std::ifstream in(json_path);
+  const nlohmann::json j = nlohmann::json::parse(in);
+  ASSERT_EQ(j.at("cases").size(), 1u) << j.dump(1);
+  const nlohmann::json& c = j["cases"][0];
+  EXPECT_EQ(c.at("input_bytes").get<std::uint64_t>(), std::uint64_t(32) * 32 * 32 * sizeof(Scalar));
+  EXPECT_GT(c.at("store_bytes").get<std::uint64_t>(), 0u);
+  EXPECT_GT(c.at("nodes").get<std::uint64_t>(), 0u);
+  EXPECT_GT(c.at("peak_rss_mib").get<double>(), 0.0);
+  for (const auto& e : std::filesystem::directory_iterator(dir.path()))
+    EXPECT_EQ(e.path().extension(), ".json") << "the temporary store should be gone: " << e.path();
+}
+
+TEST(CliBenchPreprocess, TheChildsErrorIsOneLineAndTheExitNonZero) {
+  ScratchDir dir("bench-preprocess-bad");
+  const auto r = runVolroam("bench preprocess --sizes 0 --generator angio --dir " + dir.path().string());
+  EXPECT_NE(r.exit_code, 0) << r.output;
+  std::string last = r.output.substr(0, r.output.size() - 1);
+  last = last.substr(last.rfind('\n') + 1);
+  EXPECT_NE(last.find("angio:0: size must be an integer"), std::string::npos) << r.output;
+  EXPECT_EQ(r.output.find("benchmark child"), std::string::npos) << "the child ran and reported: " << r.output;
+  EXPECT_TRUE(std::filesystem::is_empty(dir.path())) << r.output;
 }
 
 }  // namespace
