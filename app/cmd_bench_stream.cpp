@@ -38,6 +38,7 @@
 #include "app/bench_stream_reads.h"
 #include "app/bench_util.h"
 #include "app/command.h"
+#include "app/frame_loop.h"
 #include "app/volume_input.h"
 #include "renderer/cut_session.h"
 #include "volume/brick_builder.h"
@@ -361,11 +362,7 @@ PathRun replayInCore(CutSession& session, const VolumeInfo& info, const xr::Head
     auto views = source.next();
     if (!views || !*views) break;
     const xr::FrameViews& v = **views;
-    StereoView view;
-    for (int e = 0; e < 2; ++e) {
-      view.eye[e].eye_from_world = v.eyes[e].eye_from_world;
-      view.eye[e].clip_from_eye = v.eyes[e].clip_from_eye;
-    }
+    const StereoView view = toStereoView(v);
     const auto t0 = Clock::now();
     CutDelta delta;
     refused = 0;
@@ -455,11 +452,7 @@ Expected<PathRun> replayPath(const BrickStore& store, const TransferFunction& tf
     const xr::FrameViews& v = **views;
     if (i == 0) t_first = v.time;
     const Pose head{v.head.position, v.head.orientation};  // world_from_volume = identity
-    StereoView view;
-    for (int e = 0; e < 2; ++e) {
-      view.eye[e].eye_from_world = v.eyes[e].eye_from_world;
-      view.eye[e].clip_from_eye = v.eyes[e].clip_from_eye;
-    }
+    const StereoView view = toStereoView(v);
     const auto t0 = Clock::now();
     const CutDelta delta = session.step(head, view);
     for (std::uint32_t u : delta.uploads) VR_TRY_STATUS(cache->copyBrick(u, staging.data()));  // the atlas's part
@@ -896,11 +889,7 @@ Expected<json> measureLoaderGroups(const BrickStore& store, const TransferFuncti
         if (!*views) break;
         const xr::FrameViews& v = **views;
         if (i == 0) t_first = v.time;
-        StereoView view;
-        for (int e = 0; e < 2; ++e) {
-          view.eye[e].eye_from_world = v.eyes[e].eye_from_world;
-          view.eye[e].clip_from_eye = v.eyes[e].clip_from_eye;
-        }
+        const StereoView view = toStereoView(v);
         (void)session.step({v.head.position, v.head.orientation}, view);
         if (auto fatal = cache->fatalError()) return *fatal;
         ++steps;

@@ -26,14 +26,20 @@ Pose toVolumeSpace(const xr::Pose& head, const glm::dmat4& volume_from_world) {
   return p;
 }
 
+StereoView toStereoView(const xr::FrameViews& v) {
+  StereoView s;
+  for (int e = 0; e < 2; ++e) {
+    s.eye[e].eye_from_world = v.eyes[e].eye_from_world;
+    s.eye[e].clip_from_eye = v.eyes[e].clip_from_eye;
+  }
+  return s;
+}
+
 namespace {
 
 StereoView toStereoView(const xr::FrameViews& v, const glm::dmat4& world_from_volume) {
-  StereoView s;
-  for (int e = 0; e < 2; ++e) {
-    s.eye[e].eye_from_world = v.eyes[e].eye_from_world * world_from_volume;
-    s.eye[e].clip_from_eye = v.eyes[e].clip_from_eye;
-  }
+  StereoView s = app::toStereoView(v);  // qualified: this overload hides it here
+  for (EyeView& eye : s.eye) eye.eye_from_world = eye.eye_from_world * world_from_volume;
   return s;
 }
 

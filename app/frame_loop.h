@@ -129,6 +129,10 @@ Status writeStatsCsv(const std::filesystem::path& file, const std::vector<FrameR
 // its longest side 1: the renderer's and the cut's world), by volume_from_world.
 Pose toVolumeSpace(const xr::Pose& head, const glm::dmat4& volume_from_world);
 
+// A frame's two eye views as the cut and the renderer take them, the scene's world taken as volume
+// space (the benchmarks' replays; the frame loop applies the scene's world_from_volume).
+StereoView toStereoView(const xr::FrameViews& v);
+
 // The view of a `width` x `height` image: 90 degrees vertically, the horizontal from the aspect.
 xr::Fov fovFor(std::uint32_t width, std::uint32_t height);
 
