@@ -329,6 +329,31 @@ CutUpdateOptions sPlusCutOptions(CutPriority priority) {
   return c;
 }
 
+// The cache of a streamed replay of the store: N+ (--ram-bricks), M, --readahead, --io,
+// --pi-lead, the policy, S+'s priority, the read budget and the startup bricks; the rest default.
+BrickCacheOptions streamCacheOptions(const StreamOptions& o, CachePolicy policy, CutPriority s_plus,
+                                     std::uint32_t reads, std::uint32_t startup) {
+  BrickCacheOptions co;
+  co.cut = sPlusCutOptions(s_plus);
+  co.policy = policy;
+  co.capacity = o.ram_bricks;
+  co.reads_per_frame = reads;
+  co.gpu_uploads = o.uploads;
+  co.readahead = o.readahead;
+  co.io = parseIoPath(o.io).value();  // checked by the flag's validator
+  co.pi_lead_frames = o.pi_lead;
+  co.startup_bricks = startup;
+  return co;
+}
+
+// Paces a replay at the path's recorded frame times, so the loader gets the time a real frame
+// would leave it: sleeps until `start` + `since_first` (the frame's time after the first frame's)
+// + one 30 Hz frame.
+void paceFrame(Clock::time_point start, double since_first) {
+  std::this_thread::sleep_until(start + std::chrono::duration_cast<Clock::duration>(
+                                            std::chrono::duration<double>(since_first + 1.0 / 30.0)));
+}
+
 // `refuse_share` > 0 (a control, policy in-core+refuse): no cache either, but the GPU cut's
 // may_split refuses each split with this probability, drawn afresh per node and frame (a fixed
 // hash): whether refusals alone, without a cache that decides which, change the cut's E(cut).
@@ -406,22 +431,13 @@ Expected<PathRun> replayPath(const BrickStore& store, const TransferFunction& tf
                              bool ahead_candidates = BrickCacheOptions{}.lookahead_candidates) {
   CutSession session(store, tf, {.max_bricks = o.bricks, .max_uploads = o.uploads}, gpuCutOptions(o));
   if (incore) return replayInCore(session, store.info(), path, o, refuse_share);
-  BrickCacheOptions co;
-  co.cut = sPlusCutOptions(s_plus);
-  co.policy = policy;
-  co.capacity = o.ram_bricks;
-  co.reads_per_frame = reads;
-  co.gpu_uploads = o.uploads;
+  BrickCacheOptions co = streamCacheOptions(o, policy, s_plus, reads, startup);
   co.grouped_reads = grouped;
-  co.readahead = o.readahead;
-  co.io = parseIoPath(o.io).value();  // checked by the flag's validator
   co.view_restricted = view_restricted;
   co.refused_first = refused_first;
   co.lookahead_splits = lookahead;
   co.lookahead_candidates = ahead_candidates;
-  co.pi_lead_frames = o.pi_lead;
   co.record_steps = o.frame_detail;
-  co.startup_bricks = startup;
   const auto t_create = Clock::now();
   VR_TRY(auto cache, BrickCache::create(&store, session.tree(), co));
   const double create_ms = msSince(t_create);
@@ -505,9 +521,7 @@ Expected<PathRun> replayPath(const BrickStore& store, const TransferFunction& tf
     noteDecisions(run, session.updater().lastStats());
     churn.frame(delta, run);
     ++run.frames;
-    // Pace at the recorded frame times: the loader gets the time a real frame would leave it.
-    std::this_thread::sleep_until(start + std::chrono::duration_cast<Clock::duration>(
-                                              std::chrono::duration<double>(v.time - t_first + 1.0 / 30.0)));
+    paceFrame(start, v.time - t_first);
   }
   run.seconds = std::chrono::duration<double>(Clock::now() - start).count();
   cache->waitIdle();
@@ -860,16 +874,7 @@ Expected<json> measureLoaderGroups(const BrickStore& store, const TransferFuncti
     for (CachePolicy policy : {CachePolicy::ExtendedCut, CachePolicy::Lru}) {
       if (o.drop_caches) (void)dropPageCache();
       CutSession session(store, tf, {.max_bricks = o.bricks, .max_uploads = o.uploads}, gpuCutOptions(o));
-      BrickCacheOptions co;
-      co.cut = sPlusCutOptions(s_plus);
-      co.policy = policy;
-      co.capacity = o.ram_bricks;
-      co.reads_per_frame = reads;
-      co.gpu_uploads = o.uploads;
-      co.readahead = o.readahead;
-      co.io = parseIoPath(o.io).value();  // checked by the flag's validator
-      co.pi_lead_frames = o.pi_lead;
-      co.startup_bricks = startup;
+      BrickCacheOptions co = streamCacheOptions(o, policy, s_plus, reads, startup);
       co.lockstep = true;
       VR_TRY(auto cache, BrickCache::create(&store, session.tree(), co));
       session.attachCache(cache.get());
@@ -919,8 +924,7 @@ Expected<json> measureLoaderGroups(const BrickStore& store, const TransferFuncti
           ++runs;
           a = b;
         }
-        std::this_thread::sleep_until(start + std::chrono::duration_cast<Clock::duration>(
-                                                  std::chrono::duration<double>(v.time - t_first + 1.0 / 30.0)));
+        paceFrame(start, v.time - t_first);
       }
       const double g = double(std::max<std::uint64_t>(groups, 1));
       json j = {{"path", path->name}, {"policy", cachePolicyName(policy)}, {"read_budget", readBudgetName(reads)},
