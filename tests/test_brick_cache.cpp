@@ -74,9 +74,22 @@ struct Session {
   CutTree tree;
   CutUpdater gpu;
   BrickCache& cache;
+  std::vector<std::uint32_t> refused;  // with recordRefusedSplits: since the caller last cleared it
   Session(const CutTree& t, BrickCache& c, CutUpdateOptions options = {})
       : tree(t), gpu(tree, options), cache(c) {
     gpu.setHooks(cache.renderHooks());
+  }
+  Session(const Session&) = delete;  // gpu and its hooks point into this one
+  // Lists in `refused` the splits the cache refuses the GPU cut, each once, in the order it asked.
+  void recordRefusedSplits() {
+    const CutHooks inner = cache.renderHooks();
+    gpu.setHooks({.may_split =
+                      [this, inner](std::uint32_t b) {
+                        const bool ok = inner.may_split(b);
+                        if (!ok && std::find(refused.begin(), refused.end(), b) == refused.end()) refused.push_back(b);
+                        return ok;
+                      },
+                  .may_collapse = inner.may_collapse});
   }
   CacheFrameStats step(const Importance& imp, CutBudgets budgets = {48, 8}) {
     cache.beginFrame(imp);
@@ -486,19 +499,12 @@ TEST(BrickCache, RefusedSplitsGroupsAreReadFirstWithinTheBudget) {
     o.lookahead_splits = 0;  // the refused splits alone (the lookahead has its own test)
     auto cache = makeCache(nullptr, v.tree, o);
     ASSERT_TRUE(cache);
-    CutTree tree = v.tree;
     CutUpdateOptions uo;
     uo.priority = CutPriority::Lagrangian;
-    CutUpdater gpu(tree, uo);
-    const CutHooks inner = cache->renderHooks();
-    std::vector<std::uint32_t> refused;
-    gpu.setHooks({.may_split =
-                      [&](std::uint32_t b) {
-                        const bool ok = inner.may_split(b);
-                        if (!ok && std::find(refused.begin(), refused.end(), b) == refused.end()) refused.push_back(b);
-                        return ok;
-                      },
-                  .may_collapse = inner.may_collapse});
+    Session s(v.tree, *cache, uo);
+    s.recordRefusedSplits();
+    CutUpdater& gpu = s.gpu;
+    std::vector<std::uint32_t>& refused = s.refused;
     std::size_t expected_total = 0, unread = 0;
     for (int frame = 0; frame < 40; ++frame) {
       const Importance imp = movingPi(v.layout, 3 * frame);
@@ -581,19 +587,12 @@ TEST(BrickCache, LookaheadReadsTheGpuCutsNextSplitsAfterTheRefusedOnes) {
     o.lookahead_candidates = own;
     auto cache = makeCache(f.store.get(), base, o);
     ASSERT_TRUE(cache);
-    CutTree tree = base;
     CutUpdateOptions uo;
     uo.priority = CutPriority::Lagrangian;
-    CutUpdater gpu(tree, uo);
-    const CutHooks inner = cache->renderHooks();
-    std::vector<std::uint32_t> refused;
-    gpu.setHooks({.may_split =
-                      [&](std::uint32_t b) {
-                        const bool ok = inner.may_split(b);
-                        if (!ok && std::find(refused.begin(), refused.end(), b) == refused.end()) refused.push_back(b);
-                        return ok;
-                      },
-                  .may_collapse = inner.may_collapse});
+    Session s(base, *cache, uo);
+    s.recordRefusedSplits();
+    CutUpdater& gpu = s.gpu;
+    std::vector<std::uint32_t>& refused = s.refused;
     std::size_t expected_total = 0, unread = 0;
     for (int frame = 0; frame < 40; ++frame) {
       const Importance imp = movingPi(layout, 3 * frame);
