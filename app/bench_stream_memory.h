@@ -23,8 +23,8 @@ struct MemoryBenchOptions {
   std::uint32_t frames = 300; // frames of the path replayed (0: all)
 };
 
-// One entry per volume (the real store first): nodes, RSS per stage, peak RSS (ru_maxrss from
-// wait4), the structures with their bytes and bytes per node, and the totals.
+// One entry per volume (the real store first): nodes, RSS per stage, peak RSS (the larger of
+// ru_maxrss from wait4 and the child's VmHWM), the structures with their bytes and bytes per node, and the totals.
 Expected<nlohmann::json> measureMemory(const MemoryBenchOptions& o);
 
 }  // namespace volroam::app
