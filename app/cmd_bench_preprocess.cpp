@@ -94,7 +94,10 @@ int runBench(const BenchPreprocessOptions& o) {
     std::filesystem::remove(out);
     if (o.raw) std::filesystem::remove(spec);
     if (o.raw) spec = "raw uint16 " + std::to_string(size) + "^3";
-    if (!result) return fail(spec + ": " + result.error().message);
+    if (!result) {  // the input's own errors name it already (openVolume: "angio:0: ...")
+      const std::string& m = result.error().message;
+      return fail(m.rfind(spec + ":", 0) == 0 ? m : spec + ": " + m);
+    }
     const CaseResult& r = result.value();
     const double total = r.stats.pass1_seconds + r.stats.pass2_seconds;
     const double mbps = double(r.stats.input_bytes) / 1e6 / total;

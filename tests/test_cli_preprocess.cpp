@@ -156,6 +156,7 @@ TEST(CliBenchPreprocess, TheChildsErrorIsOneLineAndTheExitNonZero) {
   std::string last = r.output.substr(0, r.output.size() - 1);
   last = last.substr(last.rfind('\n') + 1);
   EXPECT_NE(last.find("angio:0: size must be an integer"), std::string::npos) << r.output;
+  EXPECT_EQ(last.find("angio:0: angio:0"), std::string::npos) << "the input named twice: " << r.output;
   EXPECT_EQ(r.output.find("benchmark child"), std::string::npos) << "the child ran and reported: " << r.output;
   EXPECT_TRUE(std::filesystem::is_empty(dir.path())) << r.output;
 }
