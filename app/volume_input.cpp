@@ -108,18 +108,25 @@ bool isBrickStore(const std::string& path) {
 
 bool stderrIsTerminal() { return isatty(STDERR_FILENO) != 0; }
 
-ProgressLine::ProgressLine(std::string label) : label_(std::move(label)), enabled_(stderrIsTerminal()) {}
+ProgressLine::ProgressLine(std::string label) : label_(std::move(label)), terminal_(stderrIsTerminal()) {}
 
 ProgressLine::~ProgressLine() {
-  if (enabled_ && last_percent_ >= 0) std::fprintf(stderr, "\n");
+  if (terminal_ && last_percent_ >= 0) std::fprintf(stderr, "\n");
 }
 
 void ProgressLine::update(double fraction, const char* phase) {
-  if (!enabled_) return;
   const int percent = static_cast<int>(fraction * 100.0);
-  if (percent == last_percent_) return;
-  last_percent_ = percent;
-  std::fprintf(stderr, "\r%s: %-10s %3d%%", label_.c_str(), phase, percent);
+  if (terminal_) {
+    if (percent == last_percent_) return;
+    last_percent_ = percent;
+    std::fprintf(stderr, "\r%s: %-10s %3d%%", label_.c_str(), phase, percent);
+  } else {
+    // A log: one line per tenth and per phase, not a carriage return per percent.
+    if (percent / 10 == last_percent_ / 10 && phase_ == phase) return;
+    last_percent_ = percent;
+    phase_ = phase;
+    std::fprintf(stderr, "%s: %s %d%%\n", label_.c_str(), phase, percent);
+  }
   std::fflush(stderr);
 }
 

@@ -37,7 +37,9 @@ Expected<std::pair<std::uint32_t, std::uint32_t>> parsePixelSize(const std::stri
 // True when `path` is a file starting with the brick store magic.
 bool isBrickStore(const std::string& path);
 
-// A progress line on stderr ("\rpreprocess: bricks  42%"), only when stderr is a terminal.
+// Progress on stderr: one line rewritten in place on a terminal ("\rpreprocess: bricks  42%");
+// otherwise (a log, a pipe) a line of its own at each tenth and each new phase
+// ("preprocess: bricks 40%"), so long runs under nohup or CI show where they are.
 class ProgressLine {
  public:
   explicit ProgressLine(std::string label);
@@ -46,8 +48,9 @@ class ProgressLine {
 
  private:
   std::string label_;
-  bool enabled_;
+  bool terminal_;
   int last_percent_ = -1;
+  std::string phase_;  // not a terminal: the phase of the last line
 };
 
 // Built-in assets (default TF, scenes) live in the source tree's scenes/ folder.

@@ -7,6 +7,8 @@
 #include <csignal>
 #include <fcntl.h>
 #include <fstream>
+#include <map>
+#include <sstream>
 #include <sys/wait.h>
 #include <thread>
 #include <unistd.h>
@@ -31,6 +33,25 @@ TEST(CliPreprocess, ProceduralInputToStoreAndInspect) {
   ASSERT_EQ(r.exit_code, 0) << r.output;
   EXPECT_NE(r.output.find("wrote"), std::string::npos);
   ASSERT_TRUE(std::filesystem::exists(store));
+  // Not a terminal (the test captures stderr): progress is a line of its own at each tenth and
+  // each new phase, never a carriage return.
+  EXPECT_EQ(r.output.find('\r'), std::string::npos) << r.output;
+  std::map<std::string, std::vector<int>> by_phase;
+  std::istringstream lines(r.output);
+  for (std::string line; std::getline(lines, line);) {
+    if (line.rfind("preprocess: ", 0) != 0 || line.back() != '%') continue;
+    std::istringstream words(line.substr(12));
+    std::string phase;
+    int percent = -1;
+    words >> phase >> percent;
+    by_phase[phase].push_back(percent);
+  }
+  EXPECT_FALSE(by_phase.empty()) << r.output;
+  for (const auto& [phase, percents] : by_phase) {
+    EXPECT_LE(percents.size(), 11u) << phase << ": " << r.output;
+    for (std::size_t i = 1; i < percents.size(); ++i)
+      EXPECT_GT(percents[i] / 10, percents[i - 1] / 10) << phase << ": a tenth printed twice: " << r.output;
+  }
   r = runVolroam("inspect " + store.string() + " --tf " + VOLROAM_SOURCE_DIR "/scenes/tf/angio.json");
   ASSERT_EQ(r.exit_code, 0) << r.output;
   EXPECT_NE(r.output.find("64 x 64 x 64 voxels"), std::string::npos) << r.output;
