@@ -12,7 +12,7 @@ PACKAGES=(
   libgtest-dev libbenchmark-dev
   libpng-dev libstb-dev libtinygltf-dev libopencolorio-dev
   libvulkan-dev mesa-vulkan-drivers vulkan-validationlayers vulkan-tools glslang-tools spirv-tools
-  libopenxr-dev libopenxr-loader1 libglfw3-dev libgl-dev xvfb
+  libopenxr-dev libopenxr-loader1 libglfw3-dev libgl-dev xvfb xauth
   gnuplot-nox
 )
 
@@ -51,6 +51,10 @@ case "$mode" in
     # CI builds treat warnings as errors; tests run with invariant checks on.
     build build-test -DCMAKE_BUILD_TYPE=RelWithDebInfo -DVOLROAM_WERROR=ON -DVOLROAM_DEBUG_CHECKS=ON
     cd build-test
+    # No display (a CI machine, ssh): a virtual X server, so the desktop window's tests run too.
+    if [[ -z "${DISPLAY:-}" && -z "${WAYLAND_DISPLAY:-}" ]] && command -v xvfb-run >/dev/null; then
+      exec xvfb-run -a -s "-screen 0 1280x1024x24" ctest --output-on-failure -j "$(nproc)" --timeout 900
+    fi
     exec ctest --output-on-failure -j "$(nproc)" --timeout 900
     ;;
   *)
