@@ -28,15 +28,6 @@ double statusKiB(const char* key) {
   return 0.0;
 }
 
-std::size_t layoutBytes(const OctreeLayout& layout) {
-  std::size_t grid = 0;  // OctreeLayout's id grid: one uint32 per brick of each level
-  for (int l = 0; l < layout.levelCount(); ++l) {
-    const glm::u32vec3 n = layout.levelBricks(l);
-    grid += std::size_t(n.x) * n.y * n.z * sizeof(std::uint32_t);
-  }
-  return layout.nodes().capacity() * sizeof(OctreeNode) + grid;
-}
-
 // A tree's arrays; `shared`: a copy whose topology (boxes, parent, voxels) is the original's.
 void addTree(json& s, const std::string& who, const CutTree& t, bool shared = false) {
   const CutTree::MemoryUse m = t.memoryUse();
@@ -44,7 +35,6 @@ void addTree(json& s, const std::string& who, const CutTree& t, bool shared = fa
   s.push_back({{"name", who + ": boxes and topology (Hot)"}, {"bytes", shared ? 0 : m.hot}, {"source", topo}});
   s.push_back({{"name", who + ": D, diag, flags (NodeData)"}, {"bytes", m.data}, {"source", "capacity"}});
   s.push_back({{"name", who + ": parent"}, {"bytes", shared ? 0 : m.parent}, {"source", topo}});
-  s.push_back({{"name", who + ": voxels"}, {"bytes", shared ? 0 : m.voxels}, {"source", topo}});
   s.push_back({{"name", who + ": visible leaves"}, {"bytes", m.visible_leaves}, {"source", "capacity"}});
 }
 
@@ -108,9 +98,8 @@ json childRun(const MemoryBenchOptions& o, double gib) {
   const std::size_t brick_bytes = store ? store->brickBytes() : sizeof(Scalar);
   const std::size_t pool = std::size_t(std::min<std::uint64_t>(o.ram_bricks, k)) * brick_bytes;
   const std::size_t node_state = k * sizeof(CutUpdater::NodeState);
-  // CutUpdater's two queues index their handles (cut positions, C slots) by a tree-sized array
-  // (IndexedHeap::resize(tree size) in CutUpdater::setCut).
-  const std::size_t heap_handles = 2 * k * sizeof(std::uint32_t);
+  // The two queues' handle arrays (cut positions, C slots): O(|S|) and O(|S+|), as measured.
+  const std::size_t gpu_handles = gpu.queueHandleBytes(), plus_handles = (*cache)->extendedQueueHandleBytes();
   // BrickCache keeps a copy of the tree (CutTree's copy constructor, as here).
   bool shared = false;
   {
@@ -119,20 +108,20 @@ json childRun(const MemoryBenchOptions& o, double gib) {
   }
   const std::size_t tree_bytes = tree.memoryUse().total() - (shared ? tree.memoryUse().topology() : 0);
   json s = json::array();
-  s.push_back({{"name", "octree layout (OctreeNode, id grid)"}, {"bytes", layoutBytes(layout)}, {"source", "capacity"}});
+  s.push_back({{"name", "octree layout (node records)"}, {"bytes", layout.memoryBytes()}, {"source", "capacity"}});
   if (store) {
     s.push_back({{"name", "store node table (in RAM)"}, {"bytes", store->nodeTableBytes()}, {"source", "capacity"}});
     s.push_back({{"name", "store histograms (packed)"}, {"bytes", store->histogramBytes()}, {"source", "capacity"}});
   }
   addTree(s, "GPU cut tree", tree);
   s.push_back({{"name", "GPU cut updater: NodeState"}, {"bytes", node_state}, {"source", "capacity"}});
-  s.push_back({{"name", "GPU cut updater: queue handles"}, {"bytes", heap_handles}, {"source", "capacity"}});
+  s.push_back({{"name", "GPU cut updater: queue handles"}, {"bytes", gpu_handles}, {"source", "capacity (O(N))"}});
   addTree(s, "cache's tree (copy)", tree, shared);
   s.push_back({{"name", "S+ updater: NodeState"}, {"bytes", node_state}, {"source", "capacity"}});
-  s.push_back({{"name", "S+ updater: queue handles"}, {"bytes", heap_handles}, {"source", "capacity"}});
+  s.push_back({{"name", "S+ updater: queue handles"}, {"bytes", plus_handles}, {"source", "capacity (O(N+))"}});
   // BrickCache's own per-node arrays (atomics and flags) are private: measured from the RSS its
   // creation added beyond its tree copy, S+'s updater and the brick pool (measureMemory).
-  j["cache_residual_bytes"] = std::max(0.0, (r3 - r2) * 1024.0 - double(tree_bytes + node_state + heap_handles + pool));
+  j["cache_residual_bytes"] = std::max(0.0, (r3 - r2) * 1024.0 - double(tree_bytes + node_state + plus_handles + pool));
   j["structures"] = s;
   j["brick_pool_bytes"] = pool;
   j["brick_bytes"] = brick_bytes;

@@ -52,6 +52,18 @@ TEST(BenchStreamMemory, StructuresAddUpToTheTotalsAndTheMeasuredRss) {
       EXPECT_NEAR(s.at("bytes_per_node").get<double>(), bytes / nodes, 1e-9 * bytes) << name;
       sum += bytes;
       if (source.rfind("capacity", 0) == 0 || source.rfind("measured", 0) == 0) held += bytes;
+      // The layout keeps 24-byte records (its voxel regions and ids by coord are computed).
+      if (name == "octree layout (node records)") {
+        EXPECT_NEAR(bytes / nodes, 24.0, 1e-9) << name;
+      }
+      // The queues' handles are cut positions and C slots: at most twice |S| each (grown by doubling
+      // from the start cut), never one per node of the tree (--bricks 32, --ram-bricks 96).
+      if (name == "GPU cut updater: queue handles") {
+        EXPECT_LE(bytes, 2.0 * 2 * 2 * 32 * 4) << name;
+      }
+      if (name == "S+ updater: queue handles") {
+        EXPECT_LE(bytes, 2.0 * 2 * 2 * 96 * 4) << name;
+      }
       if (name == "store node table (in RAM)") {
         EXPECT_NEAR(s.at("bytes_per_node").get<double>(), double(sizeof(StoreNodeRanges)), 1e-6) << name;
       }
@@ -60,8 +72,9 @@ TEST(BenchStreamMemory, StructuresAddUpToTheTotalsAndTheMeasuredRss) {
         else EXPECT_NEAR(bytes / nodes, store_hist_per_node, 1.0 / nodes + 1e-9) << "extrapolated at the store's per node";
       }
     }
-    for (const char* n : {"octree layout (OctreeNode, id grid)", "GPU cut tree: boxes and topology (Hot)",
-                          "GPU cut updater: NodeState", "cache's tree (copy): voxels", "S+ updater: NodeState",
+    for (const char* n : {"octree layout (node records)", "GPU cut tree: boxes and topology (Hot)",
+                          "GPU cut updater: NodeState", "GPU cut updater: queue handles", "cache's tree (copy): parent",
+                          "S+ updater: NodeState", "S+ updater: queue handles",
                           "brick cache per-node arrays", "store node table (in RAM)"})
       EXPECT_TRUE(names.count(n)) << n << " missing in " << m.dump(1);
     EXPECT_NEAR(m.at("per_node_total_bytes").get<double>(), sum, 1e-6 * sum);

@@ -99,7 +99,8 @@ TEST(OctreeLayout, EveryVoxelCoveredOncePerLevelAndLinksConsistent) {
           EXPECT_TRUE(glm::all(glm::greaterThanEqual(n.voxel_lo, p.voxel_lo)));
           EXPECT_TRUE(glm::all(glm::lessThanEqual(n.voxel_hi, p.voxel_hi)));
         }
-        for (const OctreeNode& c : layout->children(id)) EXPECT_EQ(layout->node(c.parent).coord, n.coord);
+        for (std::uint32_t c = layout->firstChild(id); c < layout->firstChild(id) + layout->childCount(id); ++c)
+          EXPECT_EQ(layout->node(c).parent, id);
         EXPECT_EQ(n.isLeaf(), l == layout->finest());
       }
       EXPECT_EQ(covered, layout->voxelCount()) << "level " << l;
@@ -152,8 +153,7 @@ TEST(BrickStore, BricksMatchDirectPyramidWithAprons) {
   }
   // Subtree ranges enclose the children's.
   for (std::uint32_t id = 0; id < layout.nodeCount(); ++id)
-    for (const OctreeNode& c : layout.children(id)) {
-      const auto cid = static_cast<std::uint32_t>(&c - layout.nodes().data());
+    for (std::uint32_t cid = layout.firstChild(id); cid < layout.firstChild(id) + layout.childCount(id); ++cid) {
       EXPECT_LE(b->store->record(id).subtree_min, b->store->record(cid).subtree_min);
       EXPECT_GE(b->store->record(id).subtree_max, b->store->record(cid).subtree_max);
     }

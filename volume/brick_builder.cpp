@@ -455,8 +455,8 @@ Expected<BuildStats> buildBrickStore(VolumeSource& source, const std::filesystem
     StoreNodeRecord& r = records[id];
     r.subtree_min = r.own_min;
     r.subtree_max = r.own_max;
-    for (const OctreeNode& child : layout.children(id)) {
-      const std::uint32_t cid = static_cast<std::uint32_t>(&child - layout.nodes().data());
+    const std::uint32_t first = layout.firstChild(id);
+    for (std::uint32_t cid = first; cid < first + layout.childCount(id); ++cid) {
       r.subtree_min = std::min(r.subtree_min, records[cid].subtree_min);
       r.subtree_max = std::max(r.subtree_max, records[cid].subtree_max);
     }

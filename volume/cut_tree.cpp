@@ -21,7 +21,6 @@ CutTree CutTree::fromLayout(const OctreeLayout& layout, std::vector<double> dist
   topo->hot.resize(k);
   t.data_.resize(k);
   topo->parent.resize(k);
-  topo->voxels.resize(k);
   t.has_boxes_ = true;
   for (std::size_t b = 0; b < k; ++b) {
     const OctreeNode& n = layout.node(static_cast<std::uint32_t>(b));
@@ -30,7 +29,6 @@ CutTree CutTree::fromLayout(const OctreeLayout& layout, std::vector<double> dist
     h.first_child = n.first_child;
     h.child_count = n.child_count;
     h.level = n.level;
-    topo->voxels[b] = n.voxels();
     h.lo = glm::vec3(n.voxel_lo);
     h.hi = glm::vec3(n.voxel_hi);
     const glm::vec3 e = h.hi - h.lo;
@@ -90,11 +88,10 @@ CutTree CutTree::fromParents(const std::vector<std::uint32_t>& parent, std::vect
     VR_CHECK(h.child_count < 0xffff, "CutTree: more than 65535 children");
     ++h.child_count;
   }
-  topo->voxels = std::move(voxels);
   t.setTopology(std::move(topo));
   t.total_voxels_ = 0;
   for (std::uint32_t b = 0; b < k; ++b) {
-    if (t.hot_[b].child_count == 0) t.total_voxels_ += t.voxels_[b];
+    if (t.hot_[b].child_count == 0) t.total_voxels_ += voxels[b];
     t.data_[b].distortion = error[b];
     t.data_[b].setFlag(NodeData::kResident, resident[b] != 0);
   }
@@ -109,12 +106,10 @@ void CutTree::finishTopology(const std::vector<std::uint8_t>& transparent) {
 }
 
 void CutTree::setTopology(std::shared_ptr<const Topology> topology) {
-  VR_CHECK(topology->parent.size() == topology->hot.size() && topology->voxels.size() == topology->hot.size(),
-           "CutTree: topology arrays of different sizes");
+  VR_CHECK(topology->parent.size() == topology->hot.size(), "CutTree: topology arrays of different sizes");
   topology_ = std::move(topology);
   hot_ = topology_->hot.data();
   parent_ = topology_->parent.data();
-  voxels_ = topology_->voxels.data();
   size_ = static_cast<std::uint32_t>(topology_->hot.size());
 }
 
@@ -123,10 +118,9 @@ CutTree::MemoryUse CutTree::memoryUse() const {
   if (topology_) {
     m.hot = topology_->hot.capacity() * sizeof(Hot);
     m.parent = topology_->parent.capacity() * sizeof(std::uint32_t);
-    m.voxels = topology_->voxels.capacity() * sizeof(std::uint64_t);
   }
   m.data = data_.capacity() * sizeof(NodeData);
-  m.visible_leaves = visible_leaves_.capacity() * sizeof(std::uint64_t);
+  m.visible_leaves = visible_leaves_.capacity() * sizeof(std::uint32_t);
   m.other = child_half_.capacity() * sizeof(float);
   return m;
 }
@@ -156,7 +150,7 @@ void CutTree::normaliseTransparency() {
     const Hot& h = hot_[b];
     NodeData& n = data_[b];
     std::uint32_t visible = 0;
-    std::uint64_t leaves = 0;
+    std::uint32_t leaves = 0;
     for (std::uint32_t i = 0; i < h.child_count; ++i) {
       const std::uint32_t c = h.first_child + i;
       if (!data_[c].transparent()) {
@@ -439,7 +433,8 @@ SyntheticField syntheticField(const OctreeLayout& layout, std::uint64_t seed, bo
   }
   for (std::uint32_t id = static_cast<std::uint32_t>(k); id-- > 0;) {
     double sum = 0.0;
-    for (const OctreeNode& c : layout.children(id)) sum += f.distortion[&c - layout.nodes().data()];
+    const std::uint32_t first = layout.firstChild(id);
+    for (std::uint32_t c = first; c < first + layout.childCount(id); ++c) sum += f.distortion[c];
     f.distortion[id] = std::max(f.distortion[id], sum);
   }
   return f;

@@ -55,7 +55,6 @@ class CutTree {
   std::uint32_t firstChild(std::uint32_t b) const { return hot_[b].first_child; }
   std::uint32_t childCount(std::uint32_t b) const { return hot_[b].child_count; }
   bool isLeaf(std::uint32_t b) const { return hot_[b].child_count == 0; }
-  std::uint64_t voxels(std::uint32_t b) const { return voxels_[b]; }
   std::uint64_t totalVoxels() const { return total_voxels_; }
   void setTotalVoxels(std::uint64_t n) { total_voxels_ = n; }
 
@@ -65,7 +64,7 @@ class CutTree {
   // m(b): non-transparent children.
   std::uint32_t visibleChildren(std::uint32_t b) const { return data_[b].visible_children; }
   // Non-transparent leaves below (or equal to) b: the cover the invariant counts.
-  std::uint64_t visibleLeaves(std::uint32_t b) const { return visible_leaves_[b]; }
+  std::uint32_t visibleLeaves(std::uint32_t b) const { return visible_leaves_[b]; }
   // A node the split loop may split: visible, with at least one visible child.
   bool splittable(std::uint32_t b) const { return !transparent(b) && data_[b].visible_children > 0; }
 
@@ -165,11 +164,11 @@ class CutTree {
     __builtin_prefetch(end - 1);
   }
   // Bytes of the per-node arrays (their capacities), by array: the memory benchmark's accounting.
-  // hot, parent and voxels are the topology, shared by this tree's copies (sharesTopology).
+  // hot and parent are the topology, shared by this tree's copies (sharesTopology).
   struct MemoryUse {
-    std::size_t hot = 0, data = 0, parent = 0, voxels = 0, visible_leaves = 0, other = 0;
-    std::size_t topology() const { return hot + parent + voxels; }
-    std::size_t total() const { return hot + data + parent + voxels + visible_leaves + other; }
+    std::size_t hot = 0, data = 0, parent = 0, visible_leaves = 0, other = 0;
+    std::size_t topology() const { return hot + parent; }
+    std::size_t total() const { return hot + data + parent + visible_leaves + other; }
   };
   MemoryUse memoryUse() const;
   bool sharesTopology(const CutTree& other) const { return topology_ && topology_ == other.topology_; }
@@ -192,24 +191,21 @@ class CutTree {
   };
   static_assert(sizeof(Hot) == 32);
 
-  // What never changes once the tree is built (boxes, topology, voxels), shared by the copies of a
-  // tree: BrickCache copies the GPU cut's tree for S+ (docs/BENCHMARKS.md, Streaming, memory); the
+  // What never changes once the tree is built (boxes, topology), shared by the copies of a tree: BrickCache copies the GPU cut's tree for S+ (docs/BENCHMARKS.md, Streaming, memory); the
   // per-copy state is data_ (D, flags, residency) and visible_leaves_ (transparency).
   struct Topology {
     std::vector<Hot> hot;
     std::vector<std::uint32_t> parent;
-    std::vector<std::uint64_t> voxels;
   };
   void setTopology(std::shared_ptr<const Topology> topology);
   std::shared_ptr<const Topology> topology_;
   const Hot* hot_ = nullptr;  // topology_'s arrays
   const std::uint32_t* parent_ = nullptr;
-  const std::uint64_t* voxels_ = nullptr;
   std::uint32_t size_ = 0;
   std::vector<NodeData> data_;
   std::vector<float> child_half_;  // per level: the voxel extent of a child (octreeBoxes())
   bool octree_boxes_ = false;
-  std::vector<std::uint64_t> visible_leaves_;
+  std::vector<std::uint32_t> visible_leaves_;  // fewer than 2^32: node ids are 32-bit
   bool has_boxes_ = false;
   std::uint64_t total_voxels_ = 0;
 };

@@ -81,8 +81,9 @@ Status CutUpdater::setCut(std::span<const std::uint32_t> cut) {
   coll_.clear();
   coll_rec_.clear();
   st_.assign(k, NodeState{});
-  split_.resize(k);
-  collapse_.resize(k);
+  // Handles are cut positions and C slots, so the queues' handle arrays grow with |S|, not the tree.
+  split_.reset(static_cast<std::uint32_t>(cut.size()));
+  collapse_.reset(static_cast<std::uint32_t>(cut.size()));
   dl_.clear();
   touched_list_.clear();
   for (std::uint32_t b : cut) addToCut(b);

@@ -184,6 +184,10 @@ class CutUpdater {
   double splitPriority(std::uint32_t b) const;
   double collapsePriority(std::uint32_t p) const;
   std::uint32_t downloadListSize() const { return static_cast<std::uint32_t>(dl_.size()); }
+  // Bytes of the two queues' handle arrays (capacity): O(|S|), cut positions and C slots.
+  std::size_t queueHandleBytes() const {
+    return (split_.handleCapacity() + collapse_.handleCapacity()) * sizeof(std::uint32_t);
+  }
   // The (at most) k best splits of S by their queue keys after the last update (upper bounds where
   // not refined yet), best first, positive keys only, appended to `out`; the queue is only read
   // (a best-first walk of the heap array, O(k log k)). The next frame's plan and loop start there:

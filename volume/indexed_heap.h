@@ -1,8 +1,10 @@
 // A binary heap of handles (node ids, or dense slots such as cut positions) whose positions are
-// indexed by handle (one array allocated once), so contains/remove/update are O(1)/O(log n). With
-// dense slots as handles a frame only touches the first |heap| entries of that array.
+// indexed by handle (an array that grows to the largest handle pushed), so contains/remove/update
+// are O(1)/O(log n). With dense slots as handles that array is as long as the slots, not the tree
+// (docs/BENCHMARKS.md, Streaming, memory), and a frame only touches its first |heap| entries.
 #pragma once
 
+#include <algorithm>
 #include <cstdint>
 #include <utility>
 #include <vector>
@@ -21,11 +23,13 @@ class IndexedHeap {
     std::uint32_t id;
   };
 
-  void resize(std::uint32_t node_count) {
-    pos_.assign(node_count, kNoNode);
+  // Empties the heap; `handles`: room for handles below it (more grow on push).
+  void reset(std::uint32_t handles) {
+    pos_.assign(handles, kNoNode);
     items_.clear();
   }
-  bool contains(std::uint32_t id) const { return pos_[id] != kNoNode; }
+  bool contains(std::uint32_t id) const { return id < pos_.size() && pos_[id] != kNoNode; }
+  std::size_t handleCapacity() const { return pos_.capacity(); }
   bool empty() const { return items_.empty(); }
   std::size_t size() const { return items_.size(); }
   std::uint32_t top() const { return items_.front().id; }
@@ -35,12 +39,13 @@ class IndexedHeap {
 
   void push(std::uint32_t id, double key) {
     VR_CHECK(!contains(id), "IndexedHeap::push: id already held");
+    room(id);
     items_.push_back({key, id});
     pos_[id] = static_cast<std::uint32_t>(items_.size() - 1);
     siftUp(items_.size() - 1);
   }
   void remove(std::uint32_t id) {
-    const std::uint32_t i = pos_[id];
+    const std::uint32_t i = at(id);
     VR_CHECK(i != kNoNode, "IndexedHeap::remove: id not held");
     pos_[id] = kNoNode;
     if (i + 1 == items_.size()) {
@@ -54,14 +59,15 @@ class IndexedHeap {
   }
   void pop() { remove(top()); }
   void update(std::uint32_t id, double key) {
-    const std::uint32_t i = pos_[id];
+    const std::uint32_t i = at(id);
     VR_CHECK(i != kNoNode, "IndexedHeap::update: id not held");
     items_[i].key = key;
     fix(i);
   }
   // The entry held under `from` goes by `to` from now on (its owner moved to another dense slot).
   void rename(std::uint32_t from, std::uint32_t to) {
-    const std::uint32_t i = pos_[from];
+    const std::uint32_t i = at(from);
+    room(to);
     VR_CHECK(i != kNoNode && pos_[to] == kNoNode, "IndexedHeap::rename: bad handles");
     pos_[from] = kNoNode;
     pos_[to] = i;
@@ -76,6 +82,7 @@ class IndexedHeap {
     clear();
     items_ = entries;
     for (std::size_t i = 0; i < items_.size(); ++i) {
+      room(items_[i].id);
       VR_CHECK(pos_[items_[i].id] == kNoNode, "IndexedHeap::assign: id given twice");
       pos_[items_[i].id] = static_cast<std::uint32_t>(i);
     }
@@ -85,6 +92,7 @@ class IndexedHeap {
   void pushAll(const std::vector<Entry>& entries) {
     for (const Entry& e : entries) {
       VR_CHECK(!contains(e.id), "IndexedHeap::pushAll: id already held");
+      room(e.id);
       pos_[e.id] = static_cast<std::uint32_t>(items_.size());
       items_.push_back(e);
     }
@@ -99,6 +107,10 @@ class IndexedHeap {
 
  private:
   static bool above(double a, double b) { return kMax ? a > b : a < b; }
+  std::uint32_t at(std::uint32_t id) const { return id < pos_.size() ? pos_[id] : kNoNode; }
+  void room(std::uint32_t id) {
+    if (id >= pos_.size()) pos_.resize(std::max<std::size_t>(std::size_t(id) + 1, 2 * pos_.size()), kNoNode);
+  }
   void heapify() {
     if (items_.size() < 2) return;
     for (std::size_t i = items_.size() / 2; i-- > 0;) siftDown(i);

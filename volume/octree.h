@@ -10,9 +10,9 @@
 #pragma once
 
 #include <cstdint>
-#include <span>
 #include <vector>
 
+#include <glm/common.hpp>
 #include <glm/vec3.hpp>
 
 #include "volume/expected.h"
@@ -54,22 +54,48 @@ class OctreeLayout {
   // Original voxels per level-L sample along an axis: 2^(finest - L).
   std::uint32_t scale(int level) const { return 1u << (finest() - level); }
 
-  std::size_t nodeCount() const { return nodes_.size(); }
-  const OctreeNode& node(std::uint32_t id) const { return nodes_[id]; }
-  const std::vector<OctreeNode>& nodes() const { return nodes_; }
-  std::span<const OctreeNode> children(std::uint32_t id) const;
+  std::size_t nodeCount() const { return records_.size(); }
+  // The node's record, with its voxel region computed from its level and coord (not stored: a
+  // layout keeps 24 bytes per node, docs/BENCHMARKS.md, Streaming, memory).
+  OctreeNode node(std::uint32_t id) const {
+    const Record& r = records_[id];
+    OctreeNode n;
+    n.parent = r.parent;
+    n.first_child = r.first_child;
+    n.child_count = r.child_count;
+    n.level = r.level;
+    n.coord = r.coord;
+    const std::uint32_t extent = interior() << (finest() - r.level);
+    n.voxel_lo = r.coord * extent;
+    n.voxel_hi = glm::min((r.coord + 1u) * extent, dims_);
+    return n;
+  }
+  // Children of id: [firstChild(id), firstChild(id) + childCount(id)).
+  std::uint32_t firstChild(std::uint32_t id) const { return records_[id].first_child; }
+  std::uint32_t childCount(std::uint32_t id) const { return records_[id].child_count; }
   // First node id of a level; the level's nodes are [levelBegin(L), levelBegin(L + 1)).
   std::uint32_t levelBegin(int level) const { return level_begin_[level]; }
+  // The node at a level's brick coord: a descent from the root, O(level) (no id grid is kept).
   std::uint32_t nodeId(int level, glm::u32vec3 coord) const;
   std::uint64_t voxelCount() const { return std::uint64_t(dims_.x) * dims_.y * dims_.z; }
+  // Bytes of the per-node records (their capacity): the memory benchmark's accounting.
+  std::size_t memoryBytes() const { return records_.capacity() * sizeof(Record); }
 
  private:
+  struct Record {
+    std::uint32_t parent = kNoNode;
+    std::uint32_t first_child = kNoNode;
+    glm::u32vec3 coord{0};
+    std::uint8_t child_count = 0;
+    std::uint8_t level = 0;
+  };
+  static_assert(sizeof(Record) == 24);
+
   glm::u32vec3 dims_{0};
   std::uint32_t brick_ = kDefaultBrickSize;
   std::vector<glm::u32vec3> level_dims_, level_bricks_;
-  std::vector<std::uint32_t> level_begin_;             // size levelCount() + 1
-  std::vector<std::vector<std::uint32_t>> id_by_coord_;  // per level, dense x-fastest grid
-  std::vector<OctreeNode> nodes_;
+  std::vector<std::uint32_t> level_begin_;  // size levelCount() + 1
+  std::vector<Record> records_;
 };
 
 }  // namespace volroam
