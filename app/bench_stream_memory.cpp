@@ -97,9 +97,10 @@ json childRun(const MemoryBenchOptions& o, double gib) {
 
   const std::size_t brick_bytes = store ? store->brickBytes() : sizeof(Scalar);
   const std::size_t pool = std::size_t(std::min<std::uint64_t>(o.ram_bricks, k)) * brick_bytes;
-  const std::size_t node_state = k * sizeof(CutUpdater::NodeState);
-  // The two queues' handle arrays (cut positions, C slots): O(|S|) and O(|S+|), as measured.
-  const std::size_t gpu_handles = gpu.queueHandleBytes(), plus_handles = (*cache)->extendedQueueHandleBytes();
+  // The updaters' per-node state (NodeState pages held near S and S+, after the replay) and their
+  // queues' handle arrays (cut positions, C slots: O(|S|) and O(|S+|)), by capacity.
+  const CutUpdater::MemoryUse gpu_mem = gpu.memoryUse(), plus_mem = (*cache)->extendedUpdaterMemory();
+  const std::size_t gpu_handles = gpu_mem.queue_handles, plus_handles = plus_mem.queue_handles;
   // BrickCache keeps a copy of the tree (CutTree's copy constructor, as here).
   bool shared = false;
   {
@@ -114,14 +115,19 @@ json childRun(const MemoryBenchOptions& o, double gib) {
     s.push_back({{"name", "store histograms (packed)"}, {"bytes", store->histogramBytes()}, {"source", "capacity"}});
   }
   addTree(s, "GPU cut tree", tree);
-  s.push_back({{"name", "GPU cut updater: NodeState"}, {"bytes", node_state}, {"source", "capacity"}});
+  s.push_back({{"name", "GPU cut updater: NodeState"}, {"bytes", gpu_mem.node_state}, {"source", "capacity (pages held)"}});
   s.push_back({{"name", "GPU cut updater: queue handles"}, {"bytes", gpu_handles}, {"source", "capacity (O(N))"}});
   addTree(s, "cache's tree (copy)", tree, shared);
-  s.push_back({{"name", "S+ updater: NodeState"}, {"bytes", node_state}, {"source", "capacity"}});
+  s.push_back({{"name", "S+ updater: NodeState"}, {"bytes", plus_mem.node_state}, {"source", "capacity (pages held)"}});
   s.push_back({{"name", "S+ updater: queue handles"}, {"bytes", plus_handles}, {"source", "capacity (O(N+))"}});
   // BrickCache's own per-node arrays (atomics and flags) are private: measured from the RSS its
   // creation added beyond its tree copy, S+'s updater and the brick pool (measureMemory).
-  j["cache_residual_bytes"] = std::max(0.0, (r3 - r2) * 1024.0 - double(tree_bytes + node_state + plus_handles + pool));
+  // (S+'s updater is read after the replay, when the loader is idle; its pages then may differ from
+  // those at creation by the few the replay moved.)
+  j["cache_residual_bytes"] = std::max(0.0, (r3 - r2) * 1024.0 - double(tree_bytes + plus_mem.node_state + plus_handles + pool));
+  j["node_state_pages"] = {{"gpu", gpu_mem.node_state_pages}, {"s_plus", plus_mem.node_state_pages},
+                           {"of", (k + PagedArray<CutUpdater::NodeState>::kPageSize - 1) / PagedArray<CutUpdater::NodeState>::kPageSize},
+                           {"page_bytes", gpu_mem.node_state_page_bytes}};
   j["structures"] = s;
   j["brick_pool_bytes"] = pool;
   j["brick_bytes"] = brick_bytes;

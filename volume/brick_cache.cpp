@@ -814,7 +814,9 @@ std::vector<LoaderStepRecord> BrickCache::stepRecords() const {
   return step_records_;
 }
 
-std::size_t BrickCache::extendedQueueHandleBytes() const { return plus_ ? plus_->queueHandleBytes() : 0; }
+CutUpdater::MemoryUse BrickCache::extendedUpdaterMemory() const {
+  return plus_ ? plus_->memoryUse() : CutUpdater::MemoryUse{0, 0, 0};
+}
 
 Status BrickCache::checkInvariant(const CutUpdater& gpu) const {
   std::lock_guard<std::mutex> lock(mutex_);  // after waitIdle: orders the loader's last step before us

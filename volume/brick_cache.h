@@ -236,8 +236,9 @@ class BrickCache : public BrickSource {
   // After waitIdle(): capacity; the GPU cut and its ancestors in RAM; extended: RAM holds exactly
   // the rooted subtree of S+ (minus bricks that failed to read) and S lies within it.
   Status checkInvariant(const CutUpdater& gpu) const;
-  // Bytes of S+'s updater's queue handles (CutUpdater::queueHandleBytes; 0 for lru).
-  std::size_t extendedQueueHandleBytes() const;
+  // S+'s updater's per-node state and queue handles (CutUpdater::memoryUse; zeros for lru). Read
+  // it while the loader is idle (waitIdle, lockstep).
+  CutUpdater::MemoryUse extendedUpdaterMemory() const;
   bool inRam(std::uint32_t id) const;
   // The extended cut S+ (extended policy), after waitIdle().
   std::vector<std::uint32_t> extendedCut() const;

@@ -80,7 +80,7 @@ Status CutUpdater::setCut(std::span<const std::uint32_t> cut) {
   split_terms_ = SplitTermArrays{};
   coll_.clear();
   coll_rec_.clear();
-  st_.assign(k, NodeState{});
+  st_.reset(k);
   // Handles are cut positions and C slots, so the queues' handle arrays grow with |S|, not the tree.
   split_.reset(static_cast<std::uint32_t>(cut.size()));
   collapse_.reset(static_cast<std::uint32_t>(cut.size()));
@@ -869,8 +869,12 @@ void CutUpdater::rebuildHeaps() {
 
 void CutUpdater::beginFrame() {
   stats_ = CutFrameStats{};
-  for (std::uint32_t t : touched_list_) st_[t].touched = 0;
+  for (std::uint32_t t : touched_list_) {
+    st_[t].touched = 0;
+    st_[t].was_in_cut = 0;  // read only while touched; cleared so that idle pages are T{} again
+  }
   touched_list_.clear();
+  st_.sweep();  // frees pages whose nodes all left S, C and DL
 }
 
 static double sumErrors(const std::vector<CutUpdater::CutRec>& cut, std::uint64_t total) {

@@ -16,6 +16,7 @@
 
 #include "volume/cut_tree.h"
 #include "volume/indexed_heap.h"
+#include "volume/paged_array.h"
 
 namespace volroam {
 
@@ -184,9 +185,15 @@ class CutUpdater {
   double splitPriority(std::uint32_t b) const;
   double collapsePriority(std::uint32_t p) const;
   std::uint32_t downloadListSize() const { return static_cast<std::uint32_t>(dl_.size()); }
-  // Bytes of the two queues' handle arrays (capacity): O(|S|), cut positions and C slots.
-  std::size_t queueHandleBytes() const {
-    return (split_.handleCapacity() + collapse_.handleCapacity()) * sizeof(std::uint32_t);
+  // Bytes of the per-node state (NodeState pages held, their table) and of the two queues'
+  // handle arrays (cut positions and C slots: O(|S|)), by capacity: the memory benchmark's accounting.
+  struct MemoryUse {
+    std::size_t node_state = 0, queue_handles = 0;
+    std::size_t node_state_pages = 0, node_state_page_bytes = sizeof(NodeState) * PagedArray<NodeState>::kPageSize;
+  };
+  MemoryUse memoryUse() const {
+    return {st_.memoryBytes(), (split_.handleCapacity() + collapse_.handleCapacity()) * sizeof(std::uint32_t),
+            st_.pagesHeld()};
   }
   // The (at most) k best splits of S by their queue keys after the last update (upper bounds where
   // not refined yet), best first, positive keys only, appended to `out`; the queue is only read
@@ -203,6 +210,7 @@ class CutUpdater {
     std::uint32_t c_pos = kNoNode;       // index in coll_ / coll_rec_, kNoNode when not in C
     std::uint32_t children_in_cut = 0;
     std::uint8_t touched = 0, was_in_cut = 0, mark = 0;
+    bool operator==(const NodeState&) const = default;
   };
   // Per cut position (dense, parallel to cut_): what the per-frame refresh and S's queue need,
   // copied from the tree when the node enters S.
@@ -319,7 +327,9 @@ class CutUpdater {
   std::vector<CutRec> cut_rec_;
   std::vector<std::uint32_t> coll_;  // C, dense
   std::vector<CollRec> coll_rec_;
-  std::vector<NodeState> st_;     // per node, one record (allocated once, touched only when used)
+  // Per node, in pages held only where a node is in S, C or DL or marked (PagedArray: O(pages near
+  // the cut), swept each frame).
+  PagedArray<NodeState> st_;
   IndexedHeap<true> split_;       // splittable nodes of S by split priority; handle = cut position
   IndexedHeap<false> collapse_;   // C by collapse priority; handle = index in coll_
   std::vector<std::uint32_t> dl_;
