@@ -35,7 +35,6 @@ void addTree(json& s, const std::string& who, const CutTree& t, bool shared = fa
   s.push_back({{"name", who + ": boxes and topology (Hot)"}, {"bytes", shared ? 0 : m.hot}, {"source", topo}});
   s.push_back({{"name", who + ": D, diag, flags (NodeData)"}, {"bytes", m.data}, {"source", "capacity"}});
   s.push_back({{"name", who + ": parent"}, {"bytes", shared ? 0 : m.parent}, {"source", topo}});
-  s.push_back({{"name", who + ": visible leaves"}, {"bytes", m.visible_leaves}, {"source", "capacity"}});
 }
 
 // The child's work: one streaming session's structures (as bench stream's path runs and

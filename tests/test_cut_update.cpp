@@ -54,6 +54,42 @@ std::vector<std::uint32_t> sorted(std::vector<std::uint32_t> v) {
   return v;
 }
 
+// checkCut's cover test (every visible leaf under exactly one cut node, from the nodes above the
+// cut, no per-node leaf counts): root 0; 1 and 2; 1's children 3 and 4, 2's children 5 and 6.
+TEST(CutUpdate, CheckCutFindsGapsOverlapsAndEmptyCuts) {
+  const std::vector<std::uint32_t> parent{kNoNode, 0, 0, 1, 1, 2, 2};
+  CutTree tree = CutTree::fromParents(parent, std::vector<double>(7, 1.0), std::vector<std::uint64_t>(7, 1),
+                                      std::vector<std::uint8_t>(7, 1));
+  using Cut = std::vector<std::uint32_t>;
+  auto check = [&](const Cut& cut) { return checkCut(tree, cut, 10, 10); };
+  for (const Cut& ok : {Cut{0}, Cut{1, 2}, Cut{3, 4, 2}, Cut{3, 4, 5, 6}, Cut{2, 1}})
+    EXPECT_TRUE(check(ok).ok()) << check(ok).error().message;
+  const Status gap = check({3, 2});
+  ASSERT_FALSE(gap.ok());
+  EXPECT_NE(gap.error().message.find("visible node 4 uncovered"), std::string::npos) << gap.error().message;
+  const Status deep_gap = check({3, 4});
+  ASSERT_FALSE(deep_gap.ok());
+  EXPECT_NE(deep_gap.error().message.find("visible node 2 uncovered"), std::string::npos) << deep_gap.error().message;
+  const Status overlap = check({1, 3, 2});
+  ASSERT_FALSE(overlap.ok());
+  EXPECT_NE(overlap.error().message.find("overlap"), std::string::npos) << overlap.error().message;
+  const Status empty = check({});
+  ASSERT_FALSE(empty.ok());
+  EXPECT_NE(empty.error().message.find("empty"), std::string::npos) << empty.error().message;
+  EXPECT_EQ(tree.visibleLeaves(0), 4u);
+  // 4 transparent: {3, 2} covers everything visible; 3 alone under 1 is the same cover as 1.
+  tree.setDistortionAndTransparency(std::vector<double>(7, 1.0), {0, 0, 0, 0, 1, 0, 0});
+  EXPECT_TRUE(check({3, 2}).ok()) << check({3, 2}).error().message;
+  EXPECT_FALSE(check({4, 3, 2}).ok());  // a transparent node in the cut
+  EXPECT_EQ(tree.visibleLeaves(0), 3u);
+  EXPECT_EQ(tree.visibleLeaves(1), 1u);
+  // Everything transparent: only the empty cut is a cut.
+  tree.setDistortionAndTransparency(std::vector<double>(7, 1.0), std::vector<std::uint8_t>(7, 1));
+  EXPECT_TRUE(check({}).ok()) << check({}).error().message;
+  EXPECT_FALSE(check({0}).ok());
+  EXPECT_EQ(tree.visibleLeaves(0), 0u);
+}
+
 TEST(CutUpdate, SplitAndCollapseKeepSCAndDlConsistent) {
   CutTree tree = twoGroups(4.0, 3.0, false);
   CutUpdater up(tree, checked());

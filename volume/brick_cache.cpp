@@ -66,12 +66,13 @@ BrickCache::BrickCache(const BrickStore* store, const CutTree& tree, const Brick
   state_ = std::make_unique<std::atomic<std::uint8_t>[]>(k);
   split_mark_ = std::make_unique<std::atomic<std::uint8_t>[]>(k);
   slot_of_ = std::make_unique<std::atomic<std::uint32_t>[]>(k);
-  last_used_ = std::make_unique<std::atomic<std::uint32_t>[]>(k);
+  // Only LRU orders its victims by the last frame a node was used (4 bytes per node it alone pays).
+  if (opt_.policy == CachePolicy::Lru) last_used_ = std::make_unique<std::atomic<std::uint32_t>[]>(k);
   for (std::uint32_t b = 0; b < k; ++b) {
     state_[b].store(kAbsent, std::memory_order_relaxed);
     split_mark_[b].store(0, std::memory_order_relaxed);
     slot_of_[b].store(kNoSlot, std::memory_order_relaxed);
-    last_used_[b].store(0, std::memory_order_relaxed);
+    if (last_used_) last_used_[b].store(0, std::memory_order_relaxed);
   }
   member_.assign(k, 0);
   pinned_.assign(k, 0);

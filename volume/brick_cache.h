@@ -319,7 +319,7 @@ class BrickCache : public BrickSource {
   std::unique_ptr<std::atomic<std::uint8_t>[]> state_;
   std::unique_ptr<std::atomic<std::uint8_t>[]> split_mark_;
   std::unique_ptr<std::atomic<std::uint32_t>[]> slot_of_;
-  std::unique_ptr<std::atomic<std::uint32_t>[]> last_used_;  // lru: last frame the GPU cut held it
+  std::unique_ptr<std::atomic<std::uint32_t>[]> last_used_;  // lru only: last frame the GPU cut held it
 
   // Render thread only.
   Importance frame_imp_;

@@ -100,7 +100,6 @@ CutTree CutTree::fromParents(const std::vector<std::uint32_t>& parent, std::vect
 }
 
 void CutTree::finishTopology(const std::vector<std::uint8_t>& transparent) {
-  visible_leaves_.assign(size(), 0);
   for (std::uint32_t b = 0; b < size(); ++b) data_[b].setFlag(NodeData::kTransparent, transparent[b] != 0);
   normaliseTransparency();
 }
@@ -113,6 +112,23 @@ void CutTree::setTopology(std::shared_ptr<const Topology> topology) {
   size_ = static_cast<std::uint32_t>(topology_->hot.size());
 }
 
+std::uint64_t CutTree::visibleLeaves(std::uint32_t b) const {
+  if (transparent(b)) return 0;
+  if (isLeaf(b)) return 1;
+  std::uint64_t n = 0;  // depth first (an explicit stack: trees are deep enough to matter)
+  std::vector<std::uint32_t> stack{b};
+  while (!stack.empty()) {
+    const std::uint32_t x = stack.back();
+    stack.pop_back();
+    for (std::uint32_t c = firstChild(x); c < firstChild(x) + childCount(x); ++c) {
+      if (transparent(c)) continue;
+      if (isLeaf(c)) ++n;
+      else stack.push_back(c);
+    }
+  }
+  return n;
+}
+
 CutTree::MemoryUse CutTree::memoryUse() const {
   MemoryUse m;
   if (topology_) {
@@ -120,7 +136,6 @@ CutTree::MemoryUse CutTree::memoryUse() const {
     m.parent = topology_->parent.capacity() * sizeof(std::uint32_t);
   }
   m.data = data_.capacity() * sizeof(NodeData);
-  m.visible_leaves = visible_leaves_.capacity() * sizeof(std::uint32_t);
   m.other = child_half_.capacity() * sizeof(float);
   return m;
 }
@@ -150,18 +165,10 @@ void CutTree::normaliseTransparency() {
     const Hot& h = hot_[b];
     NodeData& n = data_[b];
     std::uint32_t visible = 0;
-    std::uint32_t leaves = 0;
-    for (std::uint32_t i = 0; i < h.child_count; ++i) {
-      const std::uint32_t c = h.first_child + i;
-      if (!data_[c].transparent()) {
-        ++visible;
-        leaves += visible_leaves_[c];
-      }
-    }
+    for (std::uint32_t i = 0; i < h.child_count; ++i)
+      if (!data_[h.first_child + i].transparent()) ++visible;
     if (h.child_count > 0 && visible == 0) n.setFlag(NodeData::kTransparent, true);
-    if (h.child_count == 0 && !n.transparent()) leaves = 1;
     n.visible_children = static_cast<std::uint16_t>(n.transparent() ? 0 : visible);
-    visible_leaves_[b] = n.transparent() ? 0 : leaves;
   }
 }
 
@@ -202,24 +209,36 @@ Status checkCutNamed(const CutTree& tree, std::span<const std::uint32_t> cut,
   // Marks are kept in a hash set so the check costs O(|cut| * depth), not O(K).
   std::unordered_map<std::uint32_t, int> in_cut;
   in_cut.reserve(cut.size() * 2);
-  std::uint64_t covered = 0, uploads = 0;
+  std::uint64_t uploads = 0;
   for (std::uint32_t b : cut) {
     if (b >= tree.size()) return makeError("cut node " + std::to_string(b) + " is not in the tree");
     if (!in_cut.emplace(b, 1).second) return makeError("node " + nameOf(b, names) + " is in the cut twice");
     if (tree.transparent(b))
       return makeError("node " + nameOf(b, names) + " is transparent but in the cut");
-    covered += tree.visibleLeaves(b);
     if (!tree.resident(b)) ++uploads;
   }
+  // No overlap: no cut node below another. `above`: the strict ancestors of the cut nodes.
+  std::unordered_map<std::uint32_t, int> above;
+  above.reserve(cut.size() * 2);
   for (std::uint32_t b : cut)
-    for (std::uint32_t a = tree.parent(b); a != kNoNode; a = tree.parent(a))
+    for (std::uint32_t a = tree.parent(b); a != kNoNode; a = tree.parent(a)) {
       if (in_cut.count(a))
         return makeError("cut nodes " + nameOf(a, names) + " and " + nameOf(b, names) +
                          " overlap (" + nameOf(b, names) + " is below " + nameOf(a, names) + ")");
-  const std::uint64_t visible = tree.visibleLeaves(tree.root());
-  if (covered != visible)
-    return makeError("the cut covers " + std::to_string(covered) + " of the " +
-                     std::to_string(visible) + " visible leaves");
+      above.emplace(a, 1);
+    }
+  // Every visible leaf covered: the path from the root to a visible leaf has only visible nodes, so
+  // it meets a cut node exactly when every visible child of a node above the cut is in the cut or
+  // above it (the root itself in one of them unless nothing is visible).
+  if (!tree.transparent(tree.root()) && !in_cut.count(tree.root()) && !above.count(tree.root()))
+    return makeError("the cut is empty but the tree has visible leaves");
+  for (const auto& [a, unused] : above) {
+    const std::uint32_t first = tree.firstChild(a);
+    for (std::uint32_t c = first; c < first + tree.childCount(a); ++c)
+      if (!tree.transparent(c) && !in_cut.count(c) && !above.count(c))
+        return makeError("the cut leaves the visible node " + nameOf(c, names) + " uncovered (below " +
+                         nameOf(a, names) + ", above no cut node)");
+  }
   if (cut.size() > max_bricks)
     return makeError("the cut has " + std::to_string(cut.size()) + " bricks, more than " +
                      std::to_string(max_bricks));

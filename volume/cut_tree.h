@@ -63,8 +63,8 @@ class CutTree {
   bool transparent(std::uint32_t b) const { return data_[b].transparent(); }
   // m(b): non-transparent children.
   std::uint32_t visibleChildren(std::uint32_t b) const { return data_[b].visible_children; }
-  // Non-transparent leaves below (or equal to) b: the cover the invariant counts.
-  std::uint32_t visibleLeaves(std::uint32_t b) const { return visible_leaves_[b]; }
+  // Non-transparent leaves below (or equal to) b, counted: O(subtree) (not kept per node).
+  std::uint64_t visibleLeaves(std::uint32_t b) const;
   // A node the split loop may split: visible, with at least one visible child.
   bool splittable(std::uint32_t b) const { return !transparent(b) && data_[b].visible_children > 0; }
 
@@ -166,9 +166,9 @@ class CutTree {
   // Bytes of the per-node arrays (their capacities), by array: the memory benchmark's accounting.
   // hot and parent are the topology, shared by this tree's copies (sharesTopology).
   struct MemoryUse {
-    std::size_t hot = 0, data = 0, parent = 0, visible_leaves = 0, other = 0;
+    std::size_t hot = 0, data = 0, parent = 0, other = 0;
     std::size_t topology() const { return hot + parent; }
-    std::size_t total() const { return hot + data + parent + visible_leaves + other; }
+    std::size_t total() const { return hot + data + parent + other; }
   };
   MemoryUse memoryUse() const;
   bool sharesTopology(const CutTree& other) const { return topology_ && topology_ == other.topology_; }
@@ -192,7 +192,7 @@ class CutTree {
   static_assert(sizeof(Hot) == 32);
 
   // What never changes once the tree is built (boxes, topology), shared by the copies of a tree: BrickCache copies the GPU cut's tree for S+ (docs/BENCHMARKS.md, Streaming, memory); the
-  // per-copy state is data_ (D, flags, residency) and visible_leaves_ (transparency).
+  // per-copy state is data_ (D, flags, residency, transparency).
   struct Topology {
     std::vector<Hot> hot;
     std::vector<std::uint32_t> parent;
@@ -205,7 +205,6 @@ class CutTree {
   std::vector<NodeData> data_;
   std::vector<float> child_half_;  // per level: the voxel extent of a child (octreeBoxes())
   bool octree_boxes_ = false;
-  std::vector<std::uint32_t> visible_leaves_;  // fewer than 2^32: node ids are 32-bit
   bool has_boxes_ = false;
   std::uint64_t total_voxels_ = 0;
 };
