@@ -28,13 +28,18 @@ double statusKiB(const char* key) {
   return 0.0;
 }
 
-// A tree's arrays; `shared`: a copy whose topology (boxes, parent, voxels) is the original's.
-void addTree(json& s, const std::string& who, const CutTree& t, bool shared = false) {
+// A tree's arrays; with `of`, t is a residency view of it, sharing its topology and NodeData and
+// holding its own residency (CutTree::residencyView, as BrickCache builds its tree).
+void addTree(json& s, const std::string& who, const CutTree& t, const CutTree* of = nullptr) {
   const CutTree::MemoryUse m = t.memoryUse();
-  const char* topo = shared ? "shared with the GPU cut tree" : "capacity";
-  s.push_back({{"name", who + ": boxes and topology (Hot)"}, {"bytes", shared ? 0 : m.hot}, {"source", topo}});
-  s.push_back({{"name", who + ": D, diag, flags (NodeData)"}, {"bytes", m.data}, {"source", "capacity"}});
-  s.push_back({{"name", who + ": parent"}, {"bytes", shared ? 0 : m.parent}, {"source", topo}});
+  const bool topo_shared = of && t.sharesTopology(*of), data_shared = of && t.sharesData(*of);
+  const char* topo = topo_shared ? "shared with the GPU cut tree" : "capacity";
+  s.push_back({{"name", who + ": boxes and topology (Hot)"}, {"bytes", topo_shared ? 0 : m.hot}, {"source", topo}});
+  s.push_back({{"name", who + ": D, diag, flags (NodeData)"}, {"bytes", data_shared ? 0 : m.data},
+               {"source", data_shared ? "shared with the GPU cut tree" : "capacity"}});
+  s.push_back({{"name", who + ": parent"}, {"bytes", topo_shared ? 0 : m.parent}, {"source", topo}});
+  if (t.isResidencyView())
+    s.push_back({{"name", who + ": residency"}, {"bytes", m.view_residency}, {"source", "capacity"}});
 }
 
 // The child's work: one streaming session's structures (as bench stream's path runs and
@@ -100,13 +105,12 @@ json childRun(const MemoryBenchOptions& o, double gib) {
   // queues' handle arrays (cut positions, C slots: O(|S|) and O(|S+|)), by capacity.
   const CutUpdater::MemoryUse gpu_mem = gpu.memoryUse(), plus_mem = (*cache)->extendedUpdaterMemory();
   const std::size_t gpu_handles = gpu_mem.queue_handles, plus_handles = plus_mem.queue_handles;
-  // BrickCache keeps a copy of the tree (CutTree's copy constructor, as here).
-  bool shared = false;
-  {
-    const CutTree copy = tree;
-    shared = copy.sharesTopology(tree);
-  }
-  const std::size_t tree_bytes = tree.memoryUse().total() - (shared ? tree.memoryUse().topology() : 0);
+  // BrickCache keeps a residency view of the tree (CutTree::residencyView, as here): its own bytes
+  // are what it does not share.
+  const CutTree view = tree.residencyView();
+  const CutTree::MemoryUse vm = view.memoryUse();
+  const std::size_t tree_bytes = vm.total() - (view.sharesTopology(tree) ? vm.topology() : 0) -
+                                 (view.sharesData(tree) ? vm.data : 0);
   json s = json::array();
   s.push_back({{"name", "octree layout (node records)"}, {"bytes", layout.memoryBytes()}, {"source", "capacity"}});
   if (store) {
@@ -116,11 +120,11 @@ json childRun(const MemoryBenchOptions& o, double gib) {
   addTree(s, "GPU cut tree", tree);
   s.push_back({{"name", "GPU cut updater: NodeState"}, {"bytes", gpu_mem.node_state}, {"source", "capacity (pages held)"}});
   s.push_back({{"name", "GPU cut updater: queue handles"}, {"bytes", gpu_handles}, {"source", "capacity (O(N))"}});
-  addTree(s, "cache's tree (copy)", tree, shared);
+  addTree(s, "cache's tree (residency view)", view, &tree);
   s.push_back({{"name", "S+ updater: NodeState"}, {"bytes", plus_mem.node_state}, {"source", "capacity (pages held)"}});
   s.push_back({{"name", "S+ updater: queue handles"}, {"bytes", plus_handles}, {"source", "capacity (O(N+))"}});
   // BrickCache's own per-node arrays (atomics and flags) are private: measured from the RSS its
-  // creation added beyond its tree copy, S+'s updater and the brick pool (measureMemory).
+  // creation added beyond its tree view, S+'s updater and the brick pool (measureMemory).
   // (S+'s updater is read after the replay, when the loader is idle; its pages then may differ from
   // those at creation by the few the replay moved.)
   j["cache_residual_bytes"] = std::max(0.0, (r3 - r2) * 1024.0 - double(tree_bytes + plus_mem.node_state + plus_handles + pool));
@@ -172,7 +176,7 @@ Expected<json> measureMemory(const MemoryBenchOptions& o) {
                        ": " + j.error().message);
     runs.push_back(std::move(j).value());
   }
-  // The cache's residual (its RSS growth beyond its tree copy, S+'s NodeState and the pool) holds
+  // The cache's residual (its RSS growth beyond its tree view, S+'s NodeState and the pool) holds
   // per-node arrays and a constant (S+'s per-position arrays, the loader's stack, the allocator):
   // its bytes per node are the least-squares slope over the volumes; one volume: residual / nodes.
   double sn = 0, sr = 0, snn = 0, snr = 0;

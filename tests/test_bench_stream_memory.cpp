@@ -73,7 +73,7 @@ TEST(BenchStreamMemory, StructuresAddUpToTheTotalsAndTheMeasuredRss) {
       }
     }
     for (const char* n : {"octree layout (node records)", "GPU cut tree: boxes and topology (Hot)",
-                          "GPU cut updater: NodeState", "GPU cut updater: queue handles", "cache's tree (copy): parent",
+                          "GPU cut updater: NodeState", "GPU cut updater: queue handles", "cache's tree (residency view): residency",
                           "S+ updater: NodeState", "S+ updater: queue handles",
                           "brick cache per-node arrays", "store node table (in RAM)"})
       EXPECT_TRUE(names.count(n)) << n << " missing in " << m.dump(1);

@@ -593,7 +593,7 @@ TEST(CutTree, OctreeChildBoxesFollowFromTheParent) {
       ASSERT_EQ(n.transparent(), tree.transparent(b));
       ASSERT_EQ(n.visible_children, tree.visibleChildren(b));
       tree.setResident(b, b % 3 == 0);
-      ASSERT_EQ(tree.data(b).resident(), b % 3 == 0);
+      ASSERT_EQ(tree.resident(b), b % 3 == 0);
       ASSERT_EQ(tree.data(b).transparent(), tree.transparent(b));  // the flags are independent
       if (tree.isLeaf(b)) continue;
       const glm::vec3 lo(tree.boxLo(b)), hi(tree.boxHi(b));
@@ -601,17 +601,66 @@ TEST(CutTree, OctreeChildBoxesFollowFromTheParent) {
       std::uint32_t octants = 0;
       for (std::uint32_t c = tree.firstChild(b); c < tree.firstChild(b) + tree.childCount(b); ++c) {
         glm::vec3 clo, chi;
-        CutTree::octantBox(lo, hi, mid, tree.data(c).octant, clo, chi);
+        CutTree::octantBox(lo, hi, mid, tree.data(c).octant(), clo, chi);
         ASSERT_EQ(glm::dvec3(clo), tree.boxLo(c)) << "node " << c;
         ASSERT_EQ(glm::dvec3(chi), tree.boxHi(c)) << "node " << c;
-        ASSERT_EQ(octants & (1u << tree.data(c).octant), 0u) << "two children in one octant";
-        octants |= 1u << tree.data(c).octant;
+        ASSERT_EQ(octants & (1u << tree.data(c).octant()), 0u) << "two children in one octant";
+        octants |= 1u << tree.data(c).octant();
         ++derived;
       }
     }
     EXPECT_EQ(derived, tree.size() - 1);
   }
   EXPECT_FALSE(twoGroups(1.0, 2.0).octreeBoxes());
+}
+
+// A residency view (BrickCache's tree) shares the tree's topology and NodeData and keeps its own
+// residency; a TF change of either takes a private copy; a copy of a tree is a private copy.
+TEST(CutTree, ResidencyViewSharesDataKeepsItsOwnResidencyAndCopiesOnATfChange) {
+  auto layout = OctreeLayout::create(glm::u32vec3(64), 16);
+  ASSERT_TRUE(layout.ok());
+  SyntheticField f = syntheticField(*layout, 2, true);
+  CutTree tree = CutTree::fromLayout(*layout, f.distortion, f.transparent);
+  for (std::uint32_t b = 0; b < tree.size(); b += 2) tree.setResident(b, true);
+  CutTree view = tree.residencyView();
+  EXPECT_TRUE(view.isResidencyView());
+  EXPECT_FALSE(tree.isResidencyView());
+  EXPECT_TRUE(view.sharesTopology(tree));
+  EXPECT_TRUE(view.sharesData(tree));
+  for (std::uint32_t b = 0; b < tree.size(); ++b) {
+    EXPECT_FALSE(view.resident(b)) << b;  // a view's residency starts false
+    EXPECT_EQ(view.distortion(b), tree.distortion(b));
+    EXPECT_EQ(view.transparent(b), tree.transparent(b));
+    EXPECT_EQ(view.visibleChildren(b), tree.visibleChildren(b));
+  }
+  view.setResident(1, true);
+  tree.setResident(3, true);
+  EXPECT_TRUE(view.resident(1));
+  EXPECT_FALSE(tree.resident(1));
+  EXPECT_FALSE(view.resident(3));
+  EXPECT_TRUE(tree.resident(3));
+  EXPECT_EQ(tree.residencyView().memoryUse().view_residency, std::size_t(tree.size()));
+  // Copies: of a view, another view on the same data; of the tree, a private copy.
+  const CutTree view2 = view;
+  EXPECT_TRUE(view2.sharesData(tree));
+  EXPECT_TRUE(view2.resident(1));
+  const CutTree copy = tree;
+  EXPECT_FALSE(copy.sharesData(tree));
+  EXPECT_TRUE(copy.sharesTopology(tree));
+  EXPECT_TRUE(copy.resident(3));
+  // A TF change of the tree: the view keeps the D and transparency it had.
+  const std::vector<double> old = tree.distortions();
+  std::vector<double> d(old.size());
+  for (std::size_t b = 0; b < d.size(); ++b) d[b] = old[b] * 2.0 + 1.0;
+  tree.setDistortionAndTransparency(d, std::vector<std::uint8_t>(d.size(), 0));
+  EXPECT_FALSE(view.sharesData(tree));
+  EXPECT_TRUE(view.sharesData(view2));
+  for (std::uint32_t b = 0; b < tree.size(); ++b) {
+    EXPECT_EQ(tree.distortion(b), d[b]);
+    EXPECT_EQ(view.distortion(b), old[b]);
+    EXPECT_FALSE(tree.transparent(b));
+  }
+  EXPECT_TRUE(tree.resident(3));  // residency survives the copy-on-write
 }
 
 // One frame of two updaters that must agree (one method run two ways): both step, after a TF

@@ -52,7 +52,7 @@ Expected<CachePolicy> parseCachePolicy(std::string_view name) {
 }
 
 BrickCache::BrickCache(const BrickStore* store, const CutTree& tree, const BrickCacheOptions& options)
-    : store_(store), opt_(options), tree_(tree), budget_(budgetSettings(options)), created_(Clock::now()) {
+    : store_(store), opt_(options), tree_(tree.residencyView()), budget_(budgetSettings(options)), created_(Clock::now()) {
   const std::uint32_t k = tree_.size();
   for (std::uint32_t b = 0; b < k; ++b) tree_.setResident(b, false);
   brick_samples_ = store_ ? store_->brickSamples() : std::size_t(1);

@@ -307,7 +307,7 @@ class BrickCache : public BrickSource {
 
   const BrickStore* store_;
   BrickCacheOptions opt_;
-  CutTree tree_;  // the cache's copy: resident = in RAM (extended's S+ updater works on it)
+  CutTree tree_;  // the GPU tree's residency view: resident = in RAM (extended's S+ updater works on it)
   std::unique_ptr<CutUpdater> plus_;  // S+ (extended)
   std::size_t brick_samples_ = 0;
   std::vector<Scalar> pool_;          // capacity bricks

@@ -19,7 +19,7 @@ CutTree CutTree::fromLayout(const OctreeLayout& layout, std::vector<double> dist
   CutTree t;
   auto topo = std::make_shared<Topology>();
   topo->hot.resize(k);
-  t.data_.resize(k);
+  t.data_ = NodeDataArray(k);
   topo->parent.resize(k);
   t.has_boxes_ = true;
   for (std::size_t b = 0; b < k; ++b) {
@@ -59,9 +59,9 @@ void CutTree::checkOctreeBoxes() {
     for (std::uint32_t c = h.first_child; c < h.first_child + h.child_count; ++c) {
       const Hot& ch = hot_[c];
       const glm::bvec3 upper = glm::greaterThan(ch.lo, h.lo);
-      data_[c].octant = static_cast<std::uint8_t>((upper.x ? 1 : 0) | (upper.y ? 2 : 0) | (upper.z ? 4 : 0));
+      data_[c].setOctant((upper.x ? 1u : 0u) | (upper.y ? 2u : 0u) | (upper.z ? 4u : 0u));
       glm::vec3 lo, hi;
-      octantBox(h.lo, h.hi, mid, data_[c].octant, lo, hi);
+      octantBox(h.lo, h.hi, mid, data_[c].octant(), lo, hi);
       if (lo != ch.lo || hi != ch.hi || ch.level != h.level + 1) return;
     }
   }
@@ -78,7 +78,7 @@ CutTree CutTree::fromParents(const std::vector<std::uint32_t>& parent, std::vect
   auto topo = std::make_shared<Topology>();
   topo->parent = parent;
   topo->hot.resize(k);
-  t.data_.resize(k);
+  t.data_ = NodeDataArray(k);
   for (std::uint32_t b = 1; b < k; ++b) {
     const std::uint32_t p = parent[b];
     VR_CHECK(p < b, "CutTree: parents must precede their children");
@@ -93,14 +93,14 @@ CutTree CutTree::fromParents(const std::vector<std::uint32_t>& parent, std::vect
   for (std::uint32_t b = 0; b < k; ++b) {
     if (t.hot_[b].child_count == 0) t.total_voxels_ += voxels[b];
     t.data_[b].distortion = error[b];
-    t.data_[b].setFlag(NodeData::kResident, resident[b] != 0);
+    t.data_[b].resident = resident[b] != 0 ? 1 : 0;
   }
   t.finishTopology(std::vector<std::uint8_t>(k, 0));
   return t;
 }
 
 void CutTree::finishTopology(const std::vector<std::uint8_t>& transparent) {
-  for (std::uint32_t b = 0; b < size(); ++b) data_[b].setFlag(NodeData::kTransparent, transparent[b] != 0);
+  for (std::uint32_t b = 0; b < size(); ++b) data_[b].setTransparent(transparent[b] != 0);
   normaliseTransparency();
 }
 
@@ -110,6 +110,22 @@ void CutTree::setTopology(std::shared_ptr<const Topology> topology) {
   hot_ = topology_->hot.data();
   parent_ = topology_->parent.data();
   size_ = static_cast<std::uint32_t>(topology_->hot.size());
+}
+
+CutTree CutTree::residencyView() const {
+  CutTree v;
+  v.topology_ = topology_;
+  v.hot_ = hot_;
+  v.parent_ = parent_;
+  v.size_ = size_;
+  v.data_ = data_.alias();
+  v.child_half_ = child_half_;
+  v.octree_boxes_ = octree_boxes_;
+  v.has_boxes_ = has_boxes_;
+  v.total_voxels_ = total_voxels_;
+  v.residency_view_ = true;
+  v.view_resident_.assign(size_, 0);
+  return v;
 }
 
 std::uint64_t CutTree::visibleLeaves(std::uint32_t b) const {
@@ -135,7 +151,8 @@ CutTree::MemoryUse CutTree::memoryUse() const {
     m.hot = topology_->hot.capacity() * sizeof(Hot);
     m.parent = topology_->parent.capacity() * sizeof(std::uint32_t);
   }
-  m.data = data_.capacity() * sizeof(NodeData);
+  m.data = data_.capacityBytes();
+  m.view_residency = view_resident_.capacity();
   m.other = child_half_.capacity() * sizeof(float);
   return m;
 }
@@ -150,9 +167,10 @@ void CutTree::setDistortionAndTransparency(std::vector<double> distortion,
                                            std::vector<std::uint8_t> transparent) {
   VR_CHECK(distortion.size() == size() && transparent.size() == size(),
            "CutTree: per-node arrays of wrong size");
+  data_.makeUnique();  // a residency view (or the tree it views) keeps the D it had
   for (std::uint32_t b = 0; b < size(); ++b) {
     data_[b].distortion = distortion[b];
-    data_[b].setFlag(NodeData::kTransparent, transparent[b] != 0);
+    data_[b].setTransparent(transparent[b] != 0);
   }
   normaliseTransparency();
 }
@@ -160,14 +178,14 @@ void CutTree::setDistortionAndTransparency(std::vector<double> distortion,
 void CutTree::normaliseTransparency() {
   const std::uint32_t k = size();
   for (std::uint32_t b = 1; b < k; ++b)
-    if (data_[parent_[b]].transparent()) data_[b].setFlag(NodeData::kTransparent, true);
+    if (data_[parent_[b]].transparent()) data_[b].setTransparent(true);
   for (std::uint32_t b = k; b-- > 0;) {
     const Hot& h = hot_[b];
     NodeData& n = data_[b];
     std::uint32_t visible = 0;
     for (std::uint32_t i = 0; i < h.child_count; ++i)
       if (!data_[h.first_child + i].transparent()) ++visible;
-    if (h.child_count > 0 && visible == 0) n.setFlag(NodeData::kTransparent, true);
+    if (h.child_count > 0 && visible == 0) n.setTransparent(true);
     n.visible_children = static_cast<std::uint16_t>(n.transparent() ? 0 : visible);
   }
 }

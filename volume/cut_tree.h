@@ -74,8 +74,20 @@ class CutTree {
   void setDistortionAndTransparency(std::vector<double> distortion,
                                     std::vector<std::uint8_t> transparent);
 
-  bool resident(std::uint32_t b) const { return data_[b].resident(); }
-  void setResident(std::uint32_t b, bool r) { data_[b].setFlag(NodeData::kResident, r); }
+  bool resident(std::uint32_t b) const { return residency_view_ ? view_resident_[b] != 0 : data_[b].resident != 0; }
+  void setResident(std::uint32_t b, bool r) {
+    if (residency_view_) view_resident_[b] = r ? 1 : 0;
+    else data_[b].resident = r ? 1 : 0;
+  }
+  // A tree with this one's topology and per-node data (D, diag, transparency, octants: shared, not
+  // copied) and residency of its own (1 byte per node instead of a 16-byte NodeData copy): BrickCache's
+  // tree, whose residency is "in RAM" (docs/BENCHMARKS.md, Streaming, memory). This tree may go on
+  // setting its own residency while the view is read on another thread (their bytes are distinct);
+  // a D or transparency change (setDistortionAndTransparency) of either first takes a private copy
+  // of the data, so the other keeps what it had. All residency starts false.
+  CutTree residencyView() const;
+  bool isResidencyView() const { return residency_view_; }
+  bool sharesData(const CutTree& other) const { return data_.sameStore(other.data_); }
 
   bool hasBoxes() const { return has_boxes_; }
   // I(b) = (diag / (diag + dist(PI, box)))^exponent; 1 without boxes.
@@ -109,12 +121,15 @@ class CutTree {
     double distortion = 0.0;
     float diag = 0.0f;
     std::uint16_t visible_children = 0;  // m(b)
-    std::uint8_t flags = 0;
-    std::uint8_t octant = 0;  // which octant of its parent's box (octreeBoxes())
-    static constexpr std::uint8_t kTransparent = 1, kResident = 2;
-    bool transparent() const { return (flags & kTransparent) != 0; }
-    bool resident() const { return (flags & kResident) != 0; }
-    void setFlag(std::uint8_t f, bool on) { flags = static_cast<std::uint8_t>(on ? flags | f : flags & ~f); }
+    // Residency of the tree that owns this array (read it through CutTree::resident: a residency
+    // view keeps its own). A byte of its own, apart from the bits its views read.
+    std::uint8_t resident = 0;
+    std::uint8_t bits = 0;  // bits 0-2: which octant of its parent's box (octreeBoxes()); bit 3: transparent
+    static constexpr std::uint8_t kTransparentBit = 8;
+    unsigned octant() const { return bits & 7u; }
+    bool transparent() const { return (bits & kTransparentBit) != 0; }
+    void setTransparent(bool on) { bits = static_cast<std::uint8_t>(on ? bits | kTransparentBit : bits & ~kTransparentBit); }
+    void setOctant(unsigned o) { bits = static_cast<std::uint8_t>((bits & ~7u) | (o & 7u)); }
   };
   static_assert(sizeof(NodeData) == 16);
   const NodeData& data(std::uint32_t b) const { return data_[b]; }
@@ -158,17 +173,17 @@ class CutTree {
   void prefetchChildren(std::uint32_t b) const {
     const Hot& h = hot_[b];
     if (h.child_count == 0) return;
-    const char* p = reinterpret_cast<const char*>(data_.data() + h.first_child);
-    const char* end = reinterpret_cast<const char*>(data_.data() + h.first_child + h.child_count);
+    const char* p = reinterpret_cast<const char*>(&data_[h.first_child]);
+    const char* end = reinterpret_cast<const char*>(&data_[h.first_child] + h.child_count);
     for (; p < end; p += 64) __builtin_prefetch(p);
     __builtin_prefetch(end - 1);
   }
   // Bytes of the per-node arrays (their capacities), by array: the memory benchmark's accounting.
   // hot and parent are the topology, shared by this tree's copies (sharesTopology).
   struct MemoryUse {
-    std::size_t hot = 0, data = 0, parent = 0, other = 0;
+    std::size_t hot = 0, data = 0, parent = 0, view_residency = 0, other = 0;
     std::size_t topology() const { return hot + parent; }
-    std::size_t total() const { return hot + data + parent + other; }
+    std::size_t total() const { return hot + data + parent + view_residency + other; }
   };
   MemoryUse memoryUse() const;
   bool sharesTopology(const CutTree& other) const { return topology_ && topology_ == other.topology_; }
@@ -202,7 +217,48 @@ class CutTree {
   const Hot* hot_ = nullptr;  // topology_'s arrays
   const std::uint32_t* parent_ = nullptr;
   std::uint32_t size_ = 0;
-  std::vector<NodeData> data_;
+  // The per-node data, by id: copying a tree copies it, a residency view shares it (alias()).
+  class NodeDataArray {
+   public:
+    NodeDataArray() = default;
+    explicit NodeDataArray(std::size_t n) : store_(std::make_shared<std::vector<NodeData>>(n)), ptr_(store_->data()) {}
+    NodeDataArray(const NodeDataArray& o) { *this = o; }
+    NodeDataArray& operator=(const NodeDataArray& o) {
+      if (this == &o) return *this;
+      alias_ = o.alias_;
+      store_ = o.alias_ || !o.store_ ? o.store_ : std::make_shared<std::vector<NodeData>>(*o.store_);
+      ptr_ = store_ ? store_->data() : nullptr;
+      return *this;
+    }
+    NodeDataArray(NodeDataArray&&) noexcept = default;  // the vector stays where it is: ptr_ stays valid
+    NodeDataArray& operator=(NodeDataArray&&) noexcept = default;
+    NodeDataArray alias() const {
+      NodeDataArray a;
+      a.store_ = store_;
+      a.ptr_ = ptr_;
+      a.alias_ = true;
+      return a;
+    }
+    // Before a write other trees must not see: a private copy when the store is shared.
+    void makeUnique() {
+      if (store_ && store_.use_count() > 1) {
+        store_ = std::make_shared<std::vector<NodeData>>(*store_);
+        ptr_ = store_->data();
+      }
+    }
+    bool sameStore(const NodeDataArray& o) const { return store_ && store_ == o.store_; }
+    std::size_t capacityBytes() const { return store_ ? store_->capacity() * sizeof(NodeData) : 0; }
+    const NodeData& operator[](std::size_t i) const { return ptr_[i]; }
+    NodeData& operator[](std::size_t i) { return ptr_[i]; }
+
+   private:
+    std::shared_ptr<std::vector<NodeData>> store_;
+    NodeData* ptr_ = nullptr;
+    bool alias_ = false;  // copies of an alias share the store too
+  };
+  NodeDataArray data_;
+  bool residency_view_ = false;
+  std::vector<std::uint8_t> view_resident_;  // a residency view's own residency (empty otherwise)
   std::vector<float> child_half_;  // per level: the voxel extent of a child (octreeBoxes())
   bool octree_boxes_ = false;
   bool has_boxes_ = false;

@@ -191,7 +191,7 @@ void CutUpdater::copyChildTerms(CutRec& r) const {
       if (n.transparent()) continue;
       r.child_distortion += n.distortion;
       r.child_diag = std::min(r.child_diag, n.diag);
-      const unsigned o = n.octant;
+      const unsigned o = n.octant();
       reach = std::max(reach, std::sqrt(sq[0][o & 1u] + sq[1][(o >> 1) & 1u] + sq[2][(o >> 2) & 1u]));
     }
   } else {
@@ -309,7 +309,7 @@ double CutUpdater::childError(const CutRec& r, glm::vec3 mid, std::uint32_t c) c
   if (!tree_.hasBoxes() || !tree_.octreeBoxes()) return tree_.error(c, imp_);
   const CutTree::NodeData& n = tree_.data(c);
   glm::vec3 lo, hi;
-  CutTree::octantBox(r.terms.lo, r.terms.hi, mid, n.octant, lo, hi);
+  CutTree::octantBox(r.terms.lo, r.terms.hi, mid, n.octant(), lo, hi);
   if (imp_.frusta.empty() && imp_.exponent == 1.0)
     return CutTree::distanceImportance(lo, hi, n.diag, imp_.pi) * n.distortion;
   return CutTree::importanceOf(lo, hi, n.diag, imp_) * n.distortion;

@@ -295,7 +295,7 @@ class CutUpdater {
   }
   ChildAxes childAxes(const CutRec& r) const;
   static double childError(const ChildAxes& axes, const CutTree::NodeData& n) {
-    const unsigned o = n.octant;
+    const unsigned o = n.octant();
     const double dist = std::sqrt(axes.sq[0][o & 1u] + axes.sq[1][(o >> 1) & 1u] + axes.sq[2][(o >> 2) & 1u]);
     const double diag = static_cast<double>(n.diag);
     return diag / (diag + dist) * n.distortion;
