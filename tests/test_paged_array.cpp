@@ -35,17 +35,17 @@ TEST(PagedArray, ReadsNeverAllocateWritesDoAndSweepsFreeIdlePagesOnly) {
   EXPECT_EQ(c[36], Entry{});
   EXPECT_EQ(c[98], Entry{});
   // Busy pages are never freed, whatever the number of sweeps.
-  for (int i = 0; i < 5; ++i) EXPECT_EQ(p.sweep(), 0u);
+  for (int i = 0; i < 9; ++i) EXPECT_EQ(p.sweep(), 0u);
   EXPECT_EQ(p.pagesHeld(), 2u);
   p[37] = Entry{};
-  EXPECT_EQ(p.sweep(), 0u);  // 40 still holds page 2
+  for (int i = 0; i < 4; ++i) EXPECT_EQ(p.sweep(), 0u);  // 40 still holds page 2
   p[40].a = 0;
-  p.sweep();
+  for (int i = 0; i < 4; ++i) p.sweep();  // with nothing allocated, every fourth call looks at two pages
   EXPECT_EQ(p.pagesHeld(), 1u);
   EXPECT_EQ(c[40], Entry{});
   EXPECT_EQ(c[99].b, 1u);
   p[99].b = 0;
-  p.sweep();
+  for (int i = 0; i < 4; ++i) p.sweep();
   EXPECT_EQ(p.pagesHeld(), 0u);
   // A sweep visits more pages the more were allocated since the last one: 7 idle pages written
   // and cleared are all freed by one sweep (2 + 2 * 7 visits).

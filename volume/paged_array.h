@@ -24,29 +24,28 @@ class PagedArray {
     live_.clear();
     sweep_ = 0;
     allocated_ = 0;
+    idle_calls_ = 0;
     size_ = n;
   }
   std::size_t size() const { return size_; }
 
   const T& operator[](std::size_t i) const {
     const Page* p = pages_[i >> kPageBits].get();
-    return p ? p->entries[i & (kPageSize - 1)] : kDefault;
+    return __builtin_expect(p != nullptr, 1) ? p->entries[i & (kPageSize - 1)] : kDefault;
   }
-  // Writable entry i: its page is allocated (all T{}) if absent.
+  // Writable entry i: its page is allocated (all T{}) if absent (out of line: the access inlines).
   T& operator[](std::size_t i) {
-    std::unique_ptr<Page>& p = pages_[i >> kPageBits];
-    if (!p) {
-      p = std::make_unique<Page>();
-      live_.push_back(static_cast<std::uint32_t>(i >> kPageBits));
-      ++allocated_;
-    }
+    Page* p = pages_[i >> kPageBits].get();
+    if (__builtin_expect(p == nullptr, 0)) p = allocate(i >> kPageBits);
     return p->entries[i & (kPageSize - 1)];
   }
 
-  // Looks at held pages, round robin, and frees those whose entries are all T{}: two more than
-  // twice the pages allocated since the last sweep, so that frees keep up with allocations
-  // (held pages stay near the pages in use). Returns how many it freed. O(pages * kPageSize).
+  // Looks at held pages, round robin, and frees those whose entries are all T{}: twice the pages
+  // allocated since the last sweep plus two, so that frees keep up with allocations (held pages stay
+  // near the pages in use); when none was allocated, two pages every fourth call only. Returns how
+  // many it freed. O(pages * kPageSize).
   std::size_t sweep() {
+    if (allocated_ == 0 && (++idle_calls_ & 3u) != 0) return 0;
     const std::size_t pages = 2 + 2 * allocated_;
     allocated_ = 0;
     std::size_t freed = 0;
@@ -81,11 +80,18 @@ class PagedArray {
   struct Page {
     T entries[kPageSize]{};
   };
+  [[gnu::noinline]] Page* allocate(std::size_t page) {
+    pages_[page] = std::make_unique<Page>();
+    live_.push_back(static_cast<std::uint32_t>(page));
+    ++allocated_;
+    return pages_[page].get();
+  }
   static inline const T kDefault{};
   std::vector<std::unique_ptr<Page>> pages_;
   std::vector<std::uint32_t> live_;  // pages held, in no particular order
   std::size_t sweep_ = 0;            // next index into live_ for sweep()
   std::size_t allocated_ = 0;        // pages allocated since the last sweep()
+  std::uint32_t idle_calls_ = 0;     // sweep() calls with nothing allocated
   std::size_t size_ = 0;
 };
 
