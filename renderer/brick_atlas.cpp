@@ -9,6 +9,7 @@
 #include <deque>
 #include <mutex>
 #include <thread>
+#include <utility>
 
 #include <glm/vector_relational.hpp>
 
@@ -185,12 +186,12 @@ BrickAtlas::BrickAtlas(const Context& ctx, const BrickStore& store, const AtlasO
                           VK_BUFFER_USAGE_TRANSFER_SRC_BIT, MemoryIntent::Upload, "volume/staging-ring");
   free_.resize(capacity_);
   for (std::uint32_t i = 0; i < capacity_; ++i) free_[i] = capacity_ - 1 - i;  // slot 0 first
-  slot_of_node_.assign(store.layout().nodeCount(), kNoSlot);
+  slot_of_node_.reset(store.layout().nodeCount());
   node_of_slot_.assign(capacity_, kNoNode);
   summary_of_slot_.assign(capacity_, 0);
   summary_pending_.assign(capacity_, 0);
   staged_at_.assign(capacity_, 0);
-  in_cut_.assign(store.layout().nodeCount(), 0);
+  in_cut_.reset(store.layout().nodeCount());
 }
 
 BrickAtlas::~BrickAtlas() = default;
@@ -293,7 +294,7 @@ Expected<std::uint32_t> BrickAtlas::prepare(std::span<const std::uint32_t> cut,
     VR_CHECK(node < node_count, "cut node id out of range");
     VR_CHECK(!in_cut_[node], "a node appears twice in the cut");
     in_cut_[node] = 1;
-    if (slot_of_node_[node] == kNoSlot) ++missing;
+    if (slotOf(node) == kNoSlot) ++missing;
   }
   const auto clear_marks = [&] {
     for (std::uint32_t node : cut) in_cut_[node] = 0;
@@ -316,11 +317,11 @@ Expected<std::uint32_t> BrickAtlas::prepare(std::span<const std::uint32_t> cut,
   // one of them is dropped (the slot's generation moves on).
   auto& retire = retire_[(frame_slot + kFramesInFlight - 1) % kFramesInFlight];
   for (std::uint32_t node : resident_cut_) {
-    if (in_cut_[node]) continue;
-    const std::uint32_t slot = slot_of_node_[node];
+    if (std::as_const(in_cut_)[node]) continue;  // const: no page for a node that left
+    const std::uint32_t slot = slotOf(node);
     retire.push_back(slot);
     node_of_slot_[slot] = kNoNode;
-    slot_of_node_[node] = kNoSlot;
+    setSlot(node, kNoSlot);
     summary_pending_[slot] = 0;
     if (worker_) worker_->bump(slot);
   }
@@ -335,7 +336,7 @@ Expected<std::uint32_t> BrickAtlas::prepare(std::span<const std::uint32_t> cut,
   std::vector<Scalar> samples;
   std::vector<Scalar>& host = worker_ ? samples : scratch_;
   for (std::uint32_t node : cut) {
-    if (slot_of_node_[node] != kNoSlot) continue;
+    if (slotOf(node) != kNoSlot) continue;
     VR_CHECK(!free_.empty(), "brick atlas has no free slot (N + M slots should always suffice)");
     const std::uint32_t slot = free_.back();
     free_.pop_back();
@@ -352,17 +353,19 @@ Expected<std::uint32_t> BrickAtlas::prepare(std::span<const std::uint32_t> cut,
       free_.push_back(slot);
       break;
     }
-    slot_of_node_[node] = slot;
+    setSlot(node, slot);
     node_of_slot_[slot] = node;
     summary_of_slot_[slot] = summary_ ? stageSummary(slot, host) : 0;
     pending.push_back({slot, offset});
   }
   if (worker_ && !samples.empty()) worker_->giveBack(std::move(samples));
   for (std::uint32_t node : cut)
-    if (slot_of_node_[node] != kNoSlot) summary_stats_.pending += summary_pending_[slot_of_node_[node]];
+    if (slotOf(node) != kNoSlot) summary_stats_.pending += summary_pending_[slotOf(node)];
   summary_stats_.deferred = static_cast<std::uint32_t>(deferred_.size());
   clear_marks();
   resident_cut_.assign(cut.begin(), cut.end());
+  slot_of_node_.sweep();  // free the pages of nodes that left the cut
+  in_cut_.sweep();
   if (!status) return status.error();
   return static_cast<std::uint32_t>(pending.size());
 }

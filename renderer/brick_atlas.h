@@ -18,6 +18,7 @@
 
 #include "renderer/context.h"
 #include "renderer/gpu_resources.h"
+#include "volume/paged_array.h"
 #include "volume/brick_cache.h"
 #include "volume/brick_store.h"
 
@@ -87,7 +88,10 @@ class BrickAtlas {
   // Copies this frame's staged bricks into their slots (with the barriers around them).
   void recordUploads(VkCommandBuffer cmd, std::uint32_t frame_slot) const;
 
-  std::uint32_t slotOf(std::uint32_t node) const { return slot_of_node_[node]; }
+  std::uint32_t slotOf(std::uint32_t node) const { return slot_of_node_[node] - 1; }  // 0 - 1 = kNoSlot
+  // Bytes of the per-node arrays (slot by node, the cut's marks): pages near the cut, not the tree.
+  std::size_t nodeArrayBytes() const { return slot_of_node_.memoryBytes() + in_cut_.memoryBytes(); }
+  std::size_t nodeArrayPages() const { return slot_of_node_.pagesHeld() + in_cut_.pagesHeld(); }
   // A summary of each brick's samples, kept with its slot (the renderer's occupied box:
   // ray_caster.cpp, occupiedBox): computed by `summary` on the worker thread (it must not touch
   // anything the caller changes; it gets a copy of the brick's samples), or at staging without
@@ -123,7 +127,9 @@ class BrickAtlas {
   Buffer staging_;
   VkDeviceSize brick_bytes_ = 0;
   std::vector<std::uint32_t> free_;
-  std::vector<std::uint32_t> slot_of_node_;  // kNoSlot when not resident
+  // Per node, in pages held only near the cut (volume/paged_array.h): slot + 1, 0 when not resident.
+  PagedArray<std::uint32_t, 10> slot_of_node_;
+  void setSlot(std::uint32_t node, std::uint32_t slot) { slot_of_node_[node] = slot + 1; }
   std::vector<std::uint32_t> node_of_slot_;
   void applySummaries();
   void queueDeferredSummaries();
@@ -143,7 +149,7 @@ class BrickAtlas {
   SummaryStats summary_stats_;
   std::vector<Scalar> scratch_;
   std::vector<std::uint32_t> resident_cut_;   // the cut of the last prepared frame
-  std::vector<std::uint8_t> in_cut_;          // scratch, per node
+  PagedArray<std::uint8_t, 12> in_cut_;       // scratch, per node (all 0 between prepares)
   std::vector<std::uint32_t> retire_[kFramesInFlight];
   std::vector<PendingCopy> pending_[kFramesInFlight];
   std::unique_ptr<SummaryWorker> worker_;  // last: stopped before the rest goes
