@@ -83,6 +83,9 @@ json childRun(const MemoryBenchOptions& o, double gib) {
   auto cache = BrickCache::create(store.get(), tree, co);
   if (!cache) return {{"error", cache.error().message}};
   const double r3 = statusKiB("VmRSS");
+  // As the frame loop does once its cut is built: D is known, the packed histograms go.
+  const std::size_t histograms_at_open = store ? store->histogramBytes() : 0;
+  if (store) store->releaseHistograms();
   gpu.setHooks((*cache)->renderHooks());
   auto path = xr::loadHeadPath(o.path);
   if (!path) return {{"error", path.error().message}};
@@ -115,7 +118,8 @@ json childRun(const MemoryBenchOptions& o, double gib) {
   s.push_back({{"name", "octree layout (node records)"}, {"bytes", layout.memoryBytes()}, {"source", "capacity"}});
   if (store) {
     s.push_back({{"name", "store node table (in RAM)"}, {"bytes", store->nodeTableBytes()}, {"source", "capacity"}});
-    s.push_back({{"name", "store histograms (packed)"}, {"bytes", store->histogramBytes()}, {"source", "capacity"}});
+    s.push_back({{"name", "store histograms (packed; released once D is computed)"}, {"bytes", store->histogramBytes()},
+                 {"source", "capacity"}});
   }
   addTree(s, "GPU cut tree", tree);
   s.push_back({{"name", "GPU cut updater: NodeState"}, {"bytes", gpu_mem.node_state}, {"source", "capacity (pages held)"}});
@@ -132,6 +136,7 @@ json childRun(const MemoryBenchOptions& o, double gib) {
                            {"of", (k + PagedArray<CutUpdater::NodeState>::kPageSize - 1) / PagedArray<CutUpdater::NodeState>::kPageSize},
                            {"page_bytes", gpu_mem.node_state_page_bytes}};
   j["structures"] = s;
+  j["histogram_bytes_at_open"] = histograms_at_open;  // held from open() until the release
   j["brick_pool_bytes"] = pool;
   j["brick_bytes"] = brick_bytes;
   j["nodes"] = k;
@@ -202,7 +207,7 @@ Expected<json> measureMemory(const MemoryBenchOptions& o) {
       j["structures"].push_back({{"name", "store node table (in RAM)"}, {"bytes", std::uint64_t(table * nodes)},
                                  {"source", "accounted (not held)"}});
       if (hist_per_node >= 0)
-        j["structures"].push_back({{"name", "store histograms (packed)"},
+        j["structures"].push_back({{"name", "store histograms (packed; released once D is computed)"},
                                    {"bytes", std::uint64_t(hist_per_node * nodes)},
                                    {"source", "extrapolated (not held: the store's bytes per node)"}});
     }

@@ -208,6 +208,9 @@ Expected<FrameLoopResult> runFrameLoop(SceneSetup& setup, xr::PoseSource& source
   CutSession session = setup.cut_tree ? CutSession(*setup.store, std::move(*setup.cut_tree), cut_budgets)
                                       : CutSession(*setup.store, setup.scene.tf, cut_budgets);
   setup.cut_tree.reset();  // its per-copy state would be a third copy for the whole session
+  // D is computed for the session's TF: the packed histograms are not needed again (a later
+  // distortions() reads them from the file once more).
+  setup.store->releaseHistograms();
   BrickCache* cache = setup.cache.get();
   if (cache) session.attachCache(cache);
   std::uint64_t bricks_read = cache ? cache->totals().bricks_read : 0;

@@ -42,6 +42,9 @@ TEST(BenchStreamMemory, StructuresAddUpToTheTotalsAndTheMeasuredRss) {
       ASSERT_TRUE(layout.ok());
       EXPECT_EQ(nodes, double(layout->nodeCount()));
     }
+    if (v == 0) {
+      EXPECT_GT(m.at("histogram_bytes_at_open").get<double>(), 0.0) << "held from open to the release";
+    }
     double sum = 0, held = m.at("brick_pool_bytes").get<double>();
     std::set<std::string> names;
     for (const nlohmann::json& s : m.at("structures")) {
@@ -68,6 +71,7 @@ TEST(BenchStreamMemory, StructuresAddUpToTheTotalsAndTheMeasuredRss) {
         EXPECT_NEAR(s.at("bytes_per_node").get<double>(), double(sizeof(StoreNodeRanges)), 1e-6) << name;
       }
       if (name.rfind("store histograms", 0) == 0) {
+        EXPECT_EQ(bytes, 0.0) << "the session releases the histograms once D is computed";
         if (v == 0) store_hist_per_node = bytes / nodes;
         else EXPECT_NEAR(bytes / nodes, store_hist_per_node, 1.0 / nodes + 1e-9) << "extrapolated at the store's per node";
       }

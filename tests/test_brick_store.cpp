@@ -447,6 +447,39 @@ TEST(BrickStore, PackedHistogramsDecodeToTheStoredEntries) {
     positive += d[id] > 0.0;
   }
   EXPECT_GT(positive, layout.levelBegin(layout.finest()) / 2) << "D must not be trivially 0";
+
+  // Released (a session once its D is computed): no histogram bytes held, and D and the
+  // histograms read from the file again are the same, bit for bit.
+  EXPECT_TRUE(b->store->histogramsHeld());
+  b->store->releaseHistograms();
+  EXPECT_FALSE(b->store->histogramsHeld());
+  EXPECT_EQ(b->store->histogramBytes(), 0u);
+  const std::vector<double> again = b->store->distortions(*tf);
+  ASSERT_EQ(again.size(), d.size());
+  for (std::size_t id = 0; id < d.size(); ++id)
+    ASSERT_EQ(std::memcmp(&again[id], &d[id], sizeof(double)), 0) << "node " << id;
+  for (std::uint32_t id : {0u, 1u, layout.levelBegin(layout.finest()) - 1}) {
+    const StoreNodeRecord& r = raw.records[id];
+    const std::vector<HistogramEntry> h = b->store->histogram(id);
+    ASSERT_EQ(h.size(), r.histogram_count) << "node " << id;
+    for (std::size_t i = 0; i < h.size(); ++i) EXPECT_EQ(h[i].count, raw.entries[r.histogram_first + i].count);
+  }
+  EXPECT_EQ(b->store->histogramBytes(), 0u) << "a reload is temporary";
+  // The file changed under the released store: the reload fails its checksum, says so, and takes
+  // no histogram (D = 0) instead of wrong ones; the store's bricks still read.
+  {
+    std::fstream f(b->dir / "v.vrs", std::ios::in | std::ios::out | std::ios::binary);
+    const auto at = std::streamoff(raw.header.histogram_offset + 5);
+    f.seekg(at);
+    const char was = static_cast<char>(f.get());
+    f.seekp(at);
+    f.put(static_cast<char>(was ^ 0x5a));
+  }
+  const std::vector<double> broken = b->store->distortions(*tf);
+  ASSERT_EQ(broken.size(), d.size());
+  for (double x : broken) ASSERT_EQ(x, 0.0);
+  std::vector<Scalar> brick(b->store->brickSamples());
+  EXPECT_TRUE(b->store->readBrick(0, brick.data()).ok());
 }
 
 // The node table's and the histograms' checks: flipped bytes fail the checksums; faults behind

@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <cerrno>
+#include <cstdio>
 #include <cstring>
 #include <fcntl.h>
 #include <sys/stat.h>
@@ -65,10 +66,10 @@ std::int64_t unzigzag(std::uint64_t z) { return std::int64_t(z >> 1) ^ -std::int
 }  // namespace
 
 template <class Visit>
-void BrickStore::decodeHistogram(std::uint32_t id, Visit&& visit) const {
-  if (std::size_t(id) + 1 >= packed_offset_.size()) return;
-  const std::uint8_t* p = packed_.data() + packed_offset_[id];
-  const std::uint8_t* end = packed_.data() + packed_offset_[id + 1];
+void BrickStore::decodeHistogram(const Packed& packed, std::uint32_t id, Visit&& visit) {
+  if (std::size_t(id) + 1 >= packed.offset.size()) return;
+  const std::uint8_t* p = packed.bytes.data() + packed.offset[id];
+  const std::uint8_t* end = packed.bytes.data() + packed.offset[id + 1];
   std::int64_t cell = 0;
   while (p < end) {
     cell += unzigzag(getVarint(p));
@@ -100,6 +101,66 @@ std::uint32_t crc32Bytes(const void* data, std::size_t bytes) {
 BrickStore::~BrickStore() {
   if (fd_ >= 0) ::close(fd_);
   if (direct_fd_ >= 0) ::close(direct_fd_);
+}
+
+// The histogram section in chunks: its checksum, then each node's entries packed (a node's range
+// read again where it is not in the chunk at hand), never the whole section in RAM.
+Expected<BrickStore::Packed> BrickStore::packHistograms(int fd, const StoreHeader& h,
+                                                        const std::vector<StoreNodeRecord>& records) {
+  Packed out;
+  constexpr std::size_t kChunk = kHistogramChunkEntries;
+  std::vector<HistogramEntry> chunk;
+  {
+    uLong crc = crc32(0L, Z_NULL, 0);
+    for (std::uint64_t at = 0; at < h.histogram_entries; at += kChunk) {
+      chunk.resize(std::size_t(std::min<std::uint64_t>(kChunk, h.histogram_entries - at)));
+      const std::size_t bytes = chunk.size() * sizeof(HistogramEntry);
+      if (auto r = readExactly(fd, chunk.data(), bytes, h.histogram_offset + at * sizeof(HistogramEntry)); !r)
+        return makeError("reading histograms: " + r.error().message);
+      crc = crc32(crc, reinterpret_cast<const Bytef*>(chunk.data()), static_cast<uInt>(bytes));
+    }
+    if (static_cast<std::uint32_t>(crc) != h.histogram_crc) return makeError("histogram checksum mismatch (corrupted store)");
+  }
+  const std::uint64_t cells = std::uint64_t(h.histogram_bins) * h.histogram_bins;
+  std::uint32_t with_entries = 0;  // 1 + the last node with a histogram
+  for (std::uint32_t id = 0; id < h.node_count; ++id) {
+    const StoreNodeRecord& r = records[id];
+    if (r.histogram_first > h.histogram_entries || r.histogram_count > h.histogram_entries - r.histogram_first)
+      return makeError("node " + std::to_string(id) + ": histogram beyond its section (corrupted store)");
+    if (r.histogram_count > 0) with_entries = id + 1;
+  }
+  out.offset.reserve(std::size_t(with_entries) + 1);
+  std::uint64_t chunk_first = 0;
+  chunk.clear();
+  for (std::uint32_t id = 0; id < with_entries; ++id) {
+    out.offset.push_back(out.bytes.size());
+    const StoreNodeRecord& r = records[id];
+    if (r.histogram_count == 0) continue;
+    if (r.histogram_first < chunk_first || r.histogram_first + r.histogram_count > chunk_first + chunk.size()) {
+      chunk_first = r.histogram_first;
+      chunk.resize(std::size_t(std::min<std::uint64_t>(std::max<std::uint64_t>(kChunk, r.histogram_count),
+                                                       h.histogram_entries - chunk_first)));
+      if (auto e = readExactly(fd, chunk.data(), chunk.size() * sizeof(HistogramEntry),
+                               h.histogram_offset + chunk_first * sizeof(HistogramEntry));
+          !e)
+        return makeError("reading histograms: " + e.error().message);
+    }
+    std::int64_t prev = 0;
+    for (std::uint64_t i = 0; i < r.histogram_count; ++i) {
+      const HistogramEntry& e = chunk[std::size_t(r.histogram_first - chunk_first + i)];
+      if (e.cell >= cells) return makeError("node " + std::to_string(id) + ": histogram cell out of range");
+      // The packed form drops the reserved field: the builder writes 0, anything else is not a
+      // store this version wrote.
+      if (e.reserved != 0)
+        return makeError("node " + std::to_string(id) + ": histogram entry's reserved field is not 0 (corrupted store)");
+      putVarint(out.bytes, zigzag(std::int64_t(e.cell) - prev));
+      putVarint(out.bytes, e.count);
+      prev = e.cell;
+    }
+  }
+  out.offset.push_back(out.bytes.size());
+  out.bytes.shrink_to_fit();
+  return out;
 }
 
 Expected<std::unique_ptr<BrickStore>> BrickStore::open(const std::filesystem::path& path) {
@@ -148,60 +209,10 @@ Expected<std::unique_ptr<BrickStore>> BrickStore::open(const std::filesystem::pa
     return fail("reading node table: " + r.error().message);
   if (crc32Bytes(records.data(), table_bytes) != h.node_table_crc)
     return fail("node table checksum mismatch (corrupted store)");
-  // The histogram section in chunks: its checksum, then each node's entries packed (a node's
-  // range read again where it is not in the chunk at hand), never the whole section in RAM.
-  constexpr std::size_t kChunk = kHistogramChunkEntries;
-  std::vector<HistogramEntry> chunk;
-  {
-    uLong crc = crc32(0L, Z_NULL, 0);
-    for (std::uint64_t at = 0; at < h.histogram_entries; at += kChunk) {
-      chunk.resize(std::size_t(std::min<std::uint64_t>(kChunk, h.histogram_entries - at)));
-      const std::size_t bytes = chunk.size() * sizeof(HistogramEntry);
-      if (auto r = readExactly(s->fd_, chunk.data(), bytes, h.histogram_offset + at * sizeof(HistogramEntry)); !r)
-        return fail("reading histograms: " + r.error().message);
-      crc = crc32(crc, reinterpret_cast<const Bytef*>(chunk.data()), static_cast<uInt>(bytes));
-    }
-    if (static_cast<std::uint32_t>(crc) != h.histogram_crc) return fail("histogram checksum mismatch (corrupted store)");
-  }
-  const std::uint64_t cells = std::uint64_t(h.histogram_bins) * h.histogram_bins;
-  std::uint32_t with_entries = 0;  // 1 + the last node with a histogram
-  for (std::uint32_t id = 0; id < h.node_count; ++id) {
-    const StoreNodeRecord& r = records[id];
-    if (r.histogram_first > h.histogram_entries || r.histogram_count > h.histogram_entries - r.histogram_first)
-      return fail("node " + std::to_string(id) + ": histogram beyond its section (corrupted store)");
-    if (r.histogram_count > 0) with_entries = id + 1;
-  }
-  s->packed_offset_.reserve(std::size_t(with_entries) + 1);
-  std::uint64_t chunk_first = 0;
-  chunk.clear();
-  for (std::uint32_t id = 0; id < with_entries; ++id) {
-    s->packed_offset_.push_back(s->packed_.size());
-    const StoreNodeRecord& r = records[id];
-    if (r.histogram_count == 0) continue;
-    if (r.histogram_first < chunk_first || r.histogram_first + r.histogram_count > chunk_first + chunk.size()) {
-      chunk_first = r.histogram_first;
-      chunk.resize(std::size_t(std::min<std::uint64_t>(std::max<std::uint64_t>(kChunk, r.histogram_count),
-                                                       h.histogram_entries - chunk_first)));
-      if (auto e = readExactly(s->fd_, chunk.data(), chunk.size() * sizeof(HistogramEntry),
-                               h.histogram_offset + chunk_first * sizeof(HistogramEntry));
-          !e)
-        return fail("reading histograms: " + e.error().message);
-    }
-    std::int64_t prev = 0;
-    for (std::uint64_t i = 0; i < r.histogram_count; ++i) {
-      const HistogramEntry& e = chunk[std::size_t(r.histogram_first - chunk_first + i)];
-      if (e.cell >= cells) return fail("node " + std::to_string(id) + ": histogram cell out of range");
-      // The packed form drops the reserved field: the builder writes 0, anything else is not a
-      // store this version wrote.
-      if (e.reserved != 0)
-        return fail("node " + std::to_string(id) + ": histogram entry's reserved field is not 0 (corrupted store)");
-      putVarint(s->packed_, zigzag(std::int64_t(e.cell) - prev));
-      putVarint(s->packed_, e.count);
-      prev = e.cell;
-    }
-  }
-  s->packed_offset_.push_back(s->packed_.size());
-  s->packed_.shrink_to_fit();
+  auto packed = packHistograms(s->fd_, h, records);
+  if (!packed) return fail(packed.error().message);
+  s->packed_ = std::move(packed).value();
+  s->header_ = h;
   s->records_.resize(records.size());
   for (std::size_t i = 0; i < records.size(); ++i) {
     const StoreNodeRecord& r = records[i];
@@ -228,18 +239,49 @@ std::size_t BrickStore::brickSamples() const {
   return b * b * b;
 }
 
+void BrickStore::releaseHistograms() {
+  packed_ = Packed{};  // the vectors' memory goes (swap with empty ones)
+  released_ = true;
+}
+
+Expected<BrickStore::Packed> BrickStore::reloadHistograms() const {
+  std::vector<StoreNodeRecord> records(header_.node_count);
+  const std::size_t table_bytes = records.size() * sizeof(StoreNodeRecord);
+  if (auto r = readExactly(fd_, records.data(), table_bytes, header_.node_table_offset); !r)
+    return makeError("reading node table: " + r.error().message);
+  if (crc32Bytes(records.data(), table_bytes) != header_.node_table_crc)
+    return makeError("node table checksum mismatch (the store changed since it was opened)");
+  return packHistograms(fd_, header_, records);
+}
+
+const BrickStore::Packed& BrickStore::histograms(Packed& temp) const {
+  if (!released_) return packed_;
+  auto again = reloadHistograms();
+  if (!again) {
+    std::fprintf(stderr, "volroam: warning: %s: the histograms cannot be read again (%s): D is 0 for every node\n",
+                 path_.string().c_str(), again.error().message.c_str());
+    temp = Packed{};
+  } else {
+    temp = std::move(again).value();
+  }
+  return temp;
+}
+
 std::vector<HistogramEntry> BrickStore::histogram(std::uint32_t id) const {
   std::vector<HistogramEntry> out;
-  decodeHistogram(id, [&](const HistogramEntry& e) { out.push_back(e); });
+  Packed temp;
+  decodeHistogram(histograms(temp), id, [&](const HistogramEntry& e) { out.push_back(e); });
   return out;
 }
 
 std::vector<double> BrickStore::distortions(const TransferFunction& tf) const {
   const std::vector<double> delta = deltaMatrix(binning_, tf, info_.mapping);
+  Packed temp;
+  const Packed& packed = histograms(temp);
   std::vector<HistogramEntry> buffer;  // one node's entries, reused
   return nodeDistortions(layout_, delta, [&](std::uint32_t id) {
     buffer.clear();
-    decodeHistogram(id, [&](const HistogramEntry& e) { buffer.push_back(e); });
+    decodeHistogram(packed, id, [&](const HistogramEntry& e) { buffer.push_back(e); });
     return std::span<const HistogramEntry>(buffer);
   });
 }

@@ -94,6 +94,12 @@ class BrickStore {
   // packed form open() keeps in RAM (issue 7's memory bound: varint cell deltas and counts,
   // about a fifth of the section's 16 bytes per entry).
   std::vector<HistogramEntry> histogram(std::uint32_t id) const;
+  // Frees the packed histograms: a session that has computed D for its TF needs them no more
+  // (the frame loop calls it once its cut is built). histogram() and distortions() still work
+  // after it: they read and check the file's node table and histograms again (as open() did:
+  // O(file's tables)), and when that fails they say so on stderr and take no histogram (D = 0).
+  void releaseHistograms();
+  bool histogramsHeld() const { return !released_; }
   // open() reads the histogram section in chunks of this many entries (1 MiB): a node's entries
   // that cross a chunk's end are read again from their first.
   static constexpr std::size_t kHistogramChunkEntries = std::size_t(1) << 16;
@@ -102,7 +108,7 @@ class BrickStore {
   // packed histograms with their per-node offsets.
   std::size_t nodeTableBytes() const { return records_.capacity() * sizeof(StoreNodeRanges); }
   std::size_t histogramBytes() const {
-    return packed_.capacity() + packed_offset_.capacity() * sizeof(std::uint64_t);
+    return packed_.bytes.capacity() + packed_.offset.capacity() * sizeof(std::uint64_t);
   }
   std::size_t brickSamples() const;
   std::size_t brickBytes() const { return brickSamples() * sizeof(Scalar); }
@@ -141,12 +147,21 @@ class BrickStore {
   OctreeLayout layout_;
   HistogramBinning binning_;
   std::vector<StoreNodeRanges> records_;
-  // The histograms, packed: node id's entries are packed_[packed_offset_[id], packed_offset_[id + 1])
-  // for id < packed_offset_.size() - 1 (later ids have none: the finest level).
-  std::vector<std::uint8_t> packed_;
-  std::vector<std::uint64_t> packed_offset_;
+  // The histograms, packed: node id's entries are bytes[offset[id], offset[id + 1]) for
+  // id < offset.size() - 1 (later ids have none: the finest level).
+  struct Packed {
+    std::vector<std::uint8_t> bytes;
+    std::vector<std::uint64_t> offset;
+  };
+  Packed packed_;
+  bool released_ = false;
+  StoreHeader header_{};  // as read and checked by open(): where the tables are (a reload)
+  static Expected<Packed> packHistograms(int fd, const StoreHeader& h, const std::vector<StoreNodeRecord>& records);
+  Expected<Packed> reloadHistograms() const;
+  // packed_, or (released) the histograms read again into `temp`.
+  const Packed& histograms(Packed& temp) const;
   template <class Visit>
-  void decodeHistogram(std::uint32_t id, Visit&& visit) const;
+  static void decodeHistogram(const Packed& packed, std::uint32_t id, Visit&& visit);
   std::uint64_t brick_offset_ = 0, file_bytes_ = 0;
 };
 
