@@ -7,6 +7,8 @@
 #include <cstdio>
 #include <random>
 #include <set>
+#include <string>
+#include <utility>
 
 #include <glm/geometric.hpp>
 
@@ -717,6 +719,45 @@ TEST(CutUpdate, DerivedChildBoxesKeepTheMethodUnchanged) {
     }
   }
   EXPECT_GT(refinements, 0u);  // the derived path ran
+}
+
+// The refresh's floor test run by each path (volume/floor_test.h: AVX2, SSE2, plain C++): the
+// same cut, uploads, E(S), queue and refinements frame by frame, for the upload-priced methods
+// (the ones that test the slots), along a walking and jumping PI with a budget change and a TF
+// edit. tests/test_floor_test.cpp compares the paths' bits slot for slot.
+TEST(CutUpdate, FloorTestPathsKeepTheMethodUnchanged) {
+  Scene s = makeScene(256, 16, 6, true);
+  const SyntheticField other = syntheticField(s.layout, 31, true);
+  std::uint64_t kept = 0, left_out = 0;
+  const std::pair<FloorTestPath, FloorTestPath> pairs[] = {{FloorTestPath::Avx2, FloorTestPath::Sse2},
+                                                           {FloorTestPath::Sse2, FloorTestPath::Plain}};
+  for (CutPriority p : {CutPriority::ImprovedUpload, CutPriority::Ours, CutPriority::Lagrangian})
+    for (const auto& [path_a, path_b] : pairs) {
+      CutTree tree_a = s.tree, tree_b = s.tree;
+      CutUpdateOptions oa = checked(p), ob = oa;
+      oa.floor_test = path_a;
+      ob.floor_test = path_b;
+      CutUpdater a(tree_a, oa), b(tree_b, ob);
+      std::mt19937_64 rng(41);
+      std::uniform_real_distribution<double> step(-6.0, 6.0), anywhere(-40.0, 300.0);
+      glm::dvec3 pi{60.0, 120.0, 90.0};
+      for (int f = 0; f < 80; ++f) {
+        pi += glm::dvec3(step(rng), step(rng), step(rng));
+        if (f % 25 == 24) pi = glm::dvec3(anywhere(rng), anywhere(rng), anywhere(rng));
+        const CutBudgets budgets{f < 40 ? 300u : 200u, 16u};
+        const std::string what = std::string(priorityName(p)) + " " + std::string(floorTestPathName(path_a)) +
+                                 " against " + std::string(floorTestPathName(path_b)) + ", frame " + std::to_string(f);
+        stepBoth(tree_a, a, tree_b, b, f == 55 ? &other : nullptr, {pi, 1.0}, budgets, what);
+        if (HasFatalFailure()) return;
+        EXPECT_EQ(a.lastStats().queued, b.lastStats().queued) << what;
+        EXPECT_EQ(a.lastStats().retested, b.lastStats().retested) << what;
+        EXPECT_EQ(a.lastStats().refinements, b.lastStats().refinements) << what;
+        kept += a.lastStats().retested;
+        left_out += a.lastStats().splittable - a.lastStats().retested;
+      }
+    }
+  EXPECT_GT(kept, 0u);  // the test kept nodes for the second pass ...
+  EXPECT_GT(left_out, 0u);  // ... and left others out
 }
 
 // The work counters the benchmark reports: the plan weighs at most 2M' + 8 splits of S (M' =

@@ -1,8 +1,5 @@
 #include "volume/cut_update.h"
 
-#if defined(__SSE2__)
-#include <emmintrin.h>
-#endif
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
@@ -58,7 +55,8 @@ std::string_view stopRuleName(StopRule r) {
   return "?";
 }
 
-CutUpdater::CutUpdater(CutTree& tree, CutUpdateOptions options) : tree_(tree), opt_(options) {
+CutUpdater::CutUpdater(CutTree& tree, CutUpdateOptions options)
+    : tree_(tree), opt_(options), floor_path_(resolveFloorTestPath(options.floor_test)) {
   resetToRoot();
 }
 
@@ -604,50 +602,23 @@ inline CutUpdater::SplitKeyTerms CutUpdater::splitKeyTerms(const CutRec& r, bool
 // rounding of the terms). Monotone in lambda: true at some lambda, true at every larger one (the
 // left side falls by denom * (m - 1) per unit of lambda, the margin grows by at most 1e-9 of it).
 inline bool CutUpdater::pricedBelowFloor(const SplitKeyTerms& t, double lambda, double floor_key) {
-  const double a = lambda * t.price, lim = floor_key * t.cost;
-  const double lhs = (t.err - a - lim) * t.denom;
-  const double margin = 1e-9 * ((std::abs(t.err) + std::abs(a) + std::abs(lim)) * t.denom + std::abs(t.child));
-  return lhs < t.child - margin;
+  return volroam::pricedBelowFloor(t.err, t.denom, t.child, t.price, t.cost, lambda, floor_key);
 }
 
-// pricedBelowFloor for every slot of split_terms_ at `lambda` (the same operations in the same
-// order on the same doubles, so the same result bit for bit; SSE2 has no fused multiply-add),
-// without branches. The refresh has set every splittable node's left-out flag; the nodes that
-// reach the floor (a bit per slot in split_keep_, then per cut position in split_hot_) get it
-// cleared and are written to split_pos_ in cut order (S's queue is built from them in that order,
-// as before). Returns their count.
+// pricedBelowFloor for every slot of split_terms_ at `lambda`, without branches (floorTestKeepBits:
+// AVX2 or SSE2, the same bits as the scalar test). The refresh has set every splittable node's
+// left-out flag; the nodes that reach the floor (a bit per slot in split_keep_, then per cut
+// position in split_hot_) get it cleared and are written to split_pos_ in cut order (S's queue is
+// built from them in that order, as before). Returns their count.
 std::uint32_t CutUpdater::floorTestSlots(double lambda) {
   const SplitTermArrays& a = split_terms_;
   const std::uint32_t n = a.size();
   split_keep_.assign((n + 63) / 64, 0);
   std::uint64_t* const keep = split_keep_.data();
-  // Local pointers: the byte stores to the flags may alias anything, which would make the
-  // compiler reload the vectors' data on every step.
-  const double *const err_v = a.err.data(), *const dist_v = a.dist.data(), *const price_v = a.price.data();
-  const double *const cost_v = a.cost.data(), *const coef_v = a.coef.data(), *const cdiag_v = a.cdiag.data();
-  const double* const creach_v = a.creach.data();
-  const double floor_key = split_floor_;
-  std::uint32_t s = 0;
-#if defined(__SSE2__)
-  const __m128d lam = _mm_set1_pd(lambda), flo = _mm_set1_pd(floor_key), eps = _mm_set1_pd(1e-9);
-  const __m128d sign = _mm_set1_pd(-0.0);
-  for (; s + 2 <= n; s += 2) {  // s even: a pair's two bits lie in one word
-    const __m128d err = _mm_loadu_pd(err_v + s), dist = _mm_loadu_pd(dist_v + s);
-    const __m128d child = _mm_loadu_pd(coef_v + s);
-    const __m128d denom = _mm_add_pd(_mm_loadu_pd(cdiag_v + s), _mm_add_pd(dist, _mm_loadu_pd(creach_v + s)));
-    const __m128d x = _mm_mul_pd(lam, _mm_loadu_pd(price_v + s));
-    const __m128d lim = _mm_mul_pd(flo, _mm_loadu_pd(cost_v + s));
-    const __m128d lhs = _mm_mul_pd(_mm_sub_pd(_mm_sub_pd(err, x), lim), denom);
-    const __m128d sum = _mm_add_pd(_mm_add_pd(_mm_andnot_pd(sign, err), _mm_andnot_pd(sign, x)), _mm_andnot_pd(sign, lim));
-    const __m128d margin = _mm_mul_pd(eps, _mm_add_pd(_mm_mul_pd(sum, denom), _mm_andnot_pd(sign, child)));
-    const unsigned below = static_cast<unsigned>(_mm_movemask_pd(_mm_cmplt_pd(lhs, _mm_sub_pd(child, margin))));
-    keep[s >> 6] |= static_cast<std::uint64_t>(~below & 3u) << (s & 63u);
-  }
-#endif
-  for (; s < n; ++s) {
-    const SplitKeyTerms t{err_v[s], cdiag_v[s] + (dist_v[s] + creach_v[s]), cdiag_v[s], 0.0, coef_v[s], price_v[s], cost_v[s]};
-    keep[s >> 6] |= static_cast<std::uint64_t>(pricedBelowFloor(t, lambda, floor_key) ? 0u : 1u) << (s & 63u);
-  }
+  const FloorTestSlots slots{.err = a.err.data(), .dist = a.dist.data(), .price = a.price.data(),
+                             .cost = a.cost.data(), .coef = a.coef.data(), .cdiag = a.cdiag.data(),
+                             .creach = a.creach.data(), .size = n};
+  floorTestKeepBits(floor_path_, slots, lambda, split_floor_, keep);
   split_hot_.assign((cut_rec_.size() + 63) / 64, 0);
   std::uint64_t* const hot = split_hot_.data();
   std::uint8_t* const cold = split_cold_.data();

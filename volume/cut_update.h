@@ -15,6 +15,7 @@
 #include <vector>
 
 #include "volume/cut_tree.h"
+#include "volume/floor_test.h"
 #include "volume/indexed_heap.h"
 #include "volume/paged_array.h"
 
@@ -89,6 +90,9 @@ struct CutUpdateOptions {
 #else
   bool check_every_frame = false;
 #endif
+  // The refresh's floor test over the splittable nodes' slots (volume/floor_test.h): the fastest
+  // path this CPU runs (AVX2, else SSE2) or a given one (tests compare them: the same bits).
+  FloorTestPath floor_test = FloorTestPath::Fastest;
 };
 
 // Why the split loop of a frame ended (the three rules of section 4, plus the two ways a tree
@@ -353,8 +357,9 @@ class CutUpdater {
   // The floor test's terms of the splittable cut nodes only, structure-of-arrays by slot (one slot
   // per splittable cut node, in no particular order; kept as nodes enter and leave the cut and as
   // their key terms change): the refresh stores err and dist, then tests every slot in one
-  // branch-free loop (SSE2, two nodes a step). price, cost, coef are CutRec::key_price, key_cost,
-  // child_coef; cdiag, creach CutRec::child_diag, child_reach as doubles; pos the cut position.
+  // branch-free loop (AVX2 or SSE2, four or two nodes a step). price, cost, coef are
+  // CutRec::key_price, key_cost, child_coef; cdiag, creach CutRec::child_diag, child_reach as
+  // doubles; pos the cut position.
   struct SplitTermArrays {
     std::vector<std::uint32_t> pos;
     std::vector<double> err, dist, price, cost, coef, cdiag, creach;
@@ -381,6 +386,7 @@ class CutUpdater {
   std::uint32_t vetoed_floor_ = 0;  // cut size left over N when may_collapse vetoed every collapse
   double lambda_ = 0.0;             // ImprovedUpload / Ours: price of one brick this frame
   double kappa_ = 1.0 / 7.0;        // ImprovedUpload / Ours: uploads per extra brick of a split
+  FloorTestPath floor_path_;        // opt_.floor_test resolved for this CPU
 };
 
 }  // namespace volroam
