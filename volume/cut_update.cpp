@@ -639,6 +639,38 @@ std::uint32_t CutUpdater::floorTestSlots(double lambda) {
   return k;
 }
 
+// refreshErrors' pass over the cut when every splittable node's floor test runs over the slots
+// (simple boxes, upload-priced keys, a floor): E(b), dist(PI, b) and C's sums as in the general
+// pass (the same expressions in the same order), and each splittable node's err and dist stored
+// in its slot, its left-out flag set (floorTestSlots clears it where the node reaches the floor).
+// One loop without the general pass's per-node tests of the method and the path.
+void CutUpdater::refreshSlotsPass() {
+  CutRec* const recs = cut_rec_.data();
+  CollRec* const colls = coll_rec_.data();
+  std::uint8_t* const cold = split_cold_.data();
+  const std::uint32_t* const slots = split_slot_.data();
+  double* const slot_err = split_terms_.err.data();
+  double* const slot_dist = split_terms_.dist.data();
+  const auto n_cut = static_cast<std::uint32_t>(cut_rec_.size());
+  const glm::dvec3 pi = imp_.pi;
+  for (std::uint32_t pos = 0; pos < n_cut; ++pos) {
+    CutRec& r = recs[pos];
+    const glm::dvec3 lo(r.terms.lo), hi(r.terms.hi);
+    const glm::dvec3 d = glm::max(glm::max(lo - pi, glm::dvec3(0.0)), pi - hi);
+    const double dist = std::sqrt(d.x * d.x + d.y * d.y + d.z * d.z);
+    const double diag = static_cast<double>(r.terms.diag);
+    const double err = diag / (diag + dist) * r.terms.distortion;
+    r.dist = dist;
+    r.err = err;
+    if (r.parent_slot != kNoNode) colls[r.parent_slot].child_sum += err;
+    const std::uint32_t s = slots[pos];
+    if (s == kNoNode) continue;  // not splittable
+    slot_err[s] = err;
+    slot_dist[s] = dist;
+    cold[pos] = 1;
+  }
+}
+
 // The O(N) part of a frame: only the dense cut and C records are read and written, in one pass
 // over the cut records (no random access) plus, for the upload-priced keys, a short pass over
 // the few splittable nodes the first pass could not leave out. S's queue holds only the nodes
@@ -688,8 +720,9 @@ void CutUpdater::refreshErrors() {
   const auto n_cut = static_cast<std::uint32_t>(cut_rec_.size());
   const glm::dvec3 pi = imp_.pi;
   std::uint32_t splittable = 0;
-  // Simple priced frames with a floor: the pass stores each splittable node's err and dist in its
-  // slot of split_terms_, and floorTestSlots() then tests every slot at the guess.
+  // Simple priced frames with a floor (the renderer's lagrangian): refreshSlotsPass() stores each
+  // splittable node's err and dist in its slot of split_terms_, and floorTestSlots() then tests
+  // every slot at the guess; the loop below is the pass of every other case.
   const bool test_arrays = test_early && simple;
   // Improved and improved-net keys are gain / m(b) and gain / (m(b) - 1) (perBrick): a node whose
   // key is clearly below the floor is found by pricedBelowFloor at brick price 0 with that
@@ -697,10 +730,11 @@ void CutUpdater::refreshErrors() {
   // the same nodes are left out (checkSplitKeys checks every left-out node's bound every frame).
   const bool net = opt_.priority == CutPriority::ImprovedNet;
   const bool per_brick_early = (opt_.priority == CutPriority::Improved || net) && split_floor_ > -kInf;
-  const std::uint32_t* const slots = split_slot_.data();
-  double* const slot_err = split_terms_.err.data();
-  double* const slot_dist = split_terms_.dist.data();
-  for (std::uint32_t pos = 0; pos < n_cut; ++pos) {
+  if (test_arrays) {
+    refreshSlotsPass();
+    splittable = split_terms_.size();  // one slot per splittable cut node (checkSplitSlots)
+  }
+  for (std::uint32_t pos = test_arrays ? n_cut : 0; pos < n_cut; ++pos) {
     CutRec& r = recs[pos];
     if (simple) {  // refreshRecord inline: this loop runs over every cut node
       const glm::dvec3 lo(r.terms.lo), hi(r.terms.hi);
@@ -715,12 +749,7 @@ void CutUpdater::refreshErrors() {
     if (!r.splittable) continue;
     ++splittable;
     if (priced) {  // r.exact is cleared where r is keyed into the queue (below, pullBelowThreshold)
-      if (test_arrays) {  // tested below, all slots in one loop
-        const std::uint32_t s = slots[pos];
-        slot_err[s] = r.err;
-        slot_dist[s] = r.dist;
-        cold[pos] = 1;  // floorTestSlots clears it where the node reaches the floor
-      } else if (test_early && below(splitKeyTerms(r, simple), lambda_guess)) {
+      if (test_early && below(splitKeyTerms(r, simple), lambda_guess)) {
         cold[pos] = 1;
       } else {
         positions[n_pos++] = pos;

@@ -370,6 +370,7 @@ class CutUpdater {
   std::vector<std::uint64_t> split_keep_;  // the refresh: bits by slot, kept by the floor test
   std::vector<std::uint64_t> split_hot_;   // the same bits by cut position
   std::uint32_t floorTestSlots(double lambda);
+  void refreshSlotsPass();
   void addSplitSlot(std::uint32_t pos);
   void removeSplitSlot(std::uint32_t pos);
   void syncSplitSlot(std::uint32_t pos);
