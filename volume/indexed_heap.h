@@ -139,7 +139,9 @@ class IndexedHeap {
     while (true) {
       std::size_t best = 2 * i + 1;
       if (best >= n) break;
-      if (best + 1 < n && above(items_[best + 1].key, items_[best].key)) ++best;
+      // The child to follow, without a branch: which one wins is the data's, so a branch here
+      // mispredicts about half the time (the same comparison, the same heap).
+      if (best + 1 < n) best += static_cast<std::size_t>(above(items_[best + 1].key, items_[best].key));
       if (!above(items_[best].key, e.key)) break;
       place(i, items_[best]);
       i = best;
