@@ -167,17 +167,6 @@ class CutTree {
     const double diag = static_cast<double>(diag_f);
     return diag / (diag + dist);
   }
-  // Asks the CPU to fetch b's children's records ahead of their use (a hint, no effect on
-  // results): a split's new cut nodes each read their own children when they enter S, and in a
-  // large tree those groups are cold, so fetching them all first overlaps the misses.
-  void prefetchChildren(std::uint32_t b) const {
-    const Hot& h = hot_[b];
-    if (h.child_count == 0) return;
-    const char* p = reinterpret_cast<const char*>(&data_[h.first_child]);
-    const char* end = reinterpret_cast<const char*>(&data_[h.first_child] + h.child_count);
-    for (; p < end; p += 64) __builtin_prefetch(p);
-    __builtin_prefetch(end - 1);
-  }
   // Bytes of the per-node arrays (their capacities), by array: the memory benchmark's accounting.
   // hot and parent are the topology, shared by this tree's copies (sharesTopology).
   struct MemoryUse {

@@ -489,10 +489,6 @@ void CutUpdater::removeFromCut(std::uint32_t b) {
 void CutUpdater::split(std::uint32_t b) {
   VR_CHECK(inCut(b) && tree_.splittable(b), "split: node is not a splittable cut node");
   const std::uint32_t first = tree_.firstChild(b);
-  // The children entering S read their own children's records (upload counts, bound terms):
-  // fetch all those groups first, so their cache misses overlap instead of queueing.
-  for (std::uint32_t i = 0; i < tree_.childCount(b); ++i)
-    if (tree_.splittable(first + i)) tree_.prefetchChildren(first + i);
   removeFromCut(b);
   for (std::uint32_t i = 0; i < tree_.childCount(b); ++i)
     if (!tree_.transparent(first + i)) addToCut(first + i);
